@@ -1,0 +1,1 @@
+"""avatar: body model, deformable Gaussian avatar, fitting, rendering and the CLI."""

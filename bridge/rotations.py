@@ -1,0 +1,345 @@
+"""Robust conversions between 3D rotation representations.
+
+Representations and conventions (shared by the whole project):
+
+- rotation matrix ``R``: shape (..., 3, 3), acting on column vectors (``x' = R x``).
+- quaternion ``q``: shape (..., 4), **w, x, y, z** order (gsplat, 3DGS .ply, pytorch3d).
+  Outputs are unit quaternions with ``w >= 0``.
+- axis-angle ``aa``: shape (..., 3), the rotation axis scaled by the angle in radians.
+  Outputs have angles in [0, pi].
+- 6D ``d6``: shape (..., 6), two of the three basis vectors of ``R``
+  (Zhou et al., "On the Continuity of Rotation Representations in Neural Networks", CVPR 2019).
+  ``convention="rows"`` (default) is the first two rows of ``R``, ``[R[0, :], R[1, :]]``
+  (MDM, pytorch3d's ``matrix_to_rotation_6d``); ``convention="columns"`` is the first two
+  columns, ``[R[:, 0], R[:, 1]]`` (Zhou et al.'s code, roma's ``special_gramschmidt``).
+  The two are related by transposition: rows of ``R`` are the columns of ``R.T``.
+
+Every public function accepts a numpy array or a torch tensor with any leading batch shape
+(including empty batches and no batch at all) and returns the same kind, floating dtype and
+device. The arithmetic is done once, in torch and in float64, whatever the input dtype, so a
+float32 result is the correctly-rounded image of the float64 one; torch inputs keep their
+autograd graph. Non-finite inputs give NaN outputs (no exception): validation of user data
+belongs to the readers that produce these arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import partial
+
+import numpy as np
+import torch
+
+__all__ = [
+    "rot6d_to_matrix",
+    "matrix_to_rot6d",
+    "matrix_to_quat",
+    "quat_to_matrix",
+    "quat_to_axis_angle",
+    "axis_angle_to_quat",
+    "matrix_to_axis_angle",
+    "axis_angle_to_matrix",
+    "rot6d_to_axis_angle",
+    "axis_angle_to_rot6d",
+]
+
+# Below these squared magnitudes the closed forms are replaced by Taylor series. With float64
+# arithmetic the first omitted series term is below 1e-19 relative there, and the closed forms
+# lose no accuracy above them.
+_SERIES_ANGLE2 = 1e-6
+# A 6D vector shorter than this is treated as zero; a second vector whose component
+# orthogonal to the first is shorter than _PARALLEL times its length is treated as parallel.
+_ZERO_NORM = 1e-12
+_PARALLEL = 1e-9
+# Rotations converted per chunk (see _apply).
+_CHUNK = 1 << 17
+
+
+def _apply(fn, x, name: str, in_shape: tuple[int, ...]):
+    """Run a core mapping on any batch of ``x`` and restore batch shape, kind, dtype, device.
+
+    The core ``fn`` sees structure-of-arrays data: a list of the input's scalar components
+    (row-major within ``in_shape``), each a contiguous float64 tensor of shape (N,), and
+    returns the output's components the same way. Element-wise torch kernels run several
+    times faster on contiguous components than on interleaved (N, 9) views.
+    """
+    is_numpy = not isinstance(x, torch.Tensor)
+    if is_numpy:
+        x = np.asarray(x)
+        if not np.issubdtype(x.dtype, np.floating):
+            raise TypeError(f"{name}: expected a floating-point array, got dtype {x.dtype}")
+        native = x.dtype in (np.float16, np.float32, np.float64) and x.dtype.isnative
+        t = torch.from_numpy(x if native and x.flags.writeable else x.astype(np.float64))
+    else:
+        if not x.is_floating_point():
+            raise TypeError(f"{name}: expected a floating-point tensor, got dtype {x.dtype}")
+        t = x
+    k = len(in_shape)
+    if t.ndim < k or tuple(t.shape[t.ndim - k:]) != in_shape:
+        expected = ", ".join(["..."] + [str(s) for s in in_shape])
+        raise ValueError(f"{name}: expected shape ({expected}), got {tuple(x.shape)}")
+    batch = tuple(t.shape[: t.ndim - k])
+    n = math.prod(batch)
+    flat = t.reshape(n, math.prod(in_shape))
+    # Chunks keep the many float64 temporaries in cache and let the allocator recycle them;
+    # on 1M rotations this is ~2x faster than one pass over the whole batch.
+    parts = []
+    for s in range(0, max(n, 1), _CHUNK):
+        comps = [flat[s : s + _CHUNK, i].to(torch.float64).contiguous() for i in range(flat.shape[1])]
+        out_comps, out_shape = fn(comps)
+        parts.append(torch.stack([c.to(t.dtype) for c in out_comps], -1))
+    out = (parts[0] if len(parts) == 1 else torch.cat(parts)).reshape(*batch, *out_shape)
+    if is_numpy:
+        return out.numpy().astype(x.dtype, copy=False)
+    return out
+
+
+def _check_convention(convention: str) -> bool:
+    if convention not in ("rows", "columns"):
+        raise ValueError(f"convention: expected 'rows' or 'columns', got {convention!r}")
+    return convention == "rows"
+
+
+# ---------------------------------------------------------------------------------------------
+# Core mappings on lists of float64 component tensors of shape (N,).
+
+
+def _safe_sqrt(x2: torch.Tensor, use: torch.Tensor) -> torch.Tensor:
+    """sqrt(x2) where ``use``, 1 elsewhere: keeps gradients finite on the unused branch."""
+    return torch.sqrt(torch.where(use, x2, torch.ones_like(x2)))
+
+
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _gram_schmidt(c, rows: bool):
+    a1, a2 = c[:3], c[3:]
+    # 1. First basis vector; a zero first vector falls back to +X.
+    n1sq = _dot(a1, a1)
+    zero1 = n1sq <= _ZERO_NORM**2
+    inv1 = 1.0 / _safe_sqrt(n1sq, ~zero1)
+    b1 = [torch.where(zero1, float(i == 0), a * inv1) for i, a in enumerate(a1)]
+    # 2. Second vector orthogonalised against b1; when nothing is left (a2 zero or parallel to
+    #    b1) use the world axis least aligned with b1, so the residual has norm >= sqrt(2/3).
+    d = _dot(b1, a2)
+    r = [a - d * b for a, b in zip(a2, b1)]
+    rsq, a2sq = _dot(r, r), _dot(a2, a2)
+    degenerate = (rsq <= (_PARALLEL**2) * a2sq) | (a2sq <= _ZERO_NORM**2)
+    if bool(degenerate.any()):
+        ax = torch.stack([b.detach().abs() for b in b1], -1).argmin(-1)
+        e = [(ax == i).to(rsq) for i in range(3)]
+        de = _dot(b1, e)
+        r = [torch.where(degenerate, ei - de * b, ri) for ei, b, ri in zip(e, b1, r)]
+    # A second projection removes what cancellation left along b1 when a2 is nearly parallel
+    # to it ("twice is enough", Kahan-Parlett): orthogonality is then exact to rounding.
+    d = _dot(b1, r)
+    r = [ri - d * b for ri, b in zip(r, b1)]
+    inv2 = torch.rsqrt(_dot(r, r))
+    b2 = [ri * inv2 for ri in r]
+    # 3. Third vector completes a right-handed frame.
+    b3 = [b1[1] * b2[2] - b1[2] * b2[1], b1[2] * b2[0] - b1[0] * b2[2], b1[0] * b2[1] - b1[1] * b2[0]]
+    if rows:
+        return b1 + b2 + b3, (3, 3)
+    return [b[i] for i in range(3) for b in (b1, b2, b3)], (3, 3)
+
+
+def _matrix_to_quat(m):
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
+    # 1. The symmetric matrix 4 q q^T written with entries of R (Shepperd 1978; Markley 2008,
+    #    "Unit Quaternion from Rotation Matrix"). Its diagonal is 4 w^2, 4 x^2, 4 y^2, 4 z^2.
+    wx, wy, wz = m21 - m12, m02 - m20, m10 - m01
+    xy, xz, yz = m01 + m10, m02 + m20, m12 + m21
+    dw = 1.0 + m00 + m11 + m22
+    dx = 1.0 + m00 - m11 - m22
+    dy = 1.0 - m00 + m11 - m22
+    dz = 1.0 - m00 - m11 + m22
+    # 2. Row k equals 4 q_k q: take the row with the largest diagonal entry (largest |q_k|, the
+    #    best-conditioned branch) and normalise it. No arccos, no division by a small number;
+    #    for a non-orthonormal R this is a unit quaternion near the nearest rotation.
+    use_w = (dw >= dx) & (dw >= dy) & (dw >= dz)
+    use_x = ~use_w & (dx >= dy) & (dx >= dz)
+    use_y = ~use_w & ~use_x & (dy >= dz)
+
+    def pick(a, b, c, d):
+        return torch.where(use_w, a, torch.where(use_x, b, torch.where(use_y, c, d)))
+
+    q = [pick(dw, wx, wy, wz), pick(wx, dx, xy, xz), pick(wy, xy, dy, yz), pick(wz, xz, yz, dz)]
+    # 3. Normalise with the canonical sign w >= 0 folded in.
+    inv = torch.rsqrt(_dot(q[1:], q[1:]) + q[0] * q[0])
+    inv = torch.where(q[0] < 0, -inv, inv)
+    return [qi * inv for qi in q], (4,)
+
+
+def _quat_to_matrix(q):
+    w, x, y, z = q
+    n2 = w * w + x * x + y * y + z * z
+    nonzero = n2 > 0
+    # Non-unit quaternions are normalised by s = 2 / |q|^2; the zero quaternion gives identity.
+    s = torch.where(nonzero, 2.0 / torch.where(nonzero, n2, 1.0), 0.0)
+    xs, ys, zs = x * s, y * s, z * s
+    wx, wy, wz = w * xs, w * ys, w * zs
+    xx, xy, xz = x * xs, x * ys, x * zs
+    yy, yz, zz = y * ys, y * zs, z * zs
+    return [
+        1.0 - (yy + zz), xy - wz, xz + wy,
+        xy + wz, 1.0 - (xx + zz), yz - wx,
+        xz - wy, yz + wx, 1.0 - (xx + yy),
+    ], (3, 3)
+
+
+def _quat_to_axis_angle(q):
+    w, x, y, z = q
+    # 1. q and -q are the same rotation: with w >= 0 the angle 2 atan2(|v|, w) is in [0, pi].
+    #    The zero quaternion is read as the identity.
+    sign = torch.where(w < 0, -1.0, 1.0)
+    w = torch.where((w == 0) & (x == 0) & (y == 0) & (z == 0), 1.0, w * sign)
+    n2 = x * x + y * y + z * z
+    # 2. aa = v * 2 atan2(|v|, w) / |v|, which is invariant to the scale of q. For small
+    #    t = |v| / w use 2 atan(t) / (t w) = (2 / w) (1 - t^2/3 + t^4/5 - ...): atan2 stays
+    #    accurate near pi (w -> 0), the series stays accurate and differentiable near 0.
+    w2 = w * w
+    small = n2 < _SERIES_ANGLE2 * w2
+    n = _safe_sqrt(n2, ~small)
+    t2 = n2 / torch.where(small, w2, 1.0)
+    series = (2.0 / torch.where(small, w, 1.0)) * (1.0 - t2 * (1.0 / 3.0) + t2 * t2 * 0.2)
+    scale = torch.where(small, series, 2.0 * torch.atan2(n, w) / n) * sign
+    return [x * scale, y * scale, z * scale], (3,)
+
+
+def _axis_angle_to_quat(aa):
+    x, y, z = aa
+    th2 = x * x + y * y + z * z
+    small = th2 < _SERIES_ANGLE2
+    th = _safe_sqrt(th2, ~small)
+    half = 0.5 * th
+    # sin(th/2)/th and cos(th/2), with Taylor series near 0 to keep gradients finite there.
+    k = torch.where(small, 0.5 - th2 / 48.0 + th2 * th2 / 3840.0, torch.sin(half) / th)
+    w = torch.where(small, 1.0 - th2 / 8.0 + th2 * th2 / 384.0, torch.cos(half))
+    # Angles beyond pi give w < 0: flip to the equivalent quaternion with w >= 0.
+    k = torch.where(w < 0, -k, k)
+    return [w.abs(), x * k, y * k, z * k], (4,)
+
+
+def _matrix_to_rot6d(m, rows: bool):
+    if rows:
+        return m[:6], (6,)
+    return [m[0], m[3], m[6], m[1], m[4], m[7]], (6,)
+
+
+def _then(*fns):
+    """Compose core mappings left to right."""
+    def composed(c):
+        for f in fns:
+            c, shape = f(c)
+        return c, shape
+    return composed
+
+
+# ---------------------------------------------------------------------------------------------
+# Public API.
+
+
+def rot6d_to_matrix(d6, convention: str = "rows"):
+    """6D rotation (..., 6) -> rotation matrix (..., 3, 3), by Gram-Schmidt.
+
+    ``convention="rows"``: ``d6 = [R[0, :], R[1, :]]`` (MDM, pytorch3d); ``"columns"``:
+    ``d6 = [R[:, 0], R[:, 1]]`` (Zhou et al., roma). The first vector is normalised, the second
+    is orthogonalised against it and normalised, the third is their cross product.
+
+    Degenerate inputs give a well-defined rotation, never NaN:
+    - a first vector with norm below 1e-12 is replaced by +X;
+    - a second vector that is zero (norm below 1e-12) or parallel to the first (its orthogonal
+      part shorter than 1e-9 of its length) is replaced by the world axis least aligned with
+      the first basis vector (ties go to the lower index), orthogonalised.
+    A 6D vector that is the exact image of a rotation returns that rotation.
+    """
+    rows = _check_convention(convention)
+    return _apply(partial(_gram_schmidt, rows=rows), d6, "rot6d_to_matrix: d6", (6,))
+
+
+def matrix_to_rot6d(R, convention: str = "rows"):
+    """Rotation matrix (..., 3, 3) -> 6D rotation (..., 6): two rows (default) or columns."""
+    rows = _check_convention(convention)
+    return _apply(partial(_matrix_to_rot6d, rows=rows), R, "matrix_to_rot6d: R", (3, 3))
+
+
+def matrix_to_quat(R):
+    """Rotation matrix (..., 3, 3) -> unit quaternion (..., 4), w, x, y, z with w >= 0.
+
+    Shepperd's method as refined by Markley (2008): the four quaternion components are read
+    from the row of 4 q q^T with the largest diagonal entry, so the branch taken is always the
+    best-conditioned one and exact 180-degree rotations keep their axis; arccos of the trace is
+    never used. A non-orthonormal ``R`` is not projected onto SO(3) exactly: the result is the
+    normalised quaternion of that row, within O(|R^T R - I|) of the nearest rotation
+    (orthonormalise with an SVD first if the input is far from a rotation).
+    """
+    return _apply(_matrix_to_quat, R, "matrix_to_quat: R", (3, 3))
+
+
+def quat_to_matrix(q):
+    """Quaternion (..., 4), w, x, y, z -> rotation matrix (..., 3, 3).
+
+    Non-unit quaternions are normalised (through s = 2 / |q|^2); the zero quaternion maps to
+    the identity.
+    """
+    return _apply(_quat_to_matrix, q, "quat_to_matrix: q", (4,))
+
+
+def quat_to_axis_angle(q):
+    """Quaternion (..., 4), w, x, y, z -> axis-angle (..., 3) with angle in [0, pi].
+
+    The quaternion is first flipped to w >= 0; the angle is 2 atan2(|v|, w), accurate over the
+    whole range including exactly pi, and below |v| / w = 1e-3 a Taylor series of
+    atan(t) / t replaces the division, so values and gradients are exact at the identity.
+    Non-unit quaternions give the rotation of their normalisation; the zero quaternion maps to
+    the zero vector. At exactly pi, ``aa`` and ``-aa`` are the same rotation; the sign follows
+    the quaternion's vector part.
+    """
+    return _apply(_quat_to_axis_angle, q, "quat_to_axis_angle: q", (4,))
+
+
+def axis_angle_to_quat(aa):
+    """Axis-angle (..., 3) -> unit quaternion (..., 4), w, x, y, z with w >= 0.
+
+    Angles of any size are accepted (beyond pi the equivalent w >= 0 quaternion is returned);
+    below 1e-3 rad Taylor series of sin(t/2)/t and cos(t/2) keep gradients finite at zero.
+    """
+    return _apply(_axis_angle_to_quat, aa, "axis_angle_to_quat: aa", (3,))
+
+
+def matrix_to_axis_angle(R):
+    """Rotation matrix (..., 3, 3) -> axis-angle (..., 3), angle in [0, pi].
+
+    Goes through :func:`matrix_to_quat` and :func:`quat_to_axis_angle`, so rotations near and at
+    pi keep the right axis (unlike arccos of the clipped trace with a default axis when
+    sin(theta) is small), and small angles keep full relative precision.
+    """
+    return _apply(_then(_matrix_to_quat, _quat_to_axis_angle), R, "matrix_to_axis_angle: R", (3, 3))
+
+
+def axis_angle_to_matrix(aa):
+    """Axis-angle (..., 3) -> rotation matrix (..., 3, 3), through the unit quaternion.
+
+    Equivalent to Rodrigues' formula, without the cancellation of 1 - cos(theta) at small
+    angles and with finite gradients at zero.
+    """
+    return _apply(_then(_axis_angle_to_quat, _quat_to_matrix), aa, "axis_angle_to_matrix: aa", (3,))
+
+
+def rot6d_to_axis_angle(d6, convention: str = "rows"):
+    """6D rotation (..., 6) -> axis-angle (..., 3); see :func:`rot6d_to_matrix` for fallbacks."""
+    rows = _check_convention(convention)
+    return _apply(
+        _then(partial(_gram_schmidt, rows=rows), _matrix_to_quat, _quat_to_axis_angle),
+        d6, "rot6d_to_axis_angle: d6", (6,),
+    )
+
+
+def axis_angle_to_rot6d(aa, convention: str = "rows"):
+    """Axis-angle (..., 3) -> 6D rotation (..., 6) in the given convention."""
+    rows = _check_convention(convention)
+    return _apply(
+        _then(_axis_angle_to_quat, _quat_to_matrix, partial(_matrix_to_rot6d, rows=rows)),
+        aa, "axis_angle_to_rot6d: aa", (3,),
+    )
