@@ -7,6 +7,7 @@ that names the argument or file; this is argparse's convention and the one every
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from importlib.metadata import PackageNotFoundError, version
 
@@ -28,17 +29,89 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="Run 'motion2avatar VERB --help' for the options of one verb.",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
-    parser.add_subparsers(dest="verb", metavar="VERB")
+    verbs = parser.add_subparsers(dest="verb", metavar="VERB")
+
+    info = verbs.add_parser("info", help="describe a motion file (format, frames, fps, samples, prompt)",
+                            description="Describe a motion file: format, frames, fps, samples x repetitions, prompt.")
+    info.add_argument("input", metavar="IN", help="motion file (.npy, .npz, .pkl, .bvh)")
+    info.set_defaults(run=_info)
+
+    conv = verbs.add_parser(
+        "convert", help="convert a motion to AMASS .npz, AIST++ .pkl or .bvh",
+        description="Read any supported motion (MDM results.npy, HumanML3D features, joint arrays, "
+                    "6D rotations, AMASS, AIST++, BVH), solve SMPL poses where it holds only joint "
+                    "positions, and write it by OUT's extension: .npz (AMASS), .pkl (AIST++), .bvh.")
+    conv.add_argument("input", metavar="IN", help="motion file")
+    conv.add_argument("output", metavar="OUT", help="output file: .npz, .pkl or .bvh")
+    _motion_options(conv)
+    conv.add_argument("--fps", type=_positive, help="resample the output to this frame rate (default: keep the input's)")
+    conv.set_defaults(run=_convert)
     return parser
 
 
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def _motion_options(p: argparse.ArgumentParser) -> None:
+    from bridge.formats import FORMATS
+
+    p.add_argument("--sample", type=int, default=0, help="sample index in an MDM results file (default 0)")
+    p.add_argument("--repetition", type=int, default=0, help="repetition index in an MDM results file (default 0)")
+    p.add_argument("--input-fps", type=_positive, help="frame rate of the input when the format does not fix it")
+    p.add_argument("--format", choices=FORMATS, help="input format (default: detected from the content)")
+
+
+def _load(args):
+    from bridge.formats import load_motion
+
+    options = {"input_fps": args.input_fps} if args.input_fps else {}
+    return load_motion(args.input, format=args.format, sample=args.sample, repetition=args.repetition, **options)
+
+
+def _info(args) -> int:
+    from bridge.formats import describe, load_motion
+
+    info = describe(args.input)
+    if info["format"] != "mdm_results":
+        m = load_motion(args.input)
+        info.update(frames=m.num_frames, fps=m.fps, seconds=round(m.num_frames / m.fps, 3))
+        if m.text:
+            info["prompt"] = m.text
+    print(json.dumps(info, indent=2))
+    return 0
+
+
+def _convert(args) -> int:
+    motion = _load(args)
+    if args.fps:
+        motion = motion.resample(args.fps)
+    motion.save(args.output)
+    print(f"wrote {args.output}: {motion.num_frames} frames at {motion.fps:g} fps"
+          + (f" ('{motion.text}')" if motion.text else ""))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
+    from bridge.motion import MotionFormatError
+    from bridge.safe_pickle import UnsafePickleError
+
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.verb is None:
         parser.print_help()
         return 0
-    return 0
+    try:
+        return args.run(args)
+    except (MotionFormatError, UnsafePickleError, FileNotFoundError, PermissionError) as e:
+        print(f"motion2avatar {args.verb}: error: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -1,0 +1,365 @@
+"""Reading the motions text-to-motion models write, and writing what animation tools read.
+
+:func:`load_motion` detects the format from the file's content (``format=`` overrides):
+
+=================  ===================================================================
+format             content
+=================  ===================================================================
+``mdm_results``    MDM/PriorMDM ``results.npy``: pickled dict, ``motion`` [N, J, 3, T] xyz
+``mdm_smpl``       MDM ``*_smpl_params.npy`` (``visualize/render_mesh.py``): ``thetas``
+                   [24, 6, T] 6D "rows", ``root_translation`` [3, T]. PriorMDM's copy of
+                   that script adds the root translation to the mesh twice; the file's
+                   ``root_translation`` itself is the SMPL translation either way.
+``rot6d``          raw MDM output [B, 25, 6, T] or [25, 6, T]: 24 6D rotations + [x, y, z, 0, 0, 0]
+``humanml3d``      HumanML3D features [T, 263] (see :mod:`bridge.humanml3d`)
+``joints``         joint positions [T, 22 or 24, 3] (MLD, MotionDiffuse, HumanML3D ``new_joints``)
+``amass``          AMASS ``.npz``: ``poses`` (T, 156 / 165 / 72 / 66), ``trans``, Z up
+``aistpp``         AIST++ ``.pkl``: ``smpl_poses`` (T, 72), ``smpl_trans``, ``smpl_scaling``
+``bvh``            BVH with SMPL joint names (as :func:`save_motion` writes)
+=================  ===================================================================
+
+Joint positions go through :func:`bridge.ik.joints_to_smpl`. Pickled inputs are read with
+:mod:`bridge.safe_pickle`. Every error names the file and key, the expected and found shape.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import pickle
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from bridge.motion import Motion, MotionFormatError, check_array
+from bridge.rotations import axis_angle_to_matrix, matrix_to_axis_angle, rot6d_to_axis_angle
+from bridge.safe_pickle import UnsafePickleError, load_npy, load_pickle
+from bridge.skeleton import NUM_JOINTS
+
+__all__ = ["load_motion", "save_motion", "describe", "FORMATS", "change_frame", "atomic_output"]
+
+FORMATS = ("mdm_results", "mdm_smpl", "rot6d", "humanml3d", "joints", "amass", "aistpp", "bvh")
+WRITERS = {".npz": "amass", ".pkl": "aistpp", ".bvh": "bvh"}
+
+# AMASS and SMPL-H tools are Z up; ours is Y up. A proper rotation (not HumanML3D's axis swap,
+# which mirrors): (x, y, z)_zup -> (x, z, -y)_yup.
+Z_UP_TO_Y_UP = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
+
+
+@contextlib.contextmanager
+def atomic_output(path):
+    """Yield a temporary path beside ``path``; rename it to ``path`` only if the block succeeds."""
+    path = Path(path)
+    if not path.parent.exists():
+        raise MotionFormatError(f"{path}: folder {path.parent} does not exist")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def change_frame(motion: Motion, R: np.ndarray) -> Motion:
+    """Express a motion in a world rotated by ``R`` (3, 3).
+
+    The root orientation is pre-multiplied by R; the translation maps about the root joint,
+    ``trans' = R (trans + J0) - J0`` with J0 the rest pelvis, since SMPL rotates the body
+    about J0 before translating it.
+    """
+    J0 = motion.skeleton[0]
+    poses = motion.poses.copy()
+    poses[:, 0] = matrix_to_axis_angle(R @ axis_angle_to_matrix(poses[:, 0]))
+    trans = (motion.trans + J0) @ R.T - J0
+    return Motion(poses=poses, trans=trans, fps=motion.fps, betas=motion.betas, rest_joints=motion.rest_joints,
+                  source_format=motion.source_format, text=motion.text, meta=dict(motion.meta))
+
+
+# --------------------------------------------------------------------------------------------
+# Detection
+
+
+def _read_raw(path: Path):
+    suffix = path.suffix.lower()
+    if suffix == ".bvh":
+        return None
+    if suffix == ".pkl":
+        return load_pickle(path)
+    if suffix == ".npz":
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    if suffix == ".npy":
+        return load_npy(path)
+    raise MotionFormatError(f"{path}: unknown motion file extension {suffix!r}; expected .npy, .npz, .pkl or .bvh")
+
+
+def _detect(path: Path, raw) -> str:
+    if raw is None:
+        return "bvh"
+    if isinstance(raw, dict):
+        if "smpl_poses" in raw:
+            return "aistpp"
+        if "poses" in raw:
+            return "amass"
+        if "thetas" in raw or "root_translation" in raw:
+            return "mdm_smpl"
+        if "motion" in raw:
+            return "mdm_results"
+        raise MotionFormatError(f"{path}: a dict with keys {sorted(raw)} is no known motion format "
+                                "(expected 'motion', 'thetas', 'poses' or 'smpl_poses')")
+    shape = tuple(np.shape(raw))
+    if len(shape) == 2 and shape[1] in (263, 251):
+        return "humanml3d"
+    if len(shape) in (3, 4) and shape[-3:-1] == (25, 6):
+        return "rot6d"
+    if len(shape) == 3 and shape[2] == 3:
+        return "joints"
+    raise MotionFormatError(f"{path}: an array of shape {shape} is no known motion format (expected [T, 263] "
+                            "features, [T, 22|24, 3] joints or [B, 25, 6, T] 6D rotations)")
+
+
+# --------------------------------------------------------------------------------------------
+# Readers: (path, raw, options) -> Motion
+
+
+def _pick(path, raw, sample, repetition):
+    motion = raw["motion"]
+    if not hasattr(motion, "shape") or len(motion.shape) != 4:
+        raise MotionFormatError(f"{path}: motion: expected shape [N, J, 3, T], found {getattr(motion, 'shape', type(motion))}")
+    n = motion.shape[0]
+    num_samples = int(raw.get("num_samples", n))
+    num_reps = int(raw.get("num_repetitions", max(n // max(num_samples, 1), 1)))
+    if not 0 <= sample < num_samples:
+        raise MotionFormatError(f"{path}: sample {sample} out of range: the file has {num_samples} samples")
+    if not 0 <= repetition < num_reps:
+        raise MotionFormatError(f"{path}: repetition {repetition} out of range: the file has {num_reps} repetitions")
+    index = repetition * num_samples + sample
+    if index >= n:
+        raise MotionFormatError(f"{path}: motion: index {index} (sample {sample}, repetition {repetition}) "
+                                f"out of range for {n} motions")
+    return index
+
+
+def _read_mdm_results(path, raw, sample=0, repetition=0, person=0, input_fps=None, refine=False):
+    from bridge.ik import joints_to_smpl
+
+    key = "motion" if person == 0 else "other_motion"
+    if key not in raw:
+        raise MotionFormatError(f"{path}: {key}: key missing (person={person}); keys are {sorted(raw)}")
+    index = _pick(path, raw, sample, repetition)
+    motion = check_array(raw[key], key, (None, None, 3, None), source=str(path))
+    J = motion.shape[1]
+    if J == 21:
+        raise MotionFormatError(f"{path}: motion: KIT-ML skeletons (21 joints) are not supported yet; "
+                                "expected 22 (HumanML3D) or 24 (HumanAct12/UESTC) joints")
+    if J not in (22, NUM_JOINTS):
+        raise MotionFormatError(f"{path}: motion: expected 22 or 24 joints, found {J}")
+    T = motion.shape[3]
+    length = T
+    if "lengths" in raw:
+        lengths = check_array(raw["lengths"], "lengths", (None,), source=str(path))
+        length = int(lengths[index])
+        if not 0 < length <= T:
+            raise MotionFormatError(f"{path}: lengths[{index}]: expected 1..{T}, found {length}")
+    joints = np.asarray(motion[index, :, :, :length], dtype=np.float64).transpose(2, 0, 1)
+    fps = float(input_fps or 20.0)
+    m = joints_to_smpl(joints, fps=fps, refine=refine)
+    texts = raw.get("text")
+    m.text = str(texts[index]) if isinstance(texts, (list, tuple)) and index < len(texts) else ""
+    m.source_format = "mdm_results"
+    return m
+
+
+def _read_mdm_smpl(path, raw, input_fps=None, **_):
+    if "thetas" in raw:
+        thetas = check_array(raw["thetas"], "thetas", (NUM_JOINTS, 6, None), source=str(path))
+    else:
+        thetas = check_array(raw["motion"], "motion", (25, 6, None), source=str(path))[:NUM_JOINTS]
+    T = thetas.shape[2]
+    if "root_translation" in raw:
+        trans = check_array(raw["root_translation"], "root_translation", (3, T), source=str(path)).T
+    else:
+        trans = check_array(raw["motion"], "motion", (25, 6, T), source=str(path))[NUM_JOINTS, :3].T
+    poses = rot6d_to_axis_angle(np.asarray(thetas, np.float64).transpose(2, 0, 1))
+    text = raw.get("text", "")
+    return Motion(poses=poses, trans=trans, fps=float(input_fps or 20.0), source_format="mdm_smpl",
+                  text=str(text[0] if isinstance(text, (list, tuple)) and text else text))
+
+
+def _read_rot6d(path, raw, sample=0, input_fps=None, **_):
+    arr = np.asarray(raw, dtype=np.float64)
+    if arr.ndim == 4:
+        if not 0 <= sample < arr.shape[0]:
+            raise MotionFormatError(f"{path}: sample {sample} out of range: the file has {arr.shape[0]} samples")
+        arr = arr[sample]
+    arr = check_array(arr, "array", (25, 6, None), source=str(path))
+    poses = rot6d_to_axis_angle(arr[:NUM_JOINTS].transpose(2, 0, 1))
+    return Motion(poses=poses, trans=arr[NUM_JOINTS, :3].T, fps=float(input_fps or 20.0), source_format="rot6d")
+
+
+def _read_humanml3d(path, raw, input_fps=None, mean=None, std=None, refine=False, **_):
+    from bridge.humanml3d import features_to_joints
+    from bridge.ik import joints_to_smpl
+
+    feats = check_array(raw, "array", (None, None), source=str(path))
+    if feats.shape[1] == 251:
+        raise MotionFormatError(f"{path}: KIT-ML features (251) are not supported yet; expected HumanML3D's 263")
+    if mean is not None and not hasattr(mean, "shape"):
+        mean = np.load(mean)
+    if std is not None and not hasattr(std, "shape"):
+        std = np.load(std)
+    joints = features_to_joints(feats, mean=mean, std=std)
+    m = joints_to_smpl(joints, fps=float(input_fps or 20.0), refine=refine)
+    m.source_format = "humanml3d"
+    return m
+
+
+def _read_joints(path, raw, input_fps=None, refine=False, **_):
+    from bridge.ik import joints_to_smpl
+
+    joints = check_array(raw, "array", (None, None, 3), source=str(path))
+    if joints.shape[1] not in (22, NUM_JOINTS):
+        raise MotionFormatError(f"{path}: array: expected [T, 22, 3] or [T, 24, 3] joints, found {joints.shape}")
+    m = joints_to_smpl(joints, fps=float(input_fps or 20.0), refine=refine)
+    m.source_format = "joints"
+    return m
+
+
+def _read_amass(path, raw, input_fps=None, **_):
+    poses = check_array(raw["poses"], "poses", (None, None), source=str(path))
+    if poses.shape[1] not in (156, 165, 72, 66):
+        raise MotionFormatError(f"{path}: poses: expected (T, 156|165|72|66) columns, found {poses.shape}")
+    T = len(poses)
+    trans = check_array(raw["trans"], "trans", (T, 3), source=str(path)) if "trans" in raw else np.zeros((T, 3))
+    full = np.zeros((T, NUM_JOINTS, 3))
+    body = poses[:, :66].reshape(T, 22, 3)  # root + 21 body joints in every layout
+    full[:, :22] = body
+    if poses.shape[1] == 72:
+        full[:, 22:] = poses[:, 66:72].reshape(T, 2, 3)
+    fps = input_fps
+    for key in ("mocap_framerate", "mocap_frame_rate"):
+        if fps is None and key in raw:
+            fps = float(np.asarray(raw[key]))
+    betas = check_array(raw["betas"], "betas", (None,), source=str(path)) if "betas" in raw else None
+    m = Motion(poses=full, trans=trans, fps=float(fps or 120.0), betas=betas, source_format="amass")
+    return change_frame(m, Z_UP_TO_Y_UP)
+
+
+def _read_aistpp(path, raw, input_fps=None, **_):
+    poses = check_array(raw["smpl_poses"], "smpl_poses", (None, 72), source=str(path))
+    T = len(poses)
+    trans = check_array(raw["smpl_trans"], "smpl_trans", (T, 3), source=str(path))
+    scaling = check_array(raw.get("smpl_scaling", [1.0]), "smpl_scaling", (None,), source=str(path))
+    if scaling.size != 1 or scaling[0] <= 0:
+        raise MotionFormatError(f"{path}: smpl_scaling: expected one positive number, found {scaling}")
+    return Motion(poses=poses.reshape(T, NUM_JOINTS, 3), trans=trans / scaling[0], fps=float(input_fps or 60.0),
+                  source_format="aistpp")
+
+
+def _read_bvh(path, raw, input_fps=None, **_):
+    from bridge.bvh import read_bvh
+
+    m = read_bvh(path)
+    if input_fps:
+        m.fps = float(input_fps)
+    return m
+
+
+_READERS = {"mdm_results": _read_mdm_results, "mdm_smpl": _read_mdm_smpl, "rot6d": _read_rot6d,
+            "humanml3d": _read_humanml3d, "joints": _read_joints, "amass": _read_amass,
+            "aistpp": _read_aistpp, "bvh": _read_bvh}
+
+
+def load_motion(path, *, format: str | None = None, sample: int = 0, repetition: int = 0, **options) -> Motion:
+    """Read any supported motion file as SMPL poses (see the module docstring for formats).
+
+    Options: ``input_fps`` (override the format's frame rate), ``person`` (1 = PriorMDM's
+    ``other_motion``), ``mean`` / ``std`` (HumanML3D de-normalisation, arrays or .npy paths),
+    ``refine`` (IK refinement for position inputs).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise MotionFormatError(f"{path}: no such file")
+    if format is not None and format not in FORMATS:
+        raise MotionFormatError(f"format: expected one of {', '.join(FORMATS)}, got {format!r}")
+    try:
+        raw = _read_raw(path)
+    except (pickle.UnpicklingError, EOFError, OSError, ValueError) as e:
+        if isinstance(e, (MotionFormatError, UnsafePickleError)):
+            raise
+        raise MotionFormatError(f"{path}: could not be read: {e}") from None
+    fmt = format or _detect(path, raw)
+    reader = _READERS[fmt]
+    if fmt == "mdm_results":
+        return reader(path, raw, sample=sample, repetition=repetition, **options)
+    if fmt == "rot6d":
+        return reader(path, raw, sample=sample, **options)
+    try:
+        return reader(path, raw, **options)
+    except KeyError as e:
+        raise MotionFormatError(f"{path}: {e.args[0]}: key missing for format {fmt}") from None
+
+
+def describe(path) -> dict:
+    """Format, samples x repetitions and prompt of a motion file, without converting it."""
+    path = Path(path)
+    raw = _read_raw(path)
+    fmt = _detect(path, raw)
+    info = {"file": str(path), "format": fmt}
+    if fmt == "mdm_results":
+        motion = raw["motion"]
+        n = motion.shape[0]
+        info.update(samples=int(raw.get("num_samples", n)), repetitions=int(raw.get("num_repetitions", 1)),
+                    joints=int(motion.shape[1]), max_frames=int(motion.shape[3]), fps=20.0)
+        if "text" in raw:
+            info["prompts"] = [str(t) for t in raw["text"][: info["samples"]]]
+        if "lengths" in raw:
+            info["lengths"] = [int(v) for v in np.asarray(raw["lengths"])]
+    return info
+
+
+# --------------------------------------------------------------------------------------------
+# Writers
+
+
+def _write_amass(motion: Motion, path: Path):
+    zup = change_frame(motion, Z_UP_TO_Y_UP.T)
+    poses = np.zeros((motion.num_frames, 156))
+    poses[:, :66] = zup.poses[:, :22].reshape(-1, 66)  # SMPL+H: hands' finger joints stay zero
+    betas = motion.betas if motion.betas is not None else np.zeros(16)
+    with open(path, "wb") as f:
+        np.savez(f, poses=poses, trans=zup.trans, betas=betas, gender=np.array("neutral"),
+                 mocap_framerate=np.array(motion.fps))
+
+
+def _write_aistpp(motion: Motion, path: Path):
+    data = {"smpl_poses": motion.poses.reshape(-1, 72).astype(np.float64),
+            "smpl_trans": motion.trans * 100.0, "smpl_scaling": np.array([100.0])}
+    with open(path, "wb") as f:
+        pickle.dump(data, f, protocol=4)
+
+
+def _write_bvh(motion: Motion, path: Path):
+    from bridge.bvh import write_bvh
+
+    write_bvh(motion, path)
+
+
+_WRITERS = {"amass": _write_amass, "aistpp": _write_aistpp, "bvh": _write_bvh}
+
+
+def save_motion(motion: Motion, path, format: str | None = None) -> None:
+    """Write ``motion`` as AMASS ``.npz``, AIST++ ``.pkl`` or ``.bvh`` (by extension), atomically."""
+    path = Path(path)
+    fmt = format or WRITERS.get(path.suffix.lower())
+    if fmt not in _WRITERS:
+        raise MotionFormatError(f"{path}: cannot write extension {path.suffix!r}; expected .npz (AMASS), "
+                                ".pkl (AIST++) or .bvh")
+    if motion.num_frames == 0:
+        raise MotionFormatError(f"{path}: the motion has no frames")
+    with atomic_output(path) as tmp:
+        _WRITERS[fmt](motion, tmp)
+

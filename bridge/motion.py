@@ -1,0 +1,127 @@
+"""``Motion``: a sequence of SMPL poses, the common currency of the project."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from bridge.rotations import axis_angle_to_quat, quat_to_axis_angle
+from bridge.skeleton import NEUTRAL_REST_JOINTS, NUM_JOINTS, pose_joints
+
+
+class MotionFormatError(ValueError):
+    """A motion file or array is not what its format promises (names file, key, expected, found)."""
+
+
+def check_array(value, name: str, shape: tuple, *, source: str = "motion", dtype_kind: str = "f") -> np.ndarray:
+    """Validate an array's shape (``None`` = any size), kind and finiteness; return it as numpy.
+
+    Errors read ``SOURCE: KEY: expected shape (T, 24, 3), found (10, 22, 3)``.
+    """
+    try:
+        import torch
+
+        if isinstance(value, torch.Tensor):
+            value = value.detach().cpu().numpy()
+    except ImportError:  # pragma: no cover - torch is a dependency
+        pass
+    arr = np.asarray(value)
+    want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
+    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
+        raise MotionFormatError(f"{source}: {name}: expected shape {want}, found {tuple(arr.shape)}")
+    if dtype_kind == "f":
+        if arr.dtype.kind not in "fiu":
+            raise MotionFormatError(f"{source}: {name}: expected numbers, found dtype {arr.dtype}")
+        if not np.isfinite(arr).all():
+            bad = np.argwhere(~np.isfinite(arr))[0]
+            raise MotionFormatError(f"{source}: {name}: expected finite values, found {arr[tuple(bad)]} at index {tuple(bad)}")
+    return arr
+
+
+@dataclass
+class Motion:
+    """SMPL poses over time.
+
+    Attributes:
+        poses: (T, 24, 3) axis-angle, SMPL joint order; joint 0 is the global root orientation.
+        trans: (T, 3) SMPL ``transl`` in metres: the root joint sits at ``rest_joints[0] + trans``.
+        fps: frames per second.
+        betas: optional (B,) SMPL shape coefficients.
+        rest_joints: optional (24, 3) rest-pose joint positions of the skeleton the poses were
+            made for (e.g. estimated by IK); ``None`` means SMPL's neutral skeleton.
+        source_format: the format it was read from.
+        text: the text prompt, when the file has one.
+    World frame: Y up, the body facing +Z in its rest orientation.
+    """
+
+    poses: np.ndarray
+    trans: np.ndarray
+    fps: float
+    betas: np.ndarray | None = None
+    rest_joints: np.ndarray | None = None
+    source_format: str = ""
+    text: str = ""
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.poses = check_array(self.poses, "poses", (None, NUM_JOINTS, 3)).astype(np.float64)
+        T = len(self.poses)
+        self.trans = check_array(self.trans, "trans", (T, 3)).astype(np.float64)
+        if not (np.isfinite(self.fps) and self.fps > 0):
+            raise MotionFormatError(f"motion: fps: expected a positive number, found {self.fps}")
+        self.fps = float(self.fps)
+        if self.betas is not None:
+            self.betas = check_array(self.betas, "betas", (None,)).astype(np.float64)
+        if self.rest_joints is not None:
+            self.rest_joints = check_array(self.rest_joints, "rest_joints", (NUM_JOINTS, 3)).astype(np.float64)
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.poses)
+
+    @property
+    def skeleton(self) -> np.ndarray:
+        """(24, 3) rest joints: ``rest_joints`` if known, else SMPL's neutral skeleton."""
+        return NEUTRAL_REST_JOINTS if self.rest_joints is None else self.rest_joints
+
+    def joints(self) -> np.ndarray:
+        """(T, 24, 3) world joint positions by forward kinematics on :attr:`skeleton`."""
+        return pose_joints(self.poses, self.skeleton, self.trans)
+
+    def resample(self, fps: float) -> "Motion":
+        """Retime to ``fps`` over the same duration: slerp for rotations, lerp for translation."""
+        if not (np.isfinite(fps) and fps > 0):
+            raise ValueError(f"resample: fps: expected a positive number, got {fps}")
+        T = self.num_frames
+        if T < 2 or fps == self.fps:
+            return replace(self, fps=float(fps), poses=self.poses.copy(), trans=self.trans.copy())
+        n = int(np.floor((T - 1) * fps / self.fps + 1e-9)) + 1
+        t = np.arange(n) * (self.fps / fps)
+        i0 = np.minimum(np.floor(t).astype(int), T - 2)
+        w = (t - i0)[:, None]
+        q = axis_angle_to_quat(self.poses)
+        poses = quat_to_axis_angle(slerp(q[i0], q[i0 + 1], w[:, :, None]))
+        trans = (1 - w) * self.trans[i0] + w * self.trans[i0 + 1]
+        return replace(self, poses=poses, trans=trans, fps=float(fps))
+
+    def save(self, path, format: str | None = None) -> None:
+        """Write by extension (``.npz`` AMASS, ``.pkl`` AIST++, ``.bvh``), atomically."""
+        from bridge.formats import save_motion
+
+        save_motion(self, path, format=format)
+
+
+def slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Spherical interpolation of unit quaternions (..., 4) along the shorter arc; w in [0, 1]."""
+    d = (q0 * q1).sum(-1, keepdims=True)
+    q1 = np.where(d < 0, -q1, q1)
+    d = np.abs(d)
+    theta = np.arccos(np.clip(d, -1.0, 1.0))
+    s = np.sin(theta)
+    near = s < 1e-6  # nearly equal: normalised lerp is exact to rounding there
+    s_safe = np.where(near, 1.0, s)
+    a = np.where(near, 1 - w, np.sin((1 - w) * theta) / s_safe)
+    b = np.where(near, w, np.sin(w * theta) / s_safe)
+    q = a * q0 + b * q1
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)

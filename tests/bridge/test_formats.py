@@ -1,0 +1,170 @@
+"""Readers on files built exactly as each tool writes them; writers round-trip; bad input."""
+
+import os
+import pickle
+
+import numpy as np
+import pytest
+import torch
+
+from bridge import formats
+from bridge.formats import load_motion
+from bridge.motion import Motion, MotionFormatError
+from bridge.rotations import axis_angle_to_rot6d
+from bridge.safe_pickle import UnsafePickleError
+from bridge.skeleton import NEUTRAL_REST_JOINTS
+
+from motion_fixtures import random_motion_joints
+
+
+@pytest.fixture
+def motion():
+    poses, trans, _ = random_motion_joints(T=25, seed=1)
+    return Motion(poses=poses, trans=trans, fps=30.0)
+
+
+def mdm_results(path, joints, torch_tensor=False, other=None):
+    """results.npy as MDM's sample/generate.py saves it: np.save of a dict (pickled)."""
+    N = 6  # 3 samples x 2 repetitions
+    motion = np.zeros((N, 22, 3, 40), np.float32)
+    for k in range(N):
+        motion[k, :, :, : len(joints)] = (joints[:, :22] + 0.1 * k).transpose(1, 2, 0)
+    d = {"motion": torch.from_numpy(motion) if torch_tensor else motion, "text": [f"prompt {k % 3}" for k in range(N)],
+         "lengths": np.array([len(joints)] * N), "num_samples": 3, "num_repetitions": 2}
+    if other is not None:
+        d["other_motion"] = other
+    np.save(path, d)
+
+
+def test_mdm_results_index_and_trim(tmp_path):
+    _, _, joints = random_motion_joints(T=30, seed=2)
+    p = tmp_path / "results.npy"
+    mdm_results(p, joints)
+    m = load_motion(p, sample=2, repetition=1)  # index 1*3 + 2 = 5
+    assert m.num_frames == 30 and m.fps == 20 and m.text == "prompt 2" and m.source_format == "mdm_results"
+    np.testing.assert_allclose(m.joints()[:, :22], joints[:, :22] + 0.5, atol=2e-6)
+    with pytest.raises(MotionFormatError, match="sample 3 out of range"):
+        load_motion(p, sample=3)
+    mdm_results(p, joints, torch_tensor=True)  # motion saved as a torch tensor inside the pickle
+    assert load_motion(p).num_frames == 30
+
+
+def test_priormdm_other_motion(tmp_path):
+    _, _, joints = random_motion_joints(T=20, seed=3)
+    other = np.zeros((6, 22, 3, 40), np.float32)
+    other[:, :, :, :20] = (joints[:, :22] - 1).transpose(1, 2, 0)
+    p = tmp_path / "results.npy"
+    mdm_results(p, joints, other=other)
+    m = load_motion(p, person=1)
+    np.testing.assert_allclose(m.joints()[:, 0], joints[:, 0] - 1, atol=2e-6)
+
+
+def test_mdm_smpl_params_and_rot6d(tmp_path, motion):
+    d6 = axis_angle_to_rot6d(motion.poses).transpose(1, 2, 0)  # [24, 6, T]
+    full = np.concatenate([d6, np.zeros((1, 6, motion.num_frames))], 0)
+    full[24, :3] = motion.trans.T
+    p = tmp_path / "sample00_rep00_smpl_params.npy"
+    np.save(p, {"motion": full, "thetas": d6, "root_translation": motion.trans.T, "faces": np.zeros((3, 3), int),
+                "vertices": torch.zeros(2, 3, 3), "text": "a prompt", "length": motion.num_frames})
+    m = load_motion(p)
+    assert m.source_format == "mdm_smpl" and m.text == "a prompt"
+    np.testing.assert_allclose(m.joints(), motion.joints(), atol=1e-9)
+    p2 = tmp_path / "raw.npy"
+    np.save(p2, np.stack([full, full]))  # [B, 25, 6, T]
+    np.testing.assert_allclose(load_motion(p2, sample=1).joints(), motion.joints(), atol=1e-9)
+
+
+def test_joint_arrays_and_humanml3d(tmp_path):
+    _, _, joints = random_motion_joints(T=20, seed=4)
+    p = tmp_path / "new_joints.npy"
+    np.save(p, joints[:, :22].astype(np.float32))
+    m = load_motion(p, input_fps=25)
+    assert m.source_format == "joints" and m.fps == 25
+    assert np.abs(m.joints()[:, :22] - joints[:, :22]).max() < 1e-5
+
+
+def test_amass_reader_changes_frame_about_pelvis(tmp_path, motion):
+    p = tmp_path / "amass.npz"
+    motion.save(p)
+    with np.load(p) as z:
+        assert z["poses"].shape == (25, 156) and float(z["mocap_framerate"]) == 30
+        # Z up on disk: SMPL puts the pelvis at J0 + trans (J0 in the model's own frame), and
+        # its height is the Z coordinate there
+        np.testing.assert_allclose((z["trans"] + NEUTRAL_REST_JOINTS[0])[:, 2], motion.joints()[:, 0, 1], atol=1e-12)
+    back = load_motion(p)
+    np.testing.assert_allclose(back.joints(), motion.joints(), atol=1e-12)
+    for cols in (72, 66):  # other AMASS layouts
+        np.savez(tmp_path / f"a{cols}.npz", poses=np.zeros((4, cols)), trans=np.zeros((4, 3)), mocap_frame_rate=60)
+        assert load_motion(tmp_path / f"a{cols}.npz").fps == 60
+
+
+def test_aistpp_and_bvh_round_trip(tmp_path, motion):
+    motion.save(tmp_path / "m.pkl")
+    with open(tmp_path / "m.pkl", "rb") as f:
+        d = pickle.load(f)
+    np.testing.assert_allclose(d["smpl_trans"] / d["smpl_scaling"][0], motion.trans)
+    back = load_motion(tmp_path / "m.pkl", input_fps=30)
+    np.testing.assert_allclose(back.joints(), motion.joints(), atol=1e-12)
+    motion.save(tmp_path / "m.bvh")
+    back = load_motion(tmp_path / "m.bvh")
+    assert back.fps == 30
+    np.testing.assert_allclose(back.joints(), motion.joints(), atol=1e-5)  # 6 decimals on disk
+
+
+def test_bvh_euler_is_robust_at_gimbal_lock():
+    from bridge.bvh import euler_zyx_to_matrix, matrix_to_euler_zyx
+
+    e = np.array([[0.3, np.pi / 2, -0.2], [1.0, -np.pi / 2, 0.4], [0.1, 0.2, 0.3]])
+    R = euler_zyx_to_matrix(e)
+    np.testing.assert_allclose(euler_zyx_to_matrix(matrix_to_euler_zyx(R)), R, atol=1e-12)
+
+
+def test_resample_keeps_duration_and_endpoints(motion):
+    r = motion.resample(60)
+    assert r.num_frames == 49 and r.fps == 60
+    np.testing.assert_allclose(r.poses[::2], motion.poses, atol=1e-12)
+    np.testing.assert_allclose(r.trans[1], (motion.trans[0] + motion.trans[1]) / 2)
+
+
+def test_bad_files(tmp_path):
+    with pytest.raises(MotionFormatError, match="no such file"):
+        load_motion(tmp_path / "missing.npy")
+    np.save(tmp_path / "odd.npy", np.zeros((5, 7)))
+    with pytest.raises(MotionFormatError, match=r"odd.npy: an array of shape \(5, 7\)"):
+        load_motion(tmp_path / "odd.npy")
+    np.save(tmp_path / "r.npy", {"motion": np.zeros((2, 22, 3))})
+    with pytest.raises(MotionFormatError, match=r"r.npy: motion: expected shape \[N, J, 3, T\]"):
+        load_motion(tmp_path / "r.npy")
+    np.savez(tmp_path / "a.npz", poses=np.full((3, 72), np.nan))
+    with pytest.raises(MotionFormatError, match="a.npz: poses: expected finite"):
+        load_motion(tmp_path / "a.npz")
+
+
+def test_pickle_that_runs_code_is_refused(tmp_path):
+    class Evil:
+        def __reduce__(self):
+            return (os.system, (f"touch {tmp_path / 'pwned'}",))
+
+    with open(tmp_path / "evil.pkl", "wb") as f:
+        pickle.dump({"smpl_poses": Evil()}, f)
+    np.save(tmp_path / "evil.npy", {"motion": Evil()}, allow_pickle=True)
+    for name in ("evil.pkl", "evil.npy"):
+        with pytest.raises(UnsafePickleError, match="refusing to load global"):
+            load_motion(tmp_path / name)
+    assert not (tmp_path / "pwned").exists()
+
+
+def test_failed_write_leaves_nothing(tmp_path, motion, monkeypatch):
+    def boom(m, path):
+        path.write_text("partial")
+        raise RuntimeError("disk full")
+
+    monkeypatch.setitem(formats._WRITERS, "bvh", boom)
+    with pytest.raises(RuntimeError):
+        motion.save(tmp_path / "x.bvh")
+    assert os.listdir(tmp_path) == []
+
+
+def test_real_mdm_file(shared_fixture):
+    m = load_motion(shared_fixture, sample=0, repetition=2)
+    assert m.text == "A person throws a ball" and m.fps == 20 and 0 < m.num_frames <= 196
