@@ -75,7 +75,7 @@ def change_frame(motion: Motion, R: np.ndarray) -> Motion:
     poses[:, 0] = matrix_to_axis_angle(R @ axis_angle_to_matrix(poses[:, 0]))
     trans = (motion.trans + J0) @ R.T - J0
     return Motion(poses=poses, trans=trans, fps=motion.fps, betas=motion.betas, rest_joints=motion.rest_joints,
-                  source_format=motion.source_format, text=motion.text, meta=dict(motion.meta))
+                  source_format=motion.source_format, text=motion.text)
 
 
 # --------------------------------------------------------------------------------------------

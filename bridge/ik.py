@@ -57,13 +57,6 @@ def _unit(v):
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
-def _frame(x_dir, y_dir):
-    """Right-handed frame (..., 3, 3) with columns x (along x_dir), y (from y_dir), z."""
-    x = _unit(x_dir)
-    y = _unit(y_dir - (y_dir * x).sum(-1, keepdims=True) * x)
-    return np.stack([x, y, np.cross(x, y)], -1)
-
-
 def _min_rotation(a, b):
     """Smallest rotation (..., 3, 3) taking unit vectors a onto b (half-way quaternion)."""
     c = (a * b).sum(-1, keepdims=True)

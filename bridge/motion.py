@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -62,7 +62,6 @@ class Motion:
     rest_joints: np.ndarray | None = None
     source_format: str = ""
     text: str = ""
-    meta: dict = field(default_factory=dict)
 
     def __post_init__(self):
         self.poses = check_array(self.poses, "poses", (None, NUM_JOINTS, 3)).astype(np.float64)
