@@ -76,15 +76,9 @@ def _load(args):
 
 
 def _info(args) -> int:
-    from bridge.formats import describe, load_motion
+    from bridge.formats import describe
 
-    info = describe(args.input)
-    if info["format"] != "mdm_results":
-        m = load_motion(args.input)
-        info.update(frames=m.num_frames, fps=m.fps, seconds=round(m.num_frames / m.fps, 3))
-        if m.text:
-            info["prompt"] = m.text
-    print(json.dumps(info, indent=2))
+    print(json.dumps(describe(args.input), indent=2))
     return 0
 
 

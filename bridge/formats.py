@@ -25,6 +25,7 @@ Joint positions go through :func:`bridge.ik.joints_to_smpl`. Pickled inputs are 
 from __future__ import annotations
 
 import contextlib
+import inspect
 import os
 import pickle
 import tempfile
@@ -143,9 +144,16 @@ def _pick(path, raw, sample, repetition):
     return index
 
 
-def _read_mdm_results(path, raw, sample=0, repetition=0, person=0, input_fps=None, refine=False):
+def _solve(joints, input_fps, refine, source):
+    """SMPL poses for position-only formats (HumanML3D's 20 fps unless told otherwise)."""
     from bridge.ik import joints_to_smpl
 
+    m = joints_to_smpl(joints, fps=float(input_fps or 20.0), refine=refine)
+    m.source_format = source
+    return m
+
+
+def _read_mdm_results(path, raw, sample, repetition, person=0, input_fps=None, refine=False):
     key = "motion" if person == 0 else "other_motion"
     if key not in raw:
         raise MotionFormatError(f"{path}: {key}: key missing (person={person}); keys are {sorted(raw)}")
@@ -165,15 +173,13 @@ def _read_mdm_results(path, raw, sample=0, repetition=0, person=0, input_fps=Non
         if not 0 < length <= T:
             raise MotionFormatError(f"{path}: lengths[{index}]: expected 1..{T}, found {length}")
     joints = np.asarray(motion[index, :, :, :length], dtype=np.float64).transpose(2, 0, 1)
-    fps = float(input_fps or 20.0)
-    m = joints_to_smpl(joints, fps=fps, refine=refine)
+    m = _solve(joints, input_fps, refine, "mdm_results")
     texts = raw.get("text")
     m.text = str(texts[index]) if isinstance(texts, (list, tuple)) and index < len(texts) else ""
-    m.source_format = "mdm_results"
     return m
 
 
-def _read_mdm_smpl(path, raw, input_fps=None, **_):
+def _read_mdm_smpl(path, raw, sample, repetition, input_fps=None):
     if "thetas" in raw:
         thetas = check_array(raw["thetas"], "thetas", (NUM_JOINTS, 6, None), source=str(path))
     else:
@@ -189,7 +195,7 @@ def _read_mdm_smpl(path, raw, input_fps=None, **_):
                   text=str(text[0] if isinstance(text, (list, tuple)) and text else text))
 
 
-def _read_rot6d(path, raw, sample=0, input_fps=None, **_):
+def _read_rot6d(path, raw, sample, repetition, input_fps=None):
     arr = np.asarray(raw, dtype=np.float64)
     if arr.ndim == 4:
         if not 0 <= sample < arr.shape[0]:
@@ -200,9 +206,8 @@ def _read_rot6d(path, raw, sample=0, input_fps=None, **_):
     return Motion(poses=poses, trans=arr[NUM_JOINTS, :3].T, fps=float(input_fps or 20.0), source_format="rot6d")
 
 
-def _read_humanml3d(path, raw, input_fps=None, mean=None, std=None, refine=False, **_):
+def _read_humanml3d(path, raw, sample, repetition, input_fps=None, mean=None, std=None, refine=False):
     from bridge.humanml3d import features_to_joints
-    from bridge.ik import joints_to_smpl
 
     feats = check_array(raw, "array", (None, None), source=str(path))
     if feats.shape[1] == 251:
@@ -211,24 +216,17 @@ def _read_humanml3d(path, raw, input_fps=None, mean=None, std=None, refine=False
         mean = np.load(mean)
     if std is not None and not hasattr(std, "shape"):
         std = np.load(std)
-    joints = features_to_joints(feats, mean=mean, std=std)
-    m = joints_to_smpl(joints, fps=float(input_fps or 20.0), refine=refine)
-    m.source_format = "humanml3d"
-    return m
+    return _solve(features_to_joints(feats, mean=mean, std=std), input_fps, refine, "humanml3d")
 
 
-def _read_joints(path, raw, input_fps=None, refine=False, **_):
-    from bridge.ik import joints_to_smpl
-
+def _read_joints(path, raw, sample, repetition, input_fps=None, refine=False):
     joints = check_array(raw, "array", (None, None, 3), source=str(path))
     if joints.shape[1] not in (22, NUM_JOINTS):
         raise MotionFormatError(f"{path}: array: expected [T, 22, 3] or [T, 24, 3] joints, found {joints.shape}")
-    m = joints_to_smpl(joints, fps=float(input_fps or 20.0), refine=refine)
-    m.source_format = "joints"
-    return m
+    return _solve(joints, input_fps, refine, "joints")
 
 
-def _read_amass(path, raw, input_fps=None, **_):
+def _read_amass(path, raw, sample, repetition, input_fps=None):
     poses = check_array(raw["poses"], "poses", (None, None), source=str(path))
     if poses.shape[1] not in (156, 165, 72, 66):
         raise MotionFormatError(f"{path}: poses: expected (T, 156|165|72|66) columns, found {poses.shape}")
@@ -248,7 +246,7 @@ def _read_amass(path, raw, input_fps=None, **_):
     return change_frame(m, Z_UP_TO_Y_UP)
 
 
-def _read_aistpp(path, raw, input_fps=None, **_):
+def _read_aistpp(path, raw, sample, repetition, input_fps=None):
     poses = check_array(raw["smpl_poses"], "smpl_poses", (None, 72), source=str(path))
     T = len(poses)
     trans = check_array(raw["smpl_trans"], "smpl_trans", (T, 3), source=str(path))
@@ -259,7 +257,7 @@ def _read_aistpp(path, raw, input_fps=None, **_):
                   source_format="aistpp")
 
 
-def _read_bvh(path, raw, input_fps=None, **_):
+def _read_bvh(path, raw, sample, repetition, input_fps=None):
     from bridge.bvh import read_bvh
 
     m = read_bvh(path)
@@ -273,13 +271,8 @@ _READERS = {"mdm_results": _read_mdm_results, "mdm_smpl": _read_mdm_smpl, "rot6d
             "aistpp": _read_aistpp, "bvh": _read_bvh}
 
 
-def load_motion(path, *, format: str | None = None, sample: int = 0, repetition: int = 0, **options) -> Motion:
-    """Read any supported motion file as SMPL poses (see the module docstring for formats).
-
-    Options: ``input_fps`` (override the format's frame rate), ``person`` (1 = PriorMDM's
-    ``other_motion``), ``mean`` / ``std`` (HumanML3D de-normalisation, arrays or .npy paths),
-    ``refine`` (IK refinement for position inputs).
-    """
+def _read(path, format: str | None):
+    """(raw content, format) of a motion file, with every read failure as a MotionFormatError."""
     path = Path(path)
     if not path.is_file():
         raise MotionFormatError(f"{path}: no such file")
@@ -290,24 +283,33 @@ def load_motion(path, *, format: str | None = None, sample: int = 0, repetition:
     except (pickle.UnpicklingError, EOFError, OSError, ValueError) as e:
         if isinstance(e, (MotionFormatError, UnsafePickleError)):
             raise
-        raise MotionFormatError(f"{path}: could not be read: {e}") from None
-    fmt = format or _detect(path, raw)
+        msg = str(e)
+        raise MotionFormatError(msg if msg.startswith(str(path)) else f"{path}: could not be read: {msg}") from None
+    return raw, format or _detect(path, raw)
+
+
+def load_motion(path, *, format: str | None = None, sample: int = 0, repetition: int = 0, **options) -> Motion:
+    """Read any supported motion file as SMPL poses (see the module docstring for formats).
+
+    Options: ``input_fps`` (override the format's frame rate), ``person`` (1 = PriorMDM's
+    ``other_motion``), ``mean`` / ``std`` (HumanML3D de-normalisation, arrays or .npy paths),
+    ``refine`` (IK refinement for position inputs).
+    """
+    raw, fmt = _read(path, format)
     reader = _READERS[fmt]
-    if fmt == "mdm_results":
-        return reader(path, raw, sample=sample, repetition=repetition, **options)
-    if fmt == "rot6d":
-        return reader(path, raw, sample=sample, **options)
+    unknown = sorted(set(options) - set(inspect.signature(reader).parameters))
+    if unknown:
+        raise MotionFormatError(f"{path}: format {fmt} takes no option {', '.join(unknown)}")
     try:
-        return reader(path, raw, **options)
+        return reader(Path(path), raw, sample, repetition, **options)
     except KeyError as e:
         raise MotionFormatError(f"{path}: {e.args[0]}: key missing for format {fmt}") from None
 
 
 def describe(path) -> dict:
-    """Format, samples x repetitions and prompt of a motion file, without converting it."""
-    path = Path(path)
-    raw = _read_raw(path)
-    fmt = _detect(path, raw)
+    """Format, frames, fps and prompt of a motion file; for MDM results, samples x repetitions,
+    lengths and prompts without solving IK for every sample."""
+    raw, fmt = _read(path, None)
     info = {"file": str(path), "format": fmt}
     if fmt == "mdm_results":
         motion = raw["motion"]
@@ -318,6 +320,11 @@ def describe(path) -> dict:
             info["prompts"] = [str(t) for t in raw["text"][: info["samples"]]]
         if "lengths" in raw:
             info["lengths"] = [int(v) for v in np.asarray(raw["lengths"])]
+        return info
+    m = _READERS[fmt](Path(path), raw, 0, 0)
+    info.update(frames=m.num_frames, fps=m.fps, seconds=round(m.num_frames / m.fps, 3))
+    if m.text:
+        info["prompt"] = m.text
     return info
 
 

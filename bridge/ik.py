@@ -5,20 +5,22 @@ The analytic pass (:func:`joints_to_smpl`) computes each joint's global rotation
 1. Rest skeleton. Generated motions do not keep bone lengths (MDM's vary by up to 10 % per
    bone), so unless ``rest_joints`` is given the rest skeleton takes the input's median bone
    lengths along SMPL's neutral rest directions. The pelvis and spine3 have several children
-   whose rest offsets differ between skeletons; their offsets are estimated from the input
-   itself: the mean, over frames, of each child's offset expressed in the parent's frame
-   (step 2). The mean is linear, so the rest frame rebuilt from those offsets is exactly the
-   frame the per-frame estimates use, and one rotation per frame fits those children best.
-2. Joints with several children get a full frame: x along left minus right child (hips,
-   collars), y along the upward child (spine1, neck) orthogonalised. The global rotation is
-   that frame times the transpose of the same frame built on the rest skeleton.
-3. Limbs are hinges. The hip and shoulder rotations align the bone with the upper limb and
-   take their twist from the plane of the bend (hip from knee-ankle, shoulder from
-   elbow-wrist); the knee and elbow share that hinge axis. As a limb straightens the plane
-   becomes undefined, so the axis blends, below a 20-degree bend, into the parent's rest hinge
-   axis carried along by the bone's swing; its sign is chosen to agree with that axis, so a
-   slight hyperextension is read as negative flexion rather than a 180-degree twist. Every
-   step is continuous in the input, so no frame-to-frame flips are introduced.
+   whose rest offsets differ between skeletons; their offsets are estimated from the input:
+   alternately the best per-frame rotation (step 2) and the mean, over frames, of each
+   child's offset expressed in that rotation's frame.
+2. Joints with several children (pelvis: hips and spine1; spine3: neck and collars) get, per
+   frame, the rotation that best aligns the children's rest directions with the observed ones
+   (Wahba's problem, solved by SVD as in Kabsch's algorithm). When the children's relative
+   geometry changes over time, as in MDM's output, no rotation fits all of them exactly; this
+   one spreads the misfit.
+3. Limbs are hinges (hip-knee-ankle, shoulder-elbow-wrist). The upper joint aligns its bone
+   and takes its twist from the bend: the hinge keeps the lower bone's component along its
+   axis, which has two closed-form twist roots per frame, one bending forwards and one
+   backwards. A Viterbi pass over frames picks the sequence that bends forwards where the
+   limb is clearly bent, stays continuous, and does not buy a large twist with a slight bend.
+   As the limb straightens the twist becomes unobservable and holds its last observed value.
+   The lower joint then turns about that hinge, with a residual swing so its bone direction
+   is matched exactly.
 4. The remaining single-child joints (spine1, spine2, neck, collars, ankles, wrists when
    hands are given) are swing-only: the smallest rotation taking the bone's direction under
    the parent's rotation onto the observed one. Their twist about the bone cannot be
@@ -32,10 +34,12 @@ velocity-smoothness term, starting from the analytic solution.
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from bridge.motion import Motion, check_array
-from bridge.rotations import axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_rot6d, quat_to_matrix
-from bridge.skeleton import NEUTRAL_REST_JOINTS, NUM_JOINTS, PARENTS, bone_offsets
+from bridge.rotations import (axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_rot6d, quat_to_matrix,
+                              rot6d_to_matrix)
+from bridge.skeleton import NEUTRAL_REST_JOINTS, NUM_JOINTS, PARENTS, bone_offsets, forward_kinematics
 
 __all__ = ["joints_to_smpl", "estimate_rest_skeleton"]
 
@@ -148,17 +152,11 @@ def _global_rotations(P, rest):
     T, J = P.shape[:2]
     off = bone_offsets(rest)
     G = np.zeros((T, NUM_JOINTS, 3, 3))
-    done = np.zeros(NUM_JOINTS, bool)
 
     def swing(j, c):
         p = PARENTS[j]
         predicted = _mv(G[:, p], np.broadcast_to(_unit(off[c]), (T, 3)))
         G[:, j] = _min_rotation(predicted, _unit(P[:, c] - P[:, j])) @ G[:, p]
-        done[j] = True
-
-    def inherit(j):
-        G[:, j] = G[:, PARENTS[j]]
-        done[j] = True
 
     def limb(a, b, c, h0):
         p = PARENTS[a]
@@ -172,7 +170,7 @@ def _global_rotations(P, rest):
         b0 = np.cross(d, a0)
         # Twist phi about d puts the hinge at a(phi) = cos(phi) a0 + sin(phi) b0. A hinge keeps
         # the lower bone's component along its axis, so solve e . a(phi) = e0 . h0 =: k, i.e.
-        # rho cos(phi - base) = k, and take the root with the smaller twist.
+        # rho cos(phi - base) = k: two roots per frame.
         A, B = (e * a0).sum(-1), (e * b0).sum(-1)
         rho = np.hypot(A, B)
         base = np.arctan2(B, A)
@@ -205,34 +203,24 @@ def _global_rotations(P, rest):
         psi = np.arctan2((np.cross(u_perp, v_perp) * hinge).sum(-1), (u_perp * v_perp).sum(-1))
         Gb = _axis_rotation(hinge, psi) @ G[:, a]
         G[:, b] = _min_rotation(_mv(Gb, np.broadcast_to(e0, (T, 3))), e) @ Gb
-        done[a] = done[b] = True
 
-    for parent, children in _MULTI[:1]:
-        G[:, parent] = _best_rotation(P, off, parent, children)
-        done[parent] = True
-    swings = dict(_SWINGS + (_HAND_SWINGS if J == NUM_JOINTS else ()))
+    multi = dict(_MULTI)
     limbs = {l[0]: l for l in _LIMBS}
-    for j in range(1, NUM_JOINTS):  # parents come before children in SMPL's order
-        if done[j]:
-            continue
-        if j == _MULTI[1][0]:
-            G[:, j] = _best_rotation(P, off, *_MULTI[1])
-            done[j] = True
+    middles = {l[1] for l in _LIMBS}  # solved with their limb's upper joint
+    swings = dict(_SWINGS + (_HAND_SWINGS if J == NUM_JOINTS else ()))
+    for j in range(NUM_JOINTS):  # parents come before children in SMPL's order
+        if j in multi:
+            G[:, j] = _best_rotation(P, off, j, multi[j])
         elif j in limbs:
             limb(*limbs[j])
         elif j in swings:
             swing(j, swings[j])
-        else:
-            inherit(j)
+        elif j not in middles:
+            G[:, j] = G[:, PARENTS[j]]
     return G
 
 
 def _refine(P, R_local, trans, rest, fps, iters, smooth):
-    import torch
-
-    from bridge.rotations import rot6d_to_matrix
-    from bridge.skeleton import forward_kinematics
-
     J = P.shape[1]
     target = torch.from_numpy(P)
     d6 = torch.from_numpy(matrix_to_rot6d(R_local)).requires_grad_(True)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+import torch
 
 from bridge.rotations import axis_angle_to_quat, quat_to_axis_angle
 from bridge.skeleton import NEUTRAL_REST_JOINTS, NUM_JOINTS, pose_joints
@@ -14,28 +15,23 @@ class MotionFormatError(ValueError):
     """A motion file or array is not what its format promises (names file, key, expected, found)."""
 
 
-def check_array(value, name: str, shape: tuple, *, source: str = "motion", dtype_kind: str = "f") -> np.ndarray:
-    """Validate an array's shape (``None`` = any size), kind and finiteness; return it as numpy.
+def check_array(value, name: str, shape: tuple, *, source: str = "motion") -> np.ndarray:
+    """Validate an array's shape (``None`` = any size), numeric kind and finiteness; return numpy.
 
-    Errors read ``SOURCE: KEY: expected shape (T, 24, 3), found (10, 22, 3)``.
+    Accepts torch tensors (pickled MDM files hold them). Errors read
+    ``SOURCE: KEY: expected shape (*, 24, 3), found (10, 22, 3)``.
     """
-    try:
-        import torch
-
-        if isinstance(value, torch.Tensor):
-            value = value.detach().cpu().numpy()
-    except ImportError:  # pragma: no cover - torch is a dependency
-        pass
+    if isinstance(value, torch.Tensor):
+        value = value.detach().cpu().numpy()
     arr = np.asarray(value)
     want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
     if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
         raise MotionFormatError(f"{source}: {name}: expected shape {want}, found {tuple(arr.shape)}")
-    if dtype_kind == "f":
-        if arr.dtype.kind not in "fiu":
-            raise MotionFormatError(f"{source}: {name}: expected numbers, found dtype {arr.dtype}")
-        if not np.isfinite(arr).all():
-            bad = np.argwhere(~np.isfinite(arr))[0]
-            raise MotionFormatError(f"{source}: {name}: expected finite values, found {arr[tuple(bad)]} at index {tuple(bad)}")
+    if arr.dtype.kind not in "fiu":
+        raise MotionFormatError(f"{source}: {name}: expected numbers, found dtype {arr.dtype}")
+    if not np.isfinite(arr).all():
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise MotionFormatError(f"{source}: {name}: expected finite values, found {arr[tuple(bad)]} at index {tuple(bad)}")
     return arr
 
 

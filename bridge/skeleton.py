@@ -51,12 +51,16 @@ NEUTRAL_REST_JOINTS = _neutral_rest_joints()
 NEUTRAL_REST_JOINTS.setflags(write=False)
 
 
-def bone_offsets(rest_joints) -> np.ndarray:
-    """(24, 3) offsets of each joint from its parent in the rest pose (the root's is its position)."""
-    rest = np.asarray(rest_joints, dtype=np.float64)
-    off = rest.copy()
-    off[1:] -= rest[list(PARENTS[1:])]
-    return off
+def bone_offsets(rest_joints):
+    """(..., 24, 3) offsets of each joint from its parent in the rest pose (the root's is its
+    position); numpy (float64) or torch like the input."""
+    if isinstance(rest_joints, torch.Tensor):
+        rest = rest_joints
+        cat = torch.cat
+    else:
+        rest = np.asarray(rest_joints, dtype=np.float64)
+        cat = np.concatenate
+    return cat([rest[..., :1, :], rest[..., 1:, :] - rest[..., list(PARENTS[1:]), :]], -2)
 
 
 def forward_kinematics(local_rotmats, rest_joints, trans=None):
@@ -72,14 +76,14 @@ def forward_kinematics(local_rotmats, rest_joints, trans=None):
     """
     is_numpy = not isinstance(local_rotmats, torch.Tensor)
     R = torch.as_tensor(np.asarray(local_rotmats) if is_numpy else local_rotmats)
-    rest = torch.as_tensor(np.array(rest_joints) if not isinstance(rest_joints, torch.Tensor) else rest_joints,
-                           dtype=R.dtype, device=R.device)
+    # np.array copies: the neutral skeleton is read-only, which torch warns about.
+    rest = rest_joints if isinstance(rest_joints, torch.Tensor) else torch.from_numpy(np.array(rest_joints))
+    rest = rest.to(dtype=R.dtype, device=R.device)
     if R.shape[-3:] != (NUM_JOINTS, 3, 3):
         raise ValueError(f"forward_kinematics: local_rotmats: expected (..., 24, 3, 3), got {tuple(R.shape)}")
     if rest.shape[-2:] != (NUM_JOINTS, 3):
         raise ValueError(f"forward_kinematics: rest_joints: expected (24, 3), got {tuple(rest.shape)}")
-    offsets = rest.clone()
-    offsets[..., 1:, :] = rest[..., 1:, :] - rest[..., list(PARENTS[1:]), :]
+    offsets = bone_offsets(rest)
     G = [R[..., 0, :, :]]
     P = [offsets[..., 0, :].expand(R.shape[:-3] + (3,))]
     for j in range(1, NUM_JOINTS):

@@ -74,13 +74,34 @@ def test_mdm_smpl_params_and_rot6d(tmp_path, motion):
     np.testing.assert_allclose(load_motion(p2, sample=1).joints(), motion.joints(), atol=1e-9)
 
 
-def test_joint_arrays_and_humanml3d(tmp_path):
+def test_joint_arrays(tmp_path):
     _, _, joints = random_motion_joints(T=20, seed=4)
     p = tmp_path / "new_joints.npy"
     np.save(p, joints[:, :22].astype(np.float32))
     m = load_motion(p, input_fps=25)
     assert m.source_format == "joints" and m.fps == 25
     assert np.abs(m.joints()[:, :22] - joints[:, :22]).max() < 1e-5
+
+
+def test_humanml3d_feature_file(tmp_path):
+    from test_humanml3d import encode, make_motion
+
+    joints, yaw = make_motion(T=30, seed=3)
+    feats = encode(joints, yaw)
+    mean, std = feats.mean(0), feats.std(0) + 1e-3
+    np.save(tmp_path / "mean.npy", mean)
+    np.save(tmp_path / "std.npy", std)
+    np.save(tmp_path / "sample.npy", ((feats - mean) / std).astype(np.float32))  # a model's normalised output
+    m = load_motion(tmp_path / "sample.npy", mean=tmp_path / "mean.npy", std=tmp_path / "std.npy")
+    assert m.source_format == "humanml3d" and m.num_frames == 29 and m.fps == 20
+    # IK puts the pelvis exactly on the decoded root track
+    np.testing.assert_allclose(m.joints()[:, 0], joints[:-1, 0], atol=1e-5)
+
+
+def test_unknown_option_is_an_error(tmp_path, motion):
+    motion.save(tmp_path / "m.npz")
+    with pytest.raises(MotionFormatError, match="format amass takes no option refine"):
+        load_motion(tmp_path / "m.npz", refine=True)
 
 
 def test_amass_reader_changes_frame_about_pelvis(tmp_path, motion):
