@@ -1,5 +1,10 @@
-"""splat_cpu: a differentiable 3D Gaussian-splat rasterizer for the CPU (in progress).
+"""splat_cpu: a differentiable 3D Gaussian-splat tile rasterizer for the CPU, written in warp.
 
-Knows Gaussians and cameras, nothing of humans. Nothing is exported yet: the rasterizer is
-tracked by its own issue and is not part of this release.
+`rasterization` has gsplat's signature and semantics for classic 3DGS, forward and backward;
+`splat_cpu.reference` is the same maths in plain torch, for reading and testing. Knows
+Gaussians and cameras, nothing of humans.
 """
+
+from .rendering import rasterization
+
+__all__ = ["rasterization"]

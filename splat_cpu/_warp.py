@@ -1,0 +1,88 @@
+"""Warp set-up shared by the kernel modules: device, compiler flags, the polynomial exp."""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import torch
+import warp as wp
+
+# warp announces every module load at INFO; a rasterizer should be silent unless asked
+if wp.config.log_level == wp.LOG_INFO:
+    wp.config.log_level = wp.LOG_WARNING
+
+DEVICE = "cpu"
+
+# clang targets 256-bit vectors by default; the tile kernels' 16-lane rows fill a 512-bit
+# register where the CPU has AVX-512 (measured: 46 -> 36 ms on one kernel). Elsewhere the flag
+# is harmless. fast_math lets the per-row reductions vectorise.
+MODULE_OPTIONS = {
+    "fast_math": True,
+    "enable_backward": False,
+    "cpu_compiler_flags": "-march=native -mprefer-vector-width=512 -ffast-math "
+    "-Wno-nan-infinity-disabled -mllvm=-inline-threshold=9000 "
+    "-mllvm=-inline-cold-callsite-threshold=3000 -mllvm=-slp-recursion-max-depth=4",
+}
+
+_initialised = False
+
+
+def init() -> None:
+    global _initialised
+    if not _initialised:
+        wp.init()
+        _initialised = True
+
+
+@wp.func
+def exp_neg(s: float):
+    """e^(−s) for s in [0, 20], to 1.1e-7 relative (expf: 6e-8).
+
+    libm's expf is a call that stops the pixel lanes vectorising; this is the textbook range
+    reduction instead: s = k·ln2 + r with |r| ≤ ln2/2 (ln2 split in two, Cody-Waite, so r is
+    exact), e^(−r) by a degree-6 polynomial fitted at Chebyshev nodes, and 2^(−k) from an
+    integer shift. Accuracy matters: alpha is cut at 1/255, and an exp off by 1e-6 flips
+    pixels across that cut (visible 1e-3 image errors). Callers clamp s to [0, 20].
+    """
+    k = int(s * 1.4426950408889634 + 0.5)
+    kf = float(k)
+    r = s - kf * 0.693145751953125
+    r = r - kf * 1.428606765330187e-06
+    p = float(0.001382941147312522)
+    p = p * r - 0.008374777622520924
+    p = p * r + 0.0416683591902256
+    p = p * r - 0.1666642129421234
+    p = p * r + 0.49999991059303284
+    p = p * r - 1.0
+    p = p * r + 1.0
+    return p / float(1 << k)
+
+
+# Launches split between threads: warp releases the GIL while a CPU kernel runs, so disjoint
+# ranges of tasks run on separate cores. Measured on the 2-vCPU machines: see
+# benchmarks/RESULTS.md. SPLAT_CPU_THREADS overrides the count.
+NUM_THREADS = max(1, min(int(os.environ.get("SPLAT_CPU_THREADS", os.cpu_count() or 1)), 16))
+_pool: ThreadPoolExecutor | None = None
+
+
+def parallel(fn, n_items: int, weights=None, min_items: int = 256) -> list:
+    """Run fn(slot, lo, hi) over NUM_THREADS contiguous ranges of [0, n_items), balanced by
+    `weights` (torch, one per item) when given; returns the slots used (0, 1, ...)."""
+    global _pool
+    n = NUM_THREADS if n_items >= min_items else 1
+    if n == 1:
+        fn(0, 0, n_items)
+        return [0]
+    if weights is None:
+        cuts = [n_items * j // n for j in range(n + 1)]
+    else:
+        cum = torch.cumsum(weights.to(torch.float64), 0)
+        total = float(cum[-1])
+        cuts = [0] + [int(torch.searchsorted(cum, total * j / n)) for j in range(1, n)] + [n_items]
+    if _pool is None:
+        _pool = ThreadPoolExecutor(NUM_THREADS, thread_name_prefix="splat_cpu")
+    futures = [_pool.submit(fn, j, cuts[j], cuts[j + 1]) for j in range(n)]
+    for f in futures:
+        f.result()
+    return list(range(n))

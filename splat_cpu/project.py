@@ -1,0 +1,305 @@
+"""Projection of 3D Gaussians to screen-space ellipses (EWA), forward and hand-written backward.
+
+One task per Gaussian, looping over the cameras, so a task owns its Gaussian's gradient and
+launches can be split between threads without atomics. The semantics are those of
+`splat_cpu.reference.project`; the backward is the chain rule through each step, in reverse:
+
+    q, s ─► Σ = (R(q̂) S)(R(q̂) S)ᵀ ─► Σc = Rv Σ Rvᵀ ─► Σ2d = J Σc Jᵀ + eps2d·I ─► conic = Σ2d⁻¹
+    μ ─► μc = Rv μ + tv ─► (J(μc), μ2d = K μc / z, depth = z)
+"""
+
+from __future__ import annotations
+
+import torch
+import warp as wp
+
+from ._warp import DEVICE, MODULE_OPTIONS, parallel
+
+wp.set_module_options(MODULE_OPTIONS)
+
+ALPHA_MIN = 1.0 / 255.0
+
+mat23 = wp.types.matrix(shape=(2, 3), dtype=wp.float32)
+
+
+@wp.func
+def quat_to_rotmat(q: wp.vec4):
+    """w,x,y,z, already unit."""
+    w = q[0]
+    x = q[1]
+    y = q[2]
+    z = q[3]
+    return wp.mat33(
+        1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
+        2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
+        2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y),
+    )
+
+
+@wp.func
+def rotmat_vjp(q: wp.vec4, G: wp.mat33):
+    """d loss / d q from d loss / d R(q) = G, for unit q (w,x,y,z)."""
+    w = q[0]
+    x = q[1]
+    y = q[2]
+    z = q[3]
+    return 2.0 * wp.vec4(
+        -z * G[0, 1] + y * G[0, 2] + z * G[1, 0] - x * G[1, 2] - y * G[2, 0] + x * G[2, 1],
+        y * G[0, 1] + z * G[0, 2] + y * G[1, 0] - 2.0 * x * G[1, 1] - w * G[1, 2] + z * G[2, 0]
+        + w * G[2, 1] - 2.0 * x * G[2, 2],
+        -2.0 * y * G[0, 0] + x * G[0, 1] + w * G[0, 2] + x * G[1, 0] + z * G[1, 2] - w * G[2, 0]
+        + z * G[2, 1] - 2.0 * y * G[2, 2],
+        -2.0 * z * G[0, 0] - w * G[0, 1] + x * G[0, 2] + w * G[1, 0] - 2.0 * z * G[1, 1]
+        + y * G[1, 2] + x * G[2, 0] + y * G[2, 1],
+    )
+
+
+@wp.func
+def covariance(i: int, use_quats: int, quats: wp.array(dtype=wp.vec4),
+               scales: wp.array(dtype=wp.vec3), covars: wp.array(dtype=wp.mat33)):
+    if use_quats != 0:
+        M = quat_to_rotmat(wp.normalize(quats[i])) * wp.diag(scales[i])
+        return M * wp.transpose(M)
+    return covars[i]
+
+
+@wp.func
+def view_rotation(V: wp.mat44):
+    return wp.mat33(V[0, 0], V[0, 1], V[0, 2], V[1, 0], V[1, 1], V[1, 2], V[2, 0], V[2, 1], V[2, 2])
+
+
+@wp.func
+def fov_limits(K: wp.mat33, width: int, height: int):
+    """Bounds of x/z and y/z at which the Jacobian is taken: 1.3× the field of view."""
+    fw = float(width)
+    fh = float(height)
+    return wp.vec4(
+        (fw - K[0, 2]) / K[0, 0] + 0.15 * fw / K[0, 0],
+        K[0, 2] / K[0, 0] + 0.15 * fw / K[0, 0],
+        (fh - K[1, 2]) / K[1, 1] + 0.15 * fh / K[1, 1],
+        K[1, 2] / K[1, 1] + 0.15 * fh / K[1, 1],
+    )
+
+
+@wp.func
+def jacobian(mc: wp.vec3, z: float, K: wp.mat33, lim: wp.vec4):
+    jx = z * wp.clamp(mc[0] / z, -lim[1], lim[0])
+    jy = z * wp.clamp(mc[1] / z, -lim[3], lim[2])
+    return mat23(K[0, 0] / z, 0.0, -K[0, 0] * jx / (z * z), 0.0, K[1, 1] / z, -K[1, 1] * jy / (z * z))
+
+
+@wp.kernel
+def project_forward(
+    means: wp.array(dtype=wp.vec3),
+    quats: wp.array(dtype=wp.vec4),
+    scales: wp.array(dtype=wp.vec3),
+    covars: wp.array(dtype=wp.mat33),
+    use_quats: int,
+    opacities: wp.array(dtype=float),
+    viewmats: wp.array(dtype=wp.mat44),
+    Ks: wp.array(dtype=wp.mat33),
+    n_cams: int,
+    width: int,
+    height: int,
+    eps2d: float,
+    near: float,
+    far: float,
+    i0: int,
+    means2d: wp.array2d(dtype=wp.vec2),
+    conics: wp.array2d(dtype=wp.vec3),
+    depths: wp.array2d(dtype=float),
+    radii: wp.array2d(dtype=wp.vec2i),
+):
+    i = wp.tid() + i0
+    cov = covariance(i, use_quats, quats, scales, covars)
+    o = opacities[i]
+    # opacity-aware extent (gsplat): beyond it α < 1/255, so the box bounds every pixel used
+    extent = wp.min(3.33, wp.sqrt(2.0 * wp.log(wp.max(o, ALPHA_MIN) / ALPHA_MIN)))
+    for cam in range(n_cams):
+        V = viewmats[cam]
+        K = Ks[cam]
+        Rv = view_rotation(V)
+        mc = Rv * means[i] + wp.vec3(V[0, 3], V[1, 3], V[2, 3])
+        # behind the camera the maths would divide by ~0: such Gaussians are dropped anyway
+        z = wp.max(mc[2], near)
+        J = jacobian(mc, z, K, fov_limits(K, width, height))
+        cov2 = J * (Rv * cov * wp.transpose(Rv)) * wp.transpose(J)
+        a = cov2[0, 0] + eps2d
+        b = cov2[0, 1]
+        c = cov2[1, 1] + eps2d
+        det = a * c - b * b
+        inv_det = 1.0 / wp.where(det > 0.0, det, 1.0)
+        mx = K[0, 0] * mc[0] / z + K[0, 2]
+        my = K[1, 1] * mc[1] / z + K[1, 2]
+        conics[cam, i] = wp.vec3(c * inv_det, -b * inv_det, a * inv_det)
+        means2d[cam, i] = wp.vec2(mx, my)
+        depths[cam, i] = mc[2]
+        rx = wp.ceil(extent * wp.sqrt(wp.max(a, 0.0)))
+        ry = wp.ceil(extent * wp.sqrt(wp.max(c, 0.0)))
+        keep = int(mc[2] >= near) * int(mc[2] <= far) * int(det > 0.0) * int(o >= ALPHA_MIN)
+        keep = keep * int(mx + rx > 0.0) * int(mx - rx < float(width))
+        keep = keep * int(my + ry > 0.0) * int(my - ry < float(height))
+        radii[cam, i] = wp.vec2i(int(rx) * keep, int(ry) * keep)
+
+
+@wp.kernel
+def project_backward(
+    means: wp.array(dtype=wp.vec3),
+    quats: wp.array(dtype=wp.vec4),
+    scales: wp.array(dtype=wp.vec3),
+    covars: wp.array(dtype=wp.mat33),
+    use_quats: int,
+    viewmats: wp.array(dtype=wp.mat44),
+    Ks: wp.array(dtype=wp.mat33),
+    n_cams: int,
+    width: int,
+    height: int,
+    eps2d: float,
+    near: float,
+    i0: int,
+    conics: wp.array2d(dtype=wp.vec3),
+    radii: wp.array2d(dtype=wp.vec2i),
+    v_means2d: wp.array2d(dtype=wp.vec2),
+    v_conics: wp.array2d(dtype=wp.vec3),
+    v_depths: wp.array2d(dtype=float),
+    v_means: wp.array(dtype=wp.vec3),
+    v_quats: wp.array(dtype=wp.vec4),
+    v_scales: wp.array(dtype=wp.vec3),
+    v_covars: wp.array(dtype=wp.mat33),
+):
+    i = wp.tid() + i0
+    cov = covariance(i, use_quats, quats, scales, covars)
+    v_mean = wp.vec3(0.0)
+    v_cov = wp.mat33(0.0)
+    for cam in range(n_cams):
+        r = radii[cam, i]
+        # dropped Gaussians reach no pixel: their adjoints are zero
+        if r[0] > 0:
+            V = viewmats[cam]
+            K = Ks[cam]
+            fx = K[0, 0]
+            fy = K[1, 1]
+            Rv = view_rotation(V)
+            mc = Rv * means[i] + wp.vec3(V[0, 3], V[1, 3], V[2, 3])
+            z = mc[2]
+            lim = fov_limits(K, width, height)
+            J = jacobian(mc, z, K, lim)
+            cc = Rv * cov * wp.transpose(Rv)
+
+            # conic = Σ2d⁻¹ (upper triangle; the off-diagonal stored once)
+            q = conics[cam, i]
+            inv = wp.mat22(q[0], q[1], q[1], q[2])
+            vq = v_conics[cam, i]
+            Vq = wp.mat22(vq[0], 0.5 * vq[1], 0.5 * vq[1], vq[2])
+            v_cov2 = -(inv * Vq * inv)
+            # Σ2d = J Σc Jᵀ (+ eps2d, constant)
+            v_cc = wp.transpose(J) * v_cov2 * J
+            v_J = 2.0 * (v_cov2 * J * cc)
+            # Σc = Rv Σ Rvᵀ
+            v_cov += wp.transpose(Rv) * v_cc * Rv
+
+            # μ2d = K μc / z, depth = z
+            vm = v_means2d[cam, i]
+            rz = 1.0 / z
+            rz2 = rz * rz
+            v_mc = wp.vec3(
+                fx * rz * vm[0],
+                fy * rz * vm[1],
+                -(fx * mc[0] * vm[0] + fy * mc[1] * vm[1]) * rz2 + v_depths[cam, i],
+            )
+            # J(μc): the clamped coordinates depend on z only, through jx = z·lim
+            jx = mc[0] * rz
+            jy = mc[1] * rz
+            v_mc[2] += -fx * rz2 * v_J[0, 0] - fy * rz2 * v_J[1, 1]
+            if jx <= lim[0] and jx >= -lim[1]:
+                v_mc[0] += -fx * rz2 * v_J[0, 2]
+                v_mc[2] += 2.0 * fx * mc[0] * rz2 * rz * v_J[0, 2]
+            else:
+                v_mc[2] += fx * wp.clamp(jx, -lim[1], lim[0]) * rz2 * v_J[0, 2]
+            if jy <= lim[2] and jy >= -lim[3]:
+                v_mc[1] += -fy * rz2 * v_J[1, 2]
+                v_mc[2] += 2.0 * fy * mc[1] * rz2 * rz * v_J[1, 2]
+            else:
+                v_mc[2] += fy * wp.clamp(jy, -lim[3], lim[2]) * rz2 * v_J[1, 2]
+            # μc = Rv μ + tv
+            v_mean += wp.transpose(Rv) * v_mc
+    v_means[i] = v_mean
+    if use_quats != 0:
+        # Σ = M Mᵀ, M = R(q̂) diag(s)
+        qn = wp.normalize(quats[i])
+        R = quat_to_rotmat(qn)
+        s = scales[i]
+        M = R * wp.diag(s)
+        v_M = (v_cov + wp.transpose(v_cov)) * M
+        v_scales[i] = wp.vec3(
+            v_M[0, 0] * R[0, 0] + v_M[1, 0] * R[1, 0] + v_M[2, 0] * R[2, 0],
+            v_M[0, 1] * R[0, 1] + v_M[1, 1] * R[1, 1] + v_M[2, 1] * R[2, 1],
+            v_M[0, 2] * R[0, 2] + v_M[1, 2] * R[1, 2] + v_M[2, 2] * R[2, 2],
+        )
+        v_qn = rotmat_vjp(qn, v_M * wp.diag(s))
+        # q̂ = q/|q|: remove the radial part
+        v_quats[i] = (v_qn - qn * wp.dot(qn, v_qn)) / wp.length(quats[i])
+    else:
+        v_covars[i] = v_cov
+
+
+def _arrays(means, quats, scales, covars):
+    """Warp views of the geometry; the unused representation is an empty array."""
+    use_quats = covars is None
+    empty3 = wp.empty(0, dtype=wp.mat33, device=DEVICE)
+    return (
+        wp.from_torch(means, dtype=wp.vec3),
+        wp.from_torch(quats, dtype=wp.vec4) if use_quats else wp.empty(0, dtype=wp.vec4, device=DEVICE),
+        wp.from_torch(scales, dtype=wp.vec3) if use_quats else wp.empty(0, dtype=wp.vec3, device=DEVICE),
+        empty3 if use_quats else wp.from_torch(covars, dtype=wp.mat33),
+        int(use_quats),
+    )
+
+
+def project(means, quats, scales, covars, opacities, viewmats, Ks, width, height, eps2d, near,
+            far, out):
+    """Forward projection. Torch tensors in (contiguous float32; covars [N,3,3] or None, then
+    quats/scales are used); out = (means2d [C,N,2], conics [C,N,3], depths [C,N],
+    radii [C,N,2] int32), written in place."""
+    N, C = means.shape[0], viewmats.shape[0]
+    geo = _arrays(means, quats, scales, covars)
+    w_out = (wp.from_torch(out[0], dtype=wp.vec2), wp.from_torch(out[1], dtype=wp.vec3),
+             wp.from_torch(out[2]), wp.from_torch(out[3], dtype=wp.vec2i))
+    cams = (wp.from_torch(viewmats, dtype=wp.mat44), wp.from_torch(Ks, dtype=wp.mat33))
+
+    def run(_slot, lo, hi):
+        wp.launch(project_forward, hi - lo,
+                  inputs=[*geo, wp.from_torch(opacities), *cams, C, width, height, eps2d, near,
+                          far, lo],
+                  outputs=list(w_out), device=DEVICE)
+
+    if N:
+        parallel(run, N, min_items=4096)
+
+
+def project_vjp(means, quats, scales, covars, viewmats, Ks, width, height, eps2d, near, conics,
+                radii, v_means2d, v_conics, v_depths):
+    """Backward projection: returns (v_means, v_quats, v_scales) or (v_means, v_covars)."""
+    N, C = means.shape[0], viewmats.shape[0]
+    geo = _arrays(means, quats, scales, covars)
+    v_means = torch.zeros(N, 3)
+    v_quats = torch.zeros(N, 4) if covars is None else torch.zeros(0, 4)
+    v_scales = torch.zeros(N, 3) if covars is None else torch.zeros(0, 3)
+    v_covars = torch.zeros(0, 3, 3) if covars is None else torch.zeros(N, 3, 3)
+    ins = [*geo, wp.from_torch(viewmats, dtype=wp.mat44), wp.from_torch(Ks, dtype=wp.mat33), C,
+           width, height, eps2d, near]
+    tail = [wp.from_torch(conics, dtype=wp.vec3), wp.from_torch(radii, dtype=wp.vec2i),
+            wp.from_torch(v_means2d, dtype=wp.vec2), wp.from_torch(v_conics, dtype=wp.vec3),
+            wp.from_torch(v_depths)]
+    outs = [wp.from_torch(v_means, dtype=wp.vec3), wp.from_torch(v_quats, dtype=wp.vec4),
+            wp.from_torch(v_scales, dtype=wp.vec3), wp.from_torch(v_covars, dtype=wp.mat33)]
+
+    def run(_slot, lo, hi):
+        wp.launch(project_backward, hi - lo, inputs=[*ins, lo, *tail], outputs=outs,
+                  device=DEVICE)
+
+    if N:
+        parallel(run, N, min_items=4096)
+    if covars is None:
+        return v_means, v_quats, v_scales
+    return v_means, v_covars

@@ -1,0 +1,307 @@
+"""Tile compositing kernels: forward, and its hand-written backward.
+
+One task per 16×16 tile. A tile's 256 pixels live in fixed 16×16 local matrices (row r, lane
+i) so that the lane loop, with a constant trip count, compiles to one 16-wide vector op per
+step. Each Gaussian of the tile's front-to-back list is tested against the rows it can reach
+(the ellipse's row span, then per row its exact x span) before any exp is taken, rows whose
+pixels are all finished are skipped, and the tile stops once all are.
+
+Channels go through in groups of 4 (colour chunks); the caller pads and loops.
+
+The backward walks each tile's list back to front, re-evaluating every α with the same code
+as the forward, so it agrees with the forward's decisions about which blends happened; it
+recovers each pixel's transmittance before a blend from the one after, and keeps the colour
+behind as a running sum (see `raster_backward`). `wp.Tape` cannot produce this: the loop
+carries T from one Gaussian to the next.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+from ._warp import DEVICE, MODULE_OPTIONS, exp_neg
+from .tiles import TILE
+
+wp.set_module_options({**MODULE_OPTIONS, "max_unroll": 1})
+
+ALPHA_MIN = 1.0 / 255.0
+ALPHA_MAX = 0.99
+T_MIN = 1e-4
+
+tile_mat = wp.types.matrix(shape=(TILE, TILE), dtype=wp.float32)
+row_vec = wp.types.vector(length=TILE, dtype=wp.float32)
+
+
+@wp.func
+def row_lanes(mx: float, q: wp.vec3, thr: float, dy: float, x0: float):
+    """Lanes i (pixel centre x0+i+0.5) inside the ellipse on row offset dy; (l0 > l1) if none."""
+    disc = dy * dy * (q[1] * q[1] - q[0] * q[2]) + q[0] * thr
+    l0 = int(16)
+    l1 = int(-1)
+    if disc >= 0.0:
+        h = wp.sqrt(disc)
+        xa = mx + (-q[1] * dy - h) / q[0]
+        xb = mx + (-q[1] * dy + h) / q[0]
+        l0 = wp.max(int(wp.ceil(xa - x0 - 0.5)), 0)
+        l1 = wp.min(int(wp.floor(xb - x0 - 0.5)), 15)
+    return l0, l1
+
+
+@wp.func
+def blend_alpha(q: wp.vec3, o: float, dx: float, dy: float):
+    """α of one blend, 0 where the blend is skipped (σ < 0 or α < 1/255); also returns e^(−σ)."""
+    sigma = 0.5 * (q[0] * dx * dx + q[2] * dy * dy) + q[1] * dx * dy
+    g = exp_neg(wp.min(wp.max(sigma, 0.0), 20.0))
+    alpha = wp.min(ALPHA_MAX, o * g)
+    # no `and` in lane code: warp emits it as a short-circuit branch, which stops vectorising
+    alpha = wp.where(sigma >= 0.0, alpha, 0.0)
+    alpha = wp.where(alpha >= ALPHA_MIN, alpha, 0.0)
+    return alpha, g
+
+
+@wp.kernel
+def raster_forward(
+    tile_offsets: wp.array(dtype=wp.int32),
+    flatten_ids: wp.array(dtype=wp.int32),
+    means2d: wp.array(dtype=wp.vec2),
+    conics: wp.array(dtype=wp.vec3),
+    opacities: wp.array(dtype=float),
+    thresholds: wp.array(dtype=float),
+    colors: wp.array(dtype=wp.vec4),
+    tiles_x: int,
+    n_tiles: int,
+    width: int,
+    height: int,
+    tile0: int,
+    out_color: wp.array3d(dtype=wp.vec4),
+    out_alpha: wp.array3d(dtype=float),
+    out_T: wp.array3d(dtype=float),
+    out_last: wp.array3d(dtype=wp.int32),
+):
+    t = wp.tid() + tile0
+    cam = t // n_tiles
+    tx = (t % n_tiles) % tiles_x
+    ty = (t % n_tiles) // tiles_x
+    x0 = float(tx * TILE)
+    y0 = float(ty * TILE)
+    start = tile_offsets[t]
+    end = tile_offsets[t + 1]
+
+    T = tile_mat(1.0)
+    live = tile_mat(1.0)
+    last = tile_mat(-1.0)
+    c0 = tile_mat(0.0)
+    c1 = tile_mat(0.0)
+    c2 = tile_mat(0.0)
+    c3 = tile_mat(0.0)
+    # alpha as Σ wᵢ, not 1 − T: where T ≈ 1, 1 − T keeps few significant bits, and ED mode
+    # divides by alpha
+    acc = tile_mat(0.0)
+    row_live = row_vec(1.0)
+    n_rows = int(16)
+
+    for k in range(start, end):
+        g = flatten_ids[k]
+        m = means2d[g]
+        q = conics[g]
+        o = opacities[g]
+        col = colors[g]
+        thr = thresholds[g]
+        hy = wp.sqrt(thr * q[0] / (q[0] * q[2] - q[1] * q[1]))
+        r0 = wp.max(int(wp.ceil(m[1] - hy - y0 - 0.5)), 0)
+        r1 = wp.min(int(wp.floor(m[1] + hy - y0 - 0.5)), 15)
+        kf = float(k - start)
+        for r in range(r0, r1 + 1):
+            if row_live[r] > 0.0:
+                dy = y0 + float(r) + 0.5 - m[1]
+                l0, l1 = row_lanes(m[0], q, thr, dy, x0)
+                if l0 <= l1:
+                    alive = float(0.0)
+                    for i in range(16):
+                        dx = x0 + float(i) + 0.5 - m[0]
+                        alpha, gexp = blend_alpha(q, o, dx, dy)
+                        Ti = T[r, i]
+                        nT = Ti * (1.0 - alpha)
+                        # masks as 0/1 floats (see blend_alpha)
+                        on = wp.where(alpha > 0.0, live[r, i], 0.0)
+                        stop = wp.where(nT <= T_MIN, on, 0.0)
+                        use = on - stop
+                        w = use * alpha * Ti
+                        c0[r, i] = c0[r, i] + w * col[0]
+                        c1[r, i] = c1[r, i] + w * col[1]
+                        c2[r, i] = c2[r, i] + w * col[2]
+                        c3[r, i] = c3[r, i] + w * col[3]
+                        acc[r, i] = acc[r, i] + w
+                        T[r, i] = wp.where(use > 0.0, nT, Ti)
+                        last[r, i] = wp.where(use > 0.0, kf, last[r, i])
+                        lv = live[r, i] - stop
+                        live[r, i] = lv
+                        alive += lv
+                    if alive == 0.0:
+                        row_live[r] = 0.0
+                        n_rows -= 1
+        if n_rows == 0:
+            break
+
+    for r in range(16):
+        y = int(y0) + r
+        if y < height:
+            for i in range(16):
+                x = int(x0) + i
+                if x < width:
+                    out_color[cam, y, x] = wp.vec4(c0[r, i], c1[r, i], c2[r, i], c3[r, i])
+                    out_alpha[cam, y, x] = acc[r, i]
+                    out_T[cam, y, x] = T[r, i]
+                    out_last[cam, y, x] = start + int(last[r, i])
+
+
+@wp.kernel
+def raster_backward(
+    tile_offsets: wp.array(dtype=wp.int32),
+    flatten_ids: wp.array(dtype=wp.int32),
+    means2d: wp.array(dtype=wp.vec2),
+    conics: wp.array(dtype=wp.vec3),
+    opacities: wp.array(dtype=float),
+    thresholds: wp.array(dtype=float),
+    colors: wp.array(dtype=wp.vec4),
+    tiles_x: int,
+    n_tiles: int,
+    width: int,
+    height: int,
+    tile0: int,
+    out_T: wp.array3d(dtype=float),
+    out_last: wp.array3d(dtype=wp.int32),
+    v_color: wp.array3d(dtype=wp.vec4),
+    v_alpha: wp.array3d(dtype=float),
+    v_means2d: wp.array(dtype=wp.vec2),
+    v_conics: wp.array(dtype=wp.vec3),
+    v_opacities: wp.array(dtype=float),
+    v_colors: wp.array(dtype=wp.vec4),
+):
+    """Gradients of one tile, walking its list back to front.
+
+    A pixel's loss depends on its colour C = Σ wⱼcⱼ (no background here) and alpha
+    A = 1 − T_final = Σ wⱼ, with wⱼ = αⱼTⱼ; with g = dL/dC and ga = dL/dA, each blend's weight
+    has the gradient uⱼ = g·cⱼ + ga, and
+        dL/dcᵢ = wᵢ g,   dL/dαᵢ = Tᵢuᵢ − (Σⱼ₍ⱼ₎ᵢ₎ wⱼuⱼ) / (1 − αᵢ).
+    Walking back to front, the sum over the blends behind is a running scalar, and
+    Tᵢ = Tᵢ₊₁/(1 − αᵢ) from T_final (α ≤ 0.99 keeps the division safe). Forming uⱼ first
+    matters: in ED mode g·cⱼ and ga are both ~ depth/alpha and cancel, and cancelling them
+    per blend keeps float32 gradients as accurate as torch autograd's (1e-4); subtracting
+    whole sums instead lost 1e-2.
+    """
+    t = wp.tid() + tile0
+    cam = t // n_tiles
+    tx = (t % n_tiles) % tiles_x
+    ty = (t % n_tiles) // tiles_x
+    x0 = float(tx * TILE)
+    y0 = float(ty * TILE)
+    start = tile_offsets[t]
+
+    T = tile_mat(0.0)
+    S = tile_mat(0.0)
+    last = tile_mat(-1.0)
+    g0 = tile_mat(0.0)
+    g1 = tile_mat(0.0)
+    g2 = tile_mat(0.0)
+    g3 = tile_mat(0.0)
+    ga = tile_mat(0.0)
+    end = start
+    for r in range(16):
+        y = int(y0) + r
+        if y < height:
+            for i in range(16):
+                x = int(x0) + i
+                if x < width:
+                    T[r, i] = out_T[cam, y, x]
+                    li = out_last[cam, y, x]
+                    last[r, i] = float(li - start)
+                    end = wp.max(end, li + 1)
+                    vc = v_color[cam, y, x]
+                    g0[r, i] = vc[0]
+                    g1[r, i] = vc[1]
+                    g2[r, i] = vc[2]
+                    g3[r, i] = vc[3]
+                    ga[r, i] = v_alpha[cam, y, x]
+
+    for kk in range(end - start):
+        k = end - 1 - kk
+        g = flatten_ids[k]
+        m = means2d[g]
+        q = conics[g]
+        o = opacities[g]
+        col = colors[g]
+        thr = thresholds[g]
+        hy = wp.sqrt(thr * q[0] / (q[0] * q[2] - q[1] * q[1]))
+        r0 = wp.max(int(wp.ceil(m[1] - hy - y0 - 0.5)), 0)
+        r1 = wp.min(int(wp.floor(m[1] + hy - y0 - 0.5)), 15)
+        kf = float(k - start)
+        # per-lane partial sums, reduced once per Gaussian: keeps the lane loop elementwise
+        a_mx = row_vec(0.0)
+        a_my = row_vec(0.0)
+        a_a = row_vec(0.0)
+        a_b = row_vec(0.0)
+        a_c = row_vec(0.0)
+        a_o = row_vec(0.0)
+        a_c0 = row_vec(0.0)
+        a_c1 = row_vec(0.0)
+        a_c2 = row_vec(0.0)
+        a_c3 = row_vec(0.0)
+        for r in range(r0, r1 + 1):
+            dy = y0 + float(r) + 0.5 - m[1]
+            l0, l1 = row_lanes(m[0], q, thr, dy, x0)
+            if l0 <= l1:
+                for i in range(16):
+                    dx = x0 + float(i) + 0.5 - m[0]
+                    alpha, gexp = blend_alpha(q, o, dx, dy)
+                    alpha = wp.where(kf <= last[r, i], alpha, 0.0)
+                    ra = 1.0 / (1.0 - alpha)
+                    Tb = T[r, i] * ra
+                    w = alpha * Tb
+                    a_c0[i] = a_c0[i] + w * g0[r, i]
+                    a_c1[i] = a_c1[i] + w * g1[r, i]
+                    a_c2[i] = a_c2[i] + w * g2[r, i]
+                    a_c3[i] = a_c3[i] + w * g3[r, i]
+                    u = (col[0] * g0[r, i] + col[1] * g1[r, i] + col[2] * g2[r, i]
+                         + col[3] * g3[r, i] + ga[r, i])
+                    v_al = Tb * u - S[r, i] * ra
+                    # α = o·e^(−σ) unless clamped at 0.99; none at all if skipped
+                    v_al = wp.where(alpha > 0.0, v_al, 0.0)
+                    v_al = wp.where(o * gexp < ALPHA_MAX, v_al, 0.0)
+                    a_o[i] = a_o[i] + gexp * v_al
+                    v_sig = -alpha * v_al
+                    a_mx[i] = a_mx[i] - v_sig * (q[0] * dx + q[1] * dy)
+                    a_my[i] = a_my[i] - v_sig * (q[1] * dx + q[2] * dy)
+                    a_a[i] = a_a[i] + v_sig * 0.5 * dx * dx
+                    a_b[i] = a_b[i] + v_sig * dx * dy
+                    a_c[i] = a_c[i] + v_sig * 0.5 * dy * dy
+                    S[r, i] = S[r, i] + w * u
+                    T[r, i] = Tb
+        ones = row_vec(1.0)
+        v_means2d[g] = v_means2d[g] + wp.vec2(wp.dot(a_mx, ones), wp.dot(a_my, ones))
+        v_conics[g] = v_conics[g] + wp.vec3(wp.dot(a_a, ones), wp.dot(a_b, ones), wp.dot(a_c, ones))
+        v_opacities[g] = v_opacities[g] + wp.dot(a_o, ones)
+        v_colors[g] = v_colors[g] + wp.vec4(
+            wp.dot(a_c0, ones), wp.dot(a_c1, ones), wp.dot(a_c2, ones), wp.dot(a_c3, ones)
+        )
+
+
+def forward(tile_offsets, flatten_ids, means2d, conics, opacities, thresholds, colors, tiles_x, n_tiles,
+            width, height, tile_range, out_color, out_alpha, out_T, out_last):
+    t0, t1 = tile_range
+    if t1 > t0:
+        wp.launch(raster_forward, t1 - t0,
+                  inputs=[tile_offsets, flatten_ids, means2d, conics, opacities, thresholds, colors,
+                          tiles_x, n_tiles, width, height, t0],
+                  outputs=[out_color, out_alpha, out_T, out_last], device=DEVICE)
+
+
+def backward(tile_offsets, flatten_ids, means2d, conics, opacities, thresholds, colors, tiles_x, n_tiles,
+             width, height, tile_range, out_T, out_last, v_color, v_alpha, grads):
+    t0, t1 = tile_range
+    if t1 > t0:
+        wp.launch(raster_backward, t1 - t0,
+                  inputs=[tile_offsets, flatten_ids, means2d, conics, opacities, thresholds, colors,
+                          tiles_x, n_tiles, width, height, t0, out_T, out_last, v_color,
+                          v_alpha],
+                  outputs=list(grads), device=DEVICE)

@@ -1,0 +1,358 @@
+"""`rasterization`: gsplat's entry point for classic 3DGS, on the CPU, forward and backward.
+
+The pipeline per call: covariances (warp) -> EWA projection (warp) -> per-camera tile binning
+(warp) -> tile compositing (warp, on both cores) -> background and expected depth (torch).
+Two `torch.autograd.Function`s join the warp kernels to torch: one for projection, one for
+compositing, so that `meta["means2d"]` is a real graph node and `.retain_grad()` on it gives
+the screen-space gradients 3DGS densification reads, as in gsplat.
+"""
+
+from __future__ import annotations
+
+import torch
+import warp as wp
+
+from . import project as _project
+from . import raster as _raster
+from . import _warp
+from ._warp import init as _init
+from ._warp import parallel
+from .tiles import TILE, bin_gaussians, ellipse_thresholds
+
+RENDER_MODES = ("RGB", "D", "ED", "RGB+D", "RGB+ED")
+
+
+def _w(t: torch.Tensor, dtype=None):
+    return wp.from_torch(t.detach().contiguous(), dtype=dtype, requires_grad=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# validation
+
+
+def _fail(name: str, expected: str, got) -> None:
+    raise ValueError(f"rasterization: `{name}` must be {expected}; got {got}")
+
+
+def _check_tensor(name, x, shape, allow_none=False):
+    """shape: tuple of ints or None (any size) per dim."""
+    if x is None:
+        if allow_none:
+            return
+        _fail(name, "a tensor", None)
+    if not isinstance(x, torch.Tensor):
+        _fail(name, "a torch.Tensor", type(x).__name__)
+    if x.dtype != torch.float32:
+        _fail(name, "float32", x.dtype)
+    if x.device.type != "cpu":
+        _fail(name, "on the CPU", x.device)
+    if x.dim() != len(shape) or any(s is not None and s != d for s, d in zip(shape, x.shape)):
+        want = "[" + ",".join("*" if s is None else str(s) for s in shape) + "]"
+        _fail(name, f"of shape {want}", list(x.shape))
+    if not torch.isfinite(x).all():
+        _fail(name, "finite", "NaN or inf values")
+
+
+def _validate(means, quats, scales, opacities, colors, viewmats, Ks, width, height,
+              near_plane, far_plane, eps2d, backgrounds, render_mode, covars):
+    if render_mode not in RENDER_MODES:
+        _fail("render_mode", f"one of {RENDER_MODES}", repr(render_mode))
+    for name, v in (("width", width), ("height", height)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            _fail(name, "a positive int", repr(v))
+    if not (0.0 <= near_plane < far_plane):
+        _fail("near_plane/far_plane", "0 <= near_plane < far_plane", (near_plane, far_plane))
+    if not eps2d >= 0.0:
+        _fail("eps2d", ">= 0", eps2d)
+    _check_tensor("means", means, (None, 3))
+    N = means.shape[0]
+    _check_tensor("opacities", opacities, (N,))
+    if ((opacities < 0) | (opacities > 1)).any():
+        _fail("opacities", "in [0, 1]", f"values in [{opacities.min():g}, {opacities.max():g}]")
+    _check_tensor("viewmats", viewmats, (None, 4, 4))
+    C = viewmats.shape[0]
+    if C == 0:
+        _fail("viewmats", "at least one camera", "[0,4,4]")
+    _check_tensor("Ks", Ks, (C, 3, 3))
+    if (Ks[:, 0, 0] <= 0).any() or (Ks[:, 1, 1] <= 0).any():
+        _fail("Ks", "pinhole matrices with positive focal lengths fx, fy",
+              f"fx={Ks[:, 0, 0].tolist()}, fy={Ks[:, 1, 1].tolist()}")
+    if covars is None:
+        _check_tensor("quats", quats, (N, 4))
+        _check_tensor("scales", scales, (N, 3))
+        if (quats.norm(dim=-1) == 0).any():
+            _fail("quats", "non-zero", "a zero quaternion")
+        if (scales <= 0).any():
+            _fail("scales", "positive (linear, not log)", f"min {scales.min():g}")
+    else:
+        if not isinstance(covars, torch.Tensor) or covars.shape[1:] not in ((6,), (3, 3)):
+            _fail("covars", "of shape [N,6] or [N,3,3]",
+                  list(covars.shape) if isinstance(covars, torch.Tensor) else type(covars))
+        _check_tensor("covars", covars, (N,) + tuple(covars.shape[1:]))
+    if not isinstance(colors, torch.Tensor) or colors.dim() not in (2, 3):
+        _fail("colors", "of shape [N,D] or [C,N,D]",
+              list(colors.shape) if isinstance(colors, torch.Tensor) else type(colors))
+    _check_tensor("colors", colors, ((N, None) if colors.dim() == 2 else (C, N, None)))
+    D = colors.shape[-1]
+    if render_mode in ("RGB", "RGB+D", "RGB+ED") and D < 1:
+        _fail("colors", "at least one channel", list(colors.shape))
+    _check_tensor("backgrounds", backgrounds, (C, D), allow_none=True)
+    return C, N, D
+
+
+# ---------------------------------------------------------------------------------------------
+# autograd functions
+
+
+class _Projection(torch.autograd.Function):
+    """(means, quats, scales | covars) -> (means2d, conics, depths, radii), all cameras."""
+
+    @staticmethod
+    def forward(ctx, means, quats, scales, covars, opacities, viewmats, Ks, width, height, eps2d,
+                near, far):
+        _init()
+        C, N = viewmats.shape[0], means.shape[0]
+        outs = (torch.empty(C, N, 2), torch.empty(C, N, 3), torch.empty(C, N),
+                torch.zeros(C, N, 2, dtype=torch.int32))
+        geo = [t.detach().contiguous() if t is not None else None
+               for t in (means, quats, scales, covars)]
+        cams = (viewmats.detach().contiguous(), Ks.detach().contiguous())
+        _project.project(*geo, opacities.detach().contiguous(), *cams, width, height, eps2d,
+                         near, far, outs)
+        ctx.geo, ctx.cams = geo, cams
+        ctx.args = (width, height, eps2d, near)
+        ctx.save_for_backward(outs[1], outs[3])
+        ctx.mark_non_differentiable(outs[3])
+        return outs
+
+    @staticmethod
+    def backward(ctx, v_means2d, v_conics, v_depths, _v_radii):
+        conics, radii = (t.detach() for t in ctx.saved_tensors)
+        grads = [torch.zeros_like(o) if v is None else v.contiguous()
+                 for v, o in zip((v_means2d, v_conics, v_depths), (conics[..., :2], conics,
+                                                                  conics[..., 0]))]
+        vjp = _project.project_vjp(*ctx.geo, *ctx.cams, *ctx.args, conics, radii, *grads)
+        if ctx.geo[3] is None:
+            v_means, v_quats, v_scales = vjp
+            return v_means, v_quats, v_scales, None, None, None, None, None, None, None, None, None
+        v_means, v_covars = vjp
+        return v_means, None, None, v_covars, None, None, None, None, None, None, None, None
+
+
+def _chunks(x: torch.Tensor):
+    """[C,N,D] -> list of contiguous [C·N, 4] channel groups (zero padded)."""
+    C, N, D = x.shape
+    out = []
+    for j in range(0, D, 4):
+        part = x[..., j:j + 4].reshape(C * N, min(4, D - j))
+        if part.shape[1] < 4:
+            part = torch.cat([part, part.new_zeros(C * N, 4 - part.shape[1])], dim=1)
+        out.append(part.contiguous())
+    return out
+
+
+class _Composite(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, means2d, conics, opacities, colors, radii, depths, width, height):
+        # means2d [C,N,2], conics [C,N,3], opacities [C,N], colors [C,N,D], radii, depths [C,N]
+        _init()
+        C, N, D = colors.shape
+        tiles_x = (width + TILE - 1) // TILE
+        n_tiles = tiles_x * ((height + TILE - 1) // TILE)
+        thr = ellipse_thresholds(opacities.detach()).contiguous()
+        offsets, flats, total = [torch.zeros(1, dtype=torch.int32)], [], 0
+        for cam in range(C):
+            off, flat = bin_gaussians(means2d[cam].detach(), conics[cam].detach(), thr[cam],
+                                      radii[cam], depths[cam].detach(), width, height,
+                                      base=cam * N)
+            offsets.append(off[1:] + total)
+            flats.append(flat)
+            total += flat.numel()
+        tile_offsets = torch.cat(offsets)
+        flatten_ids = torch.cat(flats)
+
+        render = torch.empty(C, height, width, D)
+        T = torch.ones(C, height, width)
+        A = torch.zeros(C, height, width)
+        last = torch.full((C, height, width), -1, dtype=torch.int32)
+        common = (_w(tile_offsets), _w(flatten_ids), _w(means2d.reshape(C * N, 2), wp.vec2),
+                  _w(conics.reshape(C * N, 3), wp.vec3), _w(opacities.reshape(C * N)),
+                  _w(thr.reshape(C * N)))
+        chunks = _chunks(colors.detach())
+        work = (tile_offsets[1:] - tile_offsets[:-1]).to(torch.float64) + 1.0
+        for j, chunk in enumerate(chunks):
+            out = torch.empty(C, height, width, 4)
+            w_out = (wp.from_torch(out, dtype=wp.vec4), wp.from_torch(A), wp.from_torch(T),
+                     wp.from_torch(last))
+            w_col = wp.from_torch(chunk, dtype=wp.vec4)
+
+            def run(_slot, lo, hi, w_col=w_col, w_out=w_out):
+                _raster.forward(*common, w_col, tiles_x, n_tiles, width, height, (lo, hi), *w_out)
+
+            if total:
+                parallel(run, C * n_tiles, work, min_items=2)
+            else:
+                out.zero_()
+            render[..., 4 * j:4 * j + 4] = out[..., :min(4, D - 4 * j)]
+        ctx.save_for_backward(means2d, conics, opacities, colors, tile_offsets, flatten_ids, T,
+                              last)
+        ctx.dims = (width, height, tiles_x, n_tiles)
+        ctx.mark_non_differentiable(tile_offsets, flatten_ids)
+        alphas = A[..., None]
+        return render, alphas, tile_offsets, flatten_ids
+
+    @staticmethod
+    def backward(ctx, v_render, v_alphas, _v_off, _v_flat):
+        means2d, conics, opacities, colors, tile_offsets, flatten_ids, T, last = ctx.saved_tensors
+        width, height, tiles_x, n_tiles = ctx.dims
+        C, N, D = colors.shape
+        if v_render is None:
+            v_render = torch.zeros(C, height, width, D)
+        v_alpha = (torch.zeros(C, height, width) if v_alphas is None
+                   else v_alphas[..., 0].contiguous())
+        if flatten_ids.numel() == 0:
+            return (torch.zeros_like(means2d), torch.zeros_like(conics),
+                    torch.zeros_like(opacities), torch.zeros_like(colors), None, None, None, None)
+        thr = ellipse_thresholds(opacities.detach())
+        common = (_w(tile_offsets), _w(flatten_ids), _w(means2d.reshape(C * N, 2), wp.vec2),
+                  _w(conics.reshape(C * N, 3), wp.vec3), _w(opacities.reshape(C * N)),
+                  _w(thr.reshape(C * N)))
+        w_T, w_last = wp.from_torch(T), wp.from_torch(last)
+        n_buf = _warp.NUM_THREADS
+        # one set of gradient buffers per thread: tiles on different threads share Gaussians
+        bufs = [(torch.zeros(C * N, 2), torch.zeros(C * N, 3), torch.zeros(C * N),
+                 torch.zeros(C * N, 4)) for _ in range(n_buf)]
+        v_colors = torch.empty(C, N, D)
+        zero_alpha = torch.zeros(C, height, width)
+        work = (tile_offsets[1:] - tile_offsets[:-1]).to(torch.float64) + 1.0
+        color_chunks = _chunks(colors.detach())
+        grad_chunks = _chunks(v_render.reshape(C, height * width, D))
+        for j, (chunk, gchunk) in enumerate(zip(color_chunks, grad_chunks)):
+            for b in bufs:
+                b[3].zero_()
+            w_col = wp.from_torch(chunk, dtype=wp.vec4)
+            w_vc = wp.from_torch(gchunk.reshape(C, height, width, 4), dtype=wp.vec4)
+            w_va = wp.from_torch(v_alpha if j == 0 else zero_alpha)
+            wbufs = [(wp.from_torch(a, dtype=wp.vec2), wp.from_torch(b, dtype=wp.vec3),
+                      wp.from_torch(c), wp.from_torch(d, dtype=wp.vec4)) for a, b, c, d in bufs]
+
+            def run(slot, lo, hi, w_col=w_col, w_vc=w_vc, w_va=w_va, wbufs=wbufs):
+                _raster.backward(*common, w_col, tiles_x, n_tiles, width, height, (lo, hi), w_T,
+                                 w_last, w_vc, w_va, wbufs[slot])
+
+            parallel(run, C * n_tiles, work, min_items=2)
+            v_col4 = sum(b[3] for b in bufs)
+            v_colors[..., 4 * j:4 * j + 4] = v_col4.reshape(C, N, 4)[..., :min(4, D - 4 * j)]
+        v_means2d = sum(b[0] for b in bufs).reshape(C, N, 2)
+        v_conics = sum(b[1] for b in bufs).reshape(C, N, 3)
+        v_opac = sum(b[2] for b in bufs).reshape(C, N)
+        return v_means2d, v_conics, v_opac, v_colors, None, None, None, None
+
+
+# ---------------------------------------------------------------------------------------------
+# public entry point
+
+
+def rasterization(
+    means: torch.Tensor,
+    quats: torch.Tensor | None,
+    scales: torch.Tensor | None,
+    opacities: torch.Tensor,
+    colors: torch.Tensor,
+    viewmats: torch.Tensor,
+    Ks: torch.Tensor,
+    width: int,
+    height: int,
+    near_plane: float = 0.01,
+    far_plane: float = 1e10,
+    eps2d: float = 0.3,
+    backgrounds: torch.Tensor | None = None,
+    render_mode: str = "RGB",
+    covars: torch.Tensor | None = None,
+):
+    """Render 3D Gaussians to C images: gsplat's `rasterization` for classic 3DGS, on the CPU.
+
+    Differentiable with respect to means, quats, scales, covars, opacities, colors and
+    backgrounds (not viewmats or Ks). All tensors float32 on the CPU.
+
+    Args:
+        means: Gaussian centres, world space. [N, 3]
+        quats: rotations, w,x,y,z, any non-zero norm (normalised here). [N, 4]
+        scales: standard deviations along the rotated axes, linear. [N, 3]
+        opacities: in [0, 1]. [N]
+        colors: per-Gaussian features, any D >= 1; or per camera. [N, D] or [C, N, D]
+        viewmats: world-to-camera matrices (OpenCV: x right, y down, z forward). [C, 4, 4]
+        Ks: pinhole intrinsics [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]; pixel centres at +0.5. [C, 3, 3]
+        width, height: image size in pixels.
+        near_plane, far_plane: Gaussians with camera depth outside [near, far] are dropped.
+        eps2d: added to the 2D covariance's diagonal (pixels²), a low-pass filter.
+        backgrounds: composited behind the Gaussians with the remaining transmittance. [C, D]
+        render_mode: "RGB" (colors), "D" (accumulated depth Σ wᵢ zᵢ), "ED" (expected depth,
+            D / alpha), "RGB+D", "RGB+ED" (depth appended as the last channel).
+        covars: covariances instead of quats and scales: full, or gsplat's packed upper
+            triangle (xx, xy, xz, yy, yz, zz). [N, 3, 3] or [N, 6]
+
+    Returns:
+        render_colors: [C, height, width, X], X = D, 1 or D + 1 by render_mode.
+        render_alphas: [C, height, width, 1], 1 − final transmittance.
+        meta: dict with
+            radii [C, N, 2] int32 (0 for dropped Gaussians), means2d [C, N, 2] (retain_grad()
+            gives screen-space gradients), depths [C, N], conics [C, N, 3] (upper triangle of
+            the inverse 2D covariance), opacities [C, N], tile_size 16, tile_width, tile_height,
+            isect_offsets [C, tile_height, tile_width] int32 (start of each tile's list),
+            flatten_ids [n_isects] int32 (camera·N + Gaussian, front to back per tile),
+            width, height, n_cameras.
+
+    Per pixel, Gaussians blend front to back: σ = ½ dᵀ conic d, α = min(0.99, o·e^(−σ)),
+    blends with α < 1/255 skipped, and the walk stops, without the Gaussian that would take the
+    transmittance to 1e-4 or below. Exactly the pixels with α ≥ 1/255 are considered: gsplat's
+    opacity-aware 3.33σ extent bounds them, so no tile boundary truncates a Gaussian. As in
+    3DGS, α is capped at 0.99 (gsplat 1.x caps at 0.999). `splat_cpu.reference` holds the same
+    semantics as plain torch.
+    """
+    C, N, D = _validate(means, quats, scales, opacities, colors, viewmats, Ks, width, height,
+                        near_plane, far_plane, eps2d, backgrounds, render_mode, covars)
+    if covars is not None:
+        quats = scales = None
+        if covars.shape[-1] == 6:
+            xx, xy, xz, yy, yz, zz = covars.unbind(-1)
+            covars = torch.stack([xx, xy, xz, xy, yy, yz, xz, yz, zz], dim=-1).reshape(N, 3, 3)
+    means2d, conics, depths, radii = _Projection.apply(
+        means, quats, scales, covars, opacities, viewmats, Ks, width, height, float(eps2d),
+        float(near_plane), float(far_plane),
+    )
+    if colors.dim() == 2:
+        colors = colors.expand(C, N, D)
+    if render_mode in ("D", "ED"):
+        colors = depths[..., None]
+    elif render_mode in ("RGB+D", "RGB+ED"):
+        colors = torch.cat([colors, depths[..., None]], dim=-1)
+    opac = opacities.expand(C, N)
+    render, alphas, tile_offsets, flatten_ids = _Composite.apply(
+        means2d, conics, opac, colors, radii, depths, width, height
+    )
+    if backgrounds is not None and render_mode not in ("D", "ED"):
+        bg = backgrounds
+        if render_mode != "RGB":
+            bg = torch.cat([bg, bg.new_zeros(C, 1)], dim=-1)
+        render = render + bg[:, None, None, :] * (1.0 - alphas)
+    if render_mode in ("ED", "RGB+ED"):
+        render = torch.cat([render[..., :-1], render[..., -1:] / alphas.clamp(min=1e-10)], dim=-1)
+    tiles_x = (width + TILE - 1) // TILE
+    tiles_y = (height + TILE - 1) // TILE
+    meta = {
+        "radii": radii,
+        "means2d": means2d,
+        "depths": depths,
+        "conics": conics,
+        "opacities": opac,
+        "tile_size": TILE,
+        "tile_width": tiles_x,
+        "tile_height": tiles_y,
+        "isect_offsets": tile_offsets[:-1].reshape(C, tiles_y, tiles_x),
+        "flatten_ids": flatten_ids,
+        "width": width,
+        "height": height,
+        "n_cameras": C,
+    }
+    return render, alphas, meta
