@@ -51,7 +51,7 @@ def row_lanes(mx: float, q: wp.vec3, thr: float, dy: float, x0: float):
 def blend_alpha(q: wp.vec3, o: float, dx: float, dy: float):
     """α of one blend, 0 where the blend is skipped (σ < 0 or α < 1/255); also returns e^(−σ)."""
     sigma = 0.5 * (q[0] * dx * dx + q[2] * dy * dy) + q[1] * dx * dy
-    g = exp_neg(wp.min(wp.max(sigma, 0.0), 20.0))
+    g = exp_neg(wp.min(wp.max(sigma, 0.0), 6.0))
     alpha = wp.min(ALPHA_MAX, o * g)
     # no `and` in lane code: warp emits it as a short-circuit branch, which stops vectorising
     alpha = wp.where(sigma >= 0.0, alpha, 0.0)

@@ -180,18 +180,17 @@ def bin_gaussians(means2d, conics, thresholds, radii, depths, width, height, bas
     # 1.
     counts = torch.empty(N, dtype=torch.int32)
     launch(0, 0, none, none, wp.from_torch(counts), none32, none64, none)
-    live = torch.nonzero(counts).flatten().to(torch.int32)
-    m = live.numel()
+    m = int((counts > 0).sum())
     if m == 0:
         return offsets, torch.empty(0, dtype=torch.int32)
-    # 2. (radix sort wants room for twice the keys)
-    keys = torch.empty(2 * m, dtype=torch.float32)
-    order = torch.empty(2 * m, dtype=torch.int32)
-    keys[:m] = depths[live]
-    order[:m] = live
-    wp.utils.radix_sort_pairs(wp.from_torch(keys), wp.from_torch(order), m)
-    ranks = torch.zeros(N, dtype=torch.int32)
-    ranks[order[:m].long()] = torch.arange(m, dtype=torch.int32)
+    # 2. Gaussians without tiles go last (radix sort wants room for twice the keys)
+    keys = torch.empty(2 * N, dtype=torch.float32)
+    order = torch.empty(2 * N, dtype=torch.int32)
+    keys[:N] = depths.masked_fill(counts == 0, torch.inf)
+    order[:N] = torch.arange(N, dtype=torch.int32)
+    wp.utils.radix_sort_pairs(wp.from_torch(keys), wp.from_torch(order), N)
+    ranks = torch.empty(N, dtype=torch.int32)
+    ranks[order[:N].long()] = torch.arange(N, dtype=torch.int32)
     # 3. 32-bit keys sort in half the passes of 64-bit ones; ranks, unlike quantised depths,
     # never reorder close Gaussians
     rank_bits = max(1, (m - 1).bit_length())
@@ -207,6 +206,9 @@ def bin_gaussians(means2d, conics, thresholds, radii, depths, width, height, bas
            none32 if wide else w_keys, w_keys if wide else none64, wp.from_torch(ids))
     # 4.
     wp.utils.radix_sort_pairs(w_keys, wp.from_torch(ids), n_pairs, 0, key_bits)
-    tile_of_pair = (pair_keys[:n_pairs].to(torch.int64) & ((1 << key_bits) - 1)) >> rank_bits
-    offsets[1:] = torch.cumsum(torch.bincount(tile_of_pair, minlength=n_tiles), 0)
+    sorted_keys = pair_keys[:n_pairs]
+    if key_bits == 32:  # uint32 keys read back through an int32 tensor
+        sorted_keys = sorted_keys.to(torch.int64) & 0xFFFFFFFF
+    bounds = torch.arange(n_tiles + 1, dtype=sorted_keys.dtype) << rank_bits
+    offsets[:] = torch.searchsorted(sorted_keys, bounds)
     return offsets, ids[:n_pairs].clone()
