@@ -20,7 +20,7 @@ DEVICE = "cpu"
 MODULE_OPTIONS = {
     "fast_math": True,
     "enable_backward": False,
-    "cpu_compiler_flags": "-march=native -mprefer-vector-width=512 -ffast-math -ffp-contract=fast "
+    "cpu_compiler_flags": "-march=native -mprefer-vector-width=512 -ffast-math -ffp-contract=fast -mrecip=all "
     "-Wno-nan-infinity-disabled -mllvm=-inline-threshold=9000 "
     "-mllvm=-inline-cold-callsite-threshold=3000 -mllvm=-slp-recursion-max-depth=4",
 }
@@ -35,14 +35,21 @@ def init() -> None:
         _initialised = True
 
 
+@wp.func_native("union { int i; float f; } u; u.i = (127 - k) << 23; return u.f;")
+def pow2_neg(k: int) -> float:
+    """2^(−k) for 0 ≤ k ≤ 126, built from its exponent bits: warp has no bit cast, and this
+    one-line C snippet is the only native code in splat_cpu."""
+    ...
+
+
 @wp.func
 def exp_neg(s: float):
     """e^(−s) for s in [0, 6], to 1.1e-7 relative (expf: 6e-8).
 
     libm's expf is a call that stops the pixel lanes vectorising; this is the textbook range
     reduction instead: s = k·ln2 + r with |r| ≤ ln2/2 (ln2 split in two, Cody-Waite, so r is
-    exact), e^(−r) by a degree-6 polynomial fitted at Chebyshev nodes, and 2^(−k), k ≤ 9,
-    from its bits by selects (a vector division costs more). Accuracy matters: alpha is cut at
+    exact), e^(−r) by a degree-6 polynomial fitted at Chebyshev nodes, and 2^(−k) from its
+    exponent bits. Accuracy matters: alpha is cut at
     1/255, and an exp off by 1e-6 flips pixels across that cut (visible 1e-3 image errors).
     Callers clamp s to [0, 6]: beyond, e^(−s) < 1/255 and any such value is skipped.
     """
@@ -57,10 +64,7 @@ def exp_neg(s: float):
     p = p * r + 0.49999991059303284
     p = p * r - 1.0
     p = p * r + 1.0
-    p = p * wp.where((k & 1) != 0, 0.5, 1.0)
-    p = p * wp.where((k & 2) != 0, 0.25, 1.0)
-    p = p * wp.where((k & 4) != 0, 0.0625, 1.0)
-    return p * wp.where((k & 8) != 0, 0.00390625, 1.0)
+    return p * pow2_neg(k)
 
 
 # Launches split between threads: warp releases the GIL while a CPU kernel runs, so disjoint

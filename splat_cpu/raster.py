@@ -101,6 +101,18 @@ def raster_forward(
     n_rows = int(16)
 
     for k in range(start, end):
+        # every 32 blends, retire rows whose pixels have all stopped (and stop the tile when
+        # none is left): a per-blend check would put a cross-lane sum on the hot path
+        if (k - start) % 32 == 31:
+            n_rows = int(0)
+            for r in range(16):
+                alive = float(0.0)
+                for i in range(16):
+                    alive += live[r, i]
+                row_live[r] = wp.where(alive > 0.0, 1.0, 0.0)
+                n_rows += int(alive > 0.0)
+            if n_rows == 0:
+                break
         g = flatten_ids[k]
         m = means2d[g]
         q = conics[g]
@@ -116,7 +128,6 @@ def raster_forward(
                 dy = y0 + float(r) + 0.5 - m[1]
                 l0, l1 = row_lanes(m[0], q, thr, dy, x0)
                 if l0 <= l1:
-                    alive = float(0.0)
                     for i in range(16):
                         dx = x0 + float(i) + 0.5 - m[0]
                         alpha, gexp = blend_alpha(q, o, dx, dy)
@@ -134,14 +145,7 @@ def raster_forward(
                         acc[r, i] = acc[r, i] + w
                         T[r, i] = wp.where(use > 0.0, nT, Ti)
                         last[r, i] = wp.where(use > 0.0, kf, last[r, i])
-                        lv = live[r, i] - stop
-                        live[r, i] = lv
-                        alive += lv
-                    if alive == 0.0:
-                        row_live[r] = 0.0
-                        n_rows -= 1
-        if n_rows == 0:
-            break
+                        live[r, i] = live[r, i] - stop
 
     for r in range(16):
         y = int(y0) + r

@@ -49,7 +49,8 @@ def _check_tensor(name, x, shape, allow_none=False):
     if x.dim() != len(shape) or any(s is not None and s != d for s, d in zip(shape, x.shape)):
         want = "[" + ",".join("*" if s is None else str(s) for s in shape) + "]"
         _fail(name, f"of shape {want}", list(x.shape))
-    if not torch.isfinite(x).all():
+    # one float64 reduction: finite unless a NaN or inf is present (no float32 sum overflows it)
+    if x.numel() and not torch.isfinite(x.sum(dtype=torch.float64)):
         _fail(name, "finite", "NaN or inf values")
 
 
@@ -67,8 +68,10 @@ def _validate(means, quats, scales, opacities, colors, viewmats, Ks, width, heig
     _check_tensor("means", means, (None, 3))
     N = means.shape[0]
     _check_tensor("opacities", opacities, (N,))
-    if ((opacities < 0) | (opacities > 1)).any():
-        _fail("opacities", "in [0, 1]", f"values in [{opacities.min():g}, {opacities.max():g}]")
+    if N:
+        lo, hi = torch.aminmax(opacities)
+        if lo < 0 or hi > 1:
+            _fail("opacities", "in [0, 1]", f"values in [{lo:g}, {hi:g}]")
     _check_tensor("viewmats", viewmats, (None, 4, 4))
     C = viewmats.shape[0]
     if C == 0:
@@ -219,33 +222,32 @@ class _Composite(torch.autograd.Function):
                   _w(thr.reshape(C * N)))
         w_T, w_last = wp.from_torch(T), wp.from_torch(last)
         n_buf = _warp.NUM_THREADS
-        # one set of gradient buffers per thread: tiles on different threads share Gaussians
-        bufs = [(torch.zeros(C * N, 2), torch.zeros(C * N, 3), torch.zeros(C * N),
-                 torch.zeros(C * N, 4)) for _ in range(n_buf)]
-        v_colors = torch.empty(C, N, D)
+        # per-thread gradient buffers (tiles on different threads share Gaussians), one tensor
+        # so that zeroing and the final sum are one op each: [thread, C·N, 2 + 3 + 1 + 4 per chunk]
+        n_chunks = (D + 3) // 4
+        buf = torch.zeros(n_buf, C * N, 6 + 4 * n_chunks)
         zero_alpha = torch.zeros(C, height, width)
         work = (tile_offsets[1:] - tile_offsets[:-1]).to(torch.float64) + 1.0
         color_chunks = _chunks(colors.detach())
         grad_chunks = _chunks(v_render.reshape(C, height * width, D))
         for j, (chunk, gchunk) in enumerate(zip(color_chunks, grad_chunks)):
-            for b in bufs:
-                b[3].zero_()
             w_col = wp.from_torch(chunk, dtype=wp.vec4)
             w_vc = wp.from_torch(gchunk.reshape(C, height, width, 4), dtype=wp.vec4)
             w_va = wp.from_torch(v_alpha if j == 0 else zero_alpha)
-            wbufs = [(wp.from_torch(a, dtype=wp.vec2), wp.from_torch(b, dtype=wp.vec3),
-                      wp.from_torch(c), wp.from_torch(d, dtype=wp.vec4)) for a, b, c, d in bufs]
+            wbufs = [(wp.from_torch(b[:, 0:2], dtype=wp.vec2), wp.from_torch(b[:, 2:5], dtype=wp.vec3),
+                      wp.from_torch(b[:, 5]), wp.from_torch(b[:, 6 + 4 * j:10 + 4 * j], dtype=wp.vec4))
+                     for b in buf]
 
             def run(slot, lo, hi, w_col=w_col, w_vc=w_vc, w_va=w_va, wbufs=wbufs):
                 _raster.backward(*common, w_col, tiles_x, n_tiles, width, height, (lo, hi), w_T,
                                  w_last, w_vc, w_va, wbufs[slot])
 
             parallel(run, C * n_tiles, work, min_items=2)
-            v_col4 = sum(b[3] for b in bufs)
-            v_colors[..., 4 * j:4 * j + 4] = v_col4.reshape(C, N, 4)[..., :min(4, D - 4 * j)]
-        v_means2d = sum(b[0] for b in bufs).reshape(C, N, 2)
-        v_conics = sum(b[1] for b in bufs).reshape(C, N, 3)
-        v_opac = sum(b[2] for b in bufs).reshape(C, N)
+        total = buf.sum(0) if n_buf > 1 else buf[0]
+        v_means2d = total[:, 0:2].reshape(C, N, 2)
+        v_conics = total[:, 2:5].reshape(C, N, 3)
+        v_opac = total[:, 5].reshape(C, N)
+        v_colors = total[:, 6:6 + D].reshape(C, N, D)
         return v_means2d, v_conics, v_opac, v_colors, None, None, None, None
 
 

@@ -245,6 +245,14 @@ def test_gradients_match_reference(mode):
     assert_grads_match(ours, ref)
 
 
+def test_gradients_with_many_channels():
+    """D = 6 goes through the kernels as two channel groups; their gradients must add up."""
+    k = kwargs(scene(N=200, W=32, H=24, D=6, seed=9))
+    params = {n: k.pop(n) for n in ("means", "opacities", "colors", "scales")}
+    ours, ref = grads_both(params, k)
+    assert_grads_match(ours, ref)
+
+
 def test_gradients_with_covariances_and_off_screen_clamping():
     """Covariance input; Gaussians beyond the field of view (clamped Jacobian) reaching in."""
     k = kwargs(scene(N=200, W=32, H=32, seed=8, spread=1.6, log_scale=-1.5))
