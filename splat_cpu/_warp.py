@@ -78,7 +78,7 @@ def parallel(fn, n_items: int, weights=None, min_items: int = 256) -> list:
     """Run fn(slot, lo, hi) over NUM_THREADS contiguous ranges of [0, n_items), balanced by
     `weights` (torch, one per item) when given; returns the slots used (0, 1, ...)."""
     global _pool
-    n = NUM_THREADS if n_items >= min_items else 1
+    n = min(NUM_THREADS, n_items) if n_items >= min_items else 1
     if n == 1:
         fn(0, 0, n_items)
         return [0]
@@ -89,8 +89,10 @@ def parallel(fn, n_items: int, weights=None, min_items: int = 256) -> list:
         total = float(cum[-1])
         cuts = [0] + [int(torch.searchsorted(cum, total * j / n)) for j in range(1, n)] + [n_items]
     if _pool is None:
-        _pool = ThreadPoolExecutor(NUM_THREADS, thread_name_prefix="splat_cpu")
-    futures = [_pool.submit(fn, j, cuts[j], cuts[j + 1]) for j in range(n)]
+        _pool = ThreadPoolExecutor(NUM_THREADS - 1, thread_name_prefix="splat_cpu")
+    # the calling thread takes the first range itself: one hand-off fewer
+    futures = [_pool.submit(fn, j, cuts[j], cuts[j + 1]) for j in range(1, n)]
+    fn(0, cuts[0], cuts[1])
     for f in futures:
         f.result()
     return list(range(n))

@@ -274,7 +274,7 @@ def project(means, quats, scales, covars, opacities, viewmats, Ks, width, height
                   outputs=list(w_out), device=DEVICE)
 
     if N:
-        parallel(run, N, min_items=4096)
+        parallel(run, N, min_items=16384)
 
 
 def project_vjp(means, quats, scales, covars, viewmats, Ks, width, height, eps2d, near, conics,
@@ -299,7 +299,7 @@ def project_vjp(means, quats, scales, covars, viewmats, Ks, width, height, eps2d
                   device=DEVICE)
 
     if N:
-        parallel(run, N, min_items=4096)
+        parallel(run, N, min_items=16384)
     if covars is None:
         return v_means, v_quats, v_scales
     return v_means, v_covars

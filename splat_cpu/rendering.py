@@ -83,9 +83,9 @@ def _validate(means, quats, scales, opacities, colors, viewmats, Ks, width, heig
     if covars is None:
         _check_tensor("quats", quats, (N, 4))
         _check_tensor("scales", scales, (N, 3))
-        if (quats.norm(dim=-1) == 0).any():
+        if N and quats.abs().amax(dim=-1).min() == 0:
             _fail("quats", "non-zero", "a zero quaternion")
-        if (scales <= 0).any():
+        if N and scales.min() <= 0:
             _fail("scales", "positive (linear, not log)", f"min {scales.min():g}")
     else:
         if not isinstance(covars, torch.Tensor) or covars.shape[1:] not in ((6,), (3, 3)):

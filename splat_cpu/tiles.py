@@ -4,10 +4,9 @@ A Gaussian's alpha passes 1/255 exactly where 2σ = dᵀ Q d ≤ 2 ln(255 o) =: 
 an ellipse. Binning by that ellipse instead of its bounding box drops the box's empty corner
 tiles (about a fifth of the pairs on the body-shell scene).
 
-Order: the N depths are radix-sorted once (float keys: exact, no quantisation; stable, so
-equal depths keep index order) into ranks, and each pair gets the key (tile << rank_bits) |
-rank, 32 bits wide while they fit (1M Gaussians on a 1024² image), else 64. One more radix
-sort of the pairs then gives every tile's list front to back.
+Order: the N depths are radix-sorted once (float keys: exact, no depth quantisation as
+32-bit (tile, depth) keys would need) and the pairs are then placed by a counting sort over
+tiles, split between threads by ranges of that order; no per-pair sort.
 """
 
 from __future__ import annotations
@@ -15,6 +14,7 @@ from __future__ import annotations
 import torch
 import warp as wp
 
+from . import _warp
 from ._warp import DEVICE, MODULE_OPTIONS, parallel
 
 wp.set_module_options(MODULE_OPTIONS)
@@ -94,55 +94,42 @@ def tile_range(c: float, lo: float, hi: float, n: int):
             wp.min(int(wp.floor((c + hi - 0.5) / 16.0)), n - 1))
 
 
+splat_vec = wp.types.vector(length=6, dtype=wp.float32)
+
+
 @wp.kernel
 def tile_pairs(
-    means2d: wp.array(dtype=wp.vec2),
-    conics: wp.array(dtype=wp.vec3),
-    thresholds: wp.array(dtype=float),
-    radii: wp.array(dtype=wp.vec2i),
+    splats: wp.array(dtype=splat_vec),
+    order: wp.array(dtype=wp.int32),
     tiles_x: int,
     tiles_y: int,
-    i0: int,
+    k0: int,
+    k1: int,
+    slot: int,
     emit: int,
-    rank_bits: int,
     base: int,
-    ranks: wp.array(dtype=wp.int32),
-    starts: wp.array(dtype=wp.int32),
-    counts: wp.array(dtype=wp.int32),
-    keys32: wp.array(dtype=wp.uint32),
-    keys64: wp.array(dtype=wp.int64),
-    gauss_ids: wp.array(dtype=wp.int32),
+    cursors: wp.array2d(dtype=wp.int32),
+    flatten_ids: wp.array(dtype=wp.int32),
 ):
-    """Gaussian i's tiles: counted into counts[i] (emit = 0), or written from starts[i] on as
-    sort keys (tile << rank_bits | depth rank) and ids (emit = 1 into keys32, 2 into keys64)."""
-    i = wp.tid() + i0
-    n = int(0)
-    if radii[i][0] > 0:
-        e = make_ellipse(means2d[i], conics[i], thresholds[i])
+    """One thread's range [k0, k1) of the depth-ordered Gaussians, as a single task, so the
+    per-tile cursors cursors[slot] are its own. emit = 0: count each tile's pairs there;
+    emit = 1: write base + order[k] at the cursor (which starts at this range's place in
+    the tile's list) and advance it. splats[k] = (mx, my, a, b, c, thr) of Gaussian order[k]."""
+    for k in range(k0, k1):
+        v = splats[k]
+        e = make_ellipse(wp.vec2(v[0], v[1]), wp.vec3(v[2], v[3], v[4]), v[5])
         ty0, ty1 = tile_range(e.my, -e.hy, e.hy, tiles_y)
-        at = int(0)
-        key = int(0)
-        if emit != 0:
-            at = starts[i]
-            key = ranks[i]
         for ty in range(ty0, ty1 + 1):
             y = float(ty * TILE) - e.my
             lo, hi = band_span(e, y + 0.5, y + 15.5)
             if lo <= hi:
                 tx0, tx1 = tile_range(e.mx, lo, hi, tiles_x)
-                if emit != 0:
-                    for tx in range(tx0, tx1 + 1):
-                        tile = ty * tiles_x + tx
-                        if emit == 1:
-                            keys32[at + n] = (wp.uint32(tile) << wp.uint32(rank_bits)) | wp.uint32(key)
-                        else:
-                            keys64[at + n] = (wp.int64(tile) << wp.int64(rank_bits)) | wp.int64(key)
-                        gauss_ids[at + n] = base + i
-                        n += 1
-                else:
-                    n += wp.max(tx1 - tx0 + 1, 0)
-    if emit == 0:
-        counts[i] = n
+                for tx in range(tx0, tx1 + 1):
+                    t = ty * tiles_x + tx
+                    c = cursors[slot, t]
+                    if emit != 0:
+                        flatten_ids[c] = base + order[k]
+                    cursors[slot, t] = c + 1
 
 
 def bin_gaussians(means2d, conics, thresholds, radii, depths, width, height, base=0):
@@ -154,61 +141,50 @@ def bin_gaussians(means2d, conics, thresholds, radii, depths, width, height, bas
 
     Returns (tile_offsets [tiles_y·tiles_x + 1] int32, flatten_ids [pairs] int32).
 
-    Steps: 1. count each Gaussian's tiles; 2. radix-sort the Gaussians that have any by depth
-    (stable: equal depths keep index order) to get depth ranks; 3. write the pairs with keys
-    (tile, rank); 4. radix-sort the pairs by key.
+    Steps: 1. radix-sort the kept Gaussians by depth (float keys: exact; stable: equal depths
+    keep index order), dropped ones last; 2. gather their ellipses into that order, so the
+    passes below read memory in sequence; 3. each thread counts, per tile, the pairs of its
+    range of the order; 4. prefix sums give every (thread, tile) its place; 5. each thread
+    writes its pairs there. A counting sort in depth order: no per-pair sort at all.
     """
     N = means2d.shape[0]
     tiles_x = (width + TILE - 1) // TILE
     tiles_y = (height + TILE - 1) // TILE
     n_tiles = tiles_x * tiles_y
     offsets = torch.zeros(n_tiles + 1, dtype=torch.int32)
-    if N == 0:
-        return offsets, torch.empty(0, dtype=torch.int32)
-    geo = [wp.from_torch(means2d, dtype=wp.vec2), wp.from_torch(conics, dtype=wp.vec3),
-           wp.from_torch(thresholds), wp.from_torch(radii, dtype=wp.vec2i), tiles_x, tiles_y]
-    none = wp.empty(0, dtype=wp.int32, device=DEVICE)
-    none32 = wp.empty(0, dtype=wp.uint32, device=DEVICE)
-    none64 = wp.empty(0, dtype=wp.int64, device=DEVICE)
-
-    def launch(emit, rank_bits, ranks, starts, counts, keys32, keys64, ids):
-        def run(_slot, lo, hi):
-            wp.launch(tile_pairs, hi - lo, inputs=[*geo, lo, emit, rank_bits, base, ranks, starts],
-                      outputs=[counts, keys32, keys64, ids], device=DEVICE)
-        parallel(run, N, min_items=4096)
-
-    # 1.
-    counts = torch.empty(N, dtype=torch.int32)
-    launch(0, 0, none, none, wp.from_torch(counts), none32, none64, none)
-    m = int((counts > 0).sum())
+    kept = radii[:, 0] > 0
+    m = int(kept.sum()) if N else 0
     if m == 0:
         return offsets, torch.empty(0, dtype=torch.int32)
-    # 2. Gaussians without tiles go last (radix sort wants room for twice the keys)
+    # 1. (radix sort wants room for twice the keys)
     keys = torch.empty(2 * N, dtype=torch.float32)
     order = torch.empty(2 * N, dtype=torch.int32)
-    keys[:N] = depths.masked_fill(counts == 0, torch.inf)
+    keys[:N] = depths.masked_fill(~kept, torch.inf)
     order[:N] = torch.arange(N, dtype=torch.int32)
     wp.utils.radix_sort_pairs(wp.from_torch(keys), wp.from_torch(order), N)
-    ranks = torch.empty(N, dtype=torch.int32)
-    ranks[order[:N].long()] = torch.arange(N, dtype=torch.int32)
-    # 3. 32-bit keys sort in half the passes of 64-bit ones; ranks, unlike quantised depths,
-    # never reorder close Gaussians
-    rank_bits = max(1, (m - 1).bit_length())
-    key_bits = rank_bits + max(1, (n_tiles - 1).bit_length())
-    wide = key_bits > 32
-    ends = torch.cumsum(counts, 0, dtype=torch.int32)
-    n_pairs = int(ends[-1])
-    starts = ends - counts
-    pair_keys = torch.empty(2 * n_pairs, dtype=torch.int64 if wide else torch.int32)
-    ids = torch.empty(2 * n_pairs, dtype=torch.int32)
-    w_keys = wp.from_torch(pair_keys, dtype=wp.int64 if wide else wp.uint32)
-    launch(2 if wide else 1, rank_bits, wp.from_torch(ranks), wp.from_torch(starts), none,
-           none32 if wide else w_keys, w_keys if wide else none64, wp.from_torch(ids))
+    order = order[:m]
+    # 2.
+    splats = torch.cat([means2d, conics, thresholds[:, None]], dim=1)[order.long()]
+    # 3.
+    n_threads = _warp.NUM_THREADS if m >= 16384 else 1
+    cuts = [m * j // n_threads for j in range(n_threads + 1)]
+    cursors = torch.zeros(n_threads, n_tiles, dtype=torch.int32)
+    args = [wp.from_torch(splats, dtype=splat_vec), wp.from_torch(order), tiles_x, tiles_y]
+    w_cursors = wp.from_torch(cursors)
+
+    def run(emit, flat):
+        def one(slot, _lo, _hi):
+            wp.launch(tile_pairs, 1, inputs=[*args, cuts[slot], cuts[slot + 1], slot, emit, base],
+                      outputs=[w_cursors, flat], device=DEVICE)
+        parallel(one, n_threads, min_items=1)
+
+    run(0, wp.empty(0, dtype=wp.int32, device=DEVICE))
     # 4.
-    wp.utils.radix_sort_pairs(w_keys, wp.from_torch(ids), n_pairs, 0, key_bits)
-    sorted_keys = pair_keys[:n_pairs]
-    if key_bits == 32:  # uint32 keys read back through an int32 tensor
-        sorted_keys = sorted_keys.to(torch.int64) & 0xFFFFFFFF
-    bounds = torch.arange(n_tiles + 1, dtype=sorted_keys.dtype) << rank_bits
-    offsets[:] = torch.searchsorted(sorted_keys, bounds)
-    return offsets, ids[:n_pairs].clone()
+    per_tile = cursors.sum(0)
+    offsets[1:] = torch.cumsum(per_tile, 0)
+    starts = offsets[:-1] + torch.cumsum(cursors, 0) - cursors  # [thread, tile]
+    cursors.copy_(starts)
+    flatten_ids = torch.empty(int(offsets[-1]), dtype=torch.int32)
+    # 5.
+    run(1, wp.from_torch(flatten_ids))
+    return offsets, flatten_ids
