@@ -46,7 +46,24 @@ def build_parser() -> argparse.ArgumentParser:
     _motion_options(conv)
     conv.add_argument("--fps", type=_positive, help="resample the output to this frame rate (default: keep the input's)")
     conv.set_defaults(run=_convert)
+
+    mesh = verbs.add_parser(
+        "mesh", help="write posed body meshes of a motion (.obj, .ply, .glb, or a folder)",
+        description="Pose a body with a motion and write meshes with trimesh: OUT with a mesh "
+                    "extension (.obj, .ply, .glb) gets one frame (--frame, default 0); any other "
+                    "OUT is a folder that gets every frame as %%06d.ply.")
+    mesh.add_argument("input", metavar="MOTION", help="motion file")
+    mesh.add_argument("--out", required=True, metavar="OUT", help="mesh file or folder")
+    mesh.add_argument("--frame", type=int, help="frame index (default: 0 for a file, all for a folder)")
+    _body_option(mesh)
+    _motion_options(mesh)
+    mesh.set_defaults(run=_mesh)
     return parser
+
+
+def _body_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--body", default="default", metavar="default|PATH",
+                   help="body model: the embedded default body, or an SMPL .pkl/.npz you own")
 
 
 def _positive(text: str) -> float:
@@ -92,7 +109,24 @@ def _convert(args) -> int:
     return 0
 
 
+def _body(args):
+    from avatar.body import BodyModel
+
+    return BodyModel.default() if args.body == "default" else BodyModel.from_smpl(args.body)
+
+
+def _mesh(args) -> int:
+    from avatar.export import save_meshes
+
+    motion = _load(args)
+    written = save_meshes(motion, _body(args), args.out, args.frame)
+    where = written[0] if len(written) == 1 else f"{args.out} ({len(written)} frames)"
+    print(f"wrote {where}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
+    from avatar.body import BodyModelError
     from bridge.motion import MotionFormatError
     from bridge.safe_pickle import UnsafePickleError
 
@@ -103,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return args.run(args)
-    except (MotionFormatError, UnsafePickleError, FileNotFoundError, PermissionError) as e:
+    except (MotionFormatError, BodyModelError, UnsafePickleError, FileNotFoundError, PermissionError) as e:
         print(f"motion2avatar {args.verb}: error: {e}", file=sys.stderr)
         return 2
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import resource
 import subprocess
 import sys
@@ -29,6 +28,8 @@ import time
 
 import torch
 import warp as wp
+
+from timing import best
 
 CONFIGS = [(n, s) for n in (10_000, 100_000, 1_000_000) for s in (256, 512, 1024)]
 
@@ -116,16 +117,6 @@ def per_pixel(
     out[y, x] = c
 
 
-def best(fn, repeat):
-    fn()
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return min(times)
-
-
 def run_one(kind, n, size, repeat, baselines, threads):
     import splat_cpu
     from splat_cpu import _warp, reference
@@ -153,7 +144,6 @@ def run_one(kind, n, size, repeat, baselines, threads):
     bwd = min(state["bwd"])
     img, alpha, meta = forward()
 
-    C, N = 1, n
     thr = ellipse_thresholds(scene[3]).contiguous()
     n_tiles = meta["tile_width"] * meta["tile_height"]
     offsets = torch.cat([meta["isect_offsets"].flatten(),
@@ -187,7 +177,7 @@ def run_one(kind, n, size, repeat, baselines, threads):
 
         rec["per_pixel_kernel_ms"] = round(1e3 * best(pixel_kernel, repeat), 2)
         rec["per_pixel_max_abs_diff"] = float((out - img[0].detach()).abs().max())
-        if n * size * size <= 100_000 * 512 * 512:
+        if (n, size) in ((10_000, 256), (100_000, 512)):  # the reference takes minutes elsewhere
             ref_params = [t.clone().requires_grad_() for t in scene[:5]]
 
             def ref_fb():
@@ -205,7 +195,7 @@ def main():
     ap.add_argument("--quick", action="store_true", help="only the 10k/256 and 100k/512 scenes")
     ap.add_argument("--baselines", action="store_true", help="add the per-pixel kernel and the torch reference")
     ap.add_argument("--threads", type=int, nargs="*", default=[0], help="thread counts to run (0: default)")
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--repeat", type=int, default=8)
     ap.add_argument("--one", nargs=3, metavar=("SCENE", "N", "SIZE"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:

@@ -9,6 +9,7 @@ global, before it is imported or called.
 
 from __future__ import annotations
 
+import _compat_pickle
 import io
 import pickle
 from pathlib import Path
@@ -28,6 +29,12 @@ def _load_storage_from_bytes(b: bytes):
     return torch.load(io.BytesIO(b), weights_only=True)
 
 
+def _encode_latin1(text, encoding="latin1"):
+    if not isinstance(text, str) or encoding != "latin1":
+        raise UnsafePickleError(f"_codecs.encode is allowed for latin1 byte strings only, got {encoding!r}")
+    return text.encode("latin1")
+
+
 def _allowed() -> dict[tuple[str, str], object]:
     import collections
 
@@ -39,6 +46,8 @@ def _allowed() -> dict[tuple[str, str], object]:
         ("builtins", "complex"): complex,
         ("numpy", "ndarray"): np.ndarray,
         ("numpy", "dtype"): np.dtype,
+        # protocol 0-2 pickles written by Python 3 store bytes as _codecs.encode(str, "latin1")
+        ("_codecs", "encode"): _encode_latin1,
     }
     # numpy moved its internals from numpy.core to numpy._core in 2.0; files carry either name.
     for mod in ("numpy.core.multiarray", "numpy._core.multiarray"):
@@ -63,6 +72,15 @@ class SafeUnpickler(pickle.Unpickler):
     stand-in class for a library the file was written with).
     """
 
+    @staticmethod
+    def python3_name(module: str, name: str) -> tuple[str, str]:
+        """Python 2 names (``copy_reg``, ``__builtin__``) as Python 3 knows them, as
+        ``pickle`` does for protocols below 3 before it resolves a global (the mapping only
+        covers Python 2 names, so applying it to any protocol changes nothing else)."""
+        if (module, name) in _compat_pickle.NAME_MAPPING:
+            return _compat_pickle.NAME_MAPPING[(module, name)]
+        return _compat_pickle.IMPORT_MAPPING.get(module, module), name
+
     def __init__(self, file, *, extra: dict | None = None, source: str = "pickle"):
         super().__init__(file, encoding="latin1")
         self._allowed = _allowed()
@@ -70,6 +88,7 @@ class SafeUnpickler(pickle.Unpickler):
         self._source = source
 
     def find_class(self, module: str, name: str):
+        module, name = self.python3_name(module, name)
         key = (module, name)
         if key in self._extra:
             return self._extra[key]

@@ -1,18 +1,22 @@
 """Tile compositing kernels: forward, and its hand-written backward.
 
 One task per 16×16 tile. A tile's 256 pixels live in fixed 16×16 local matrices (row r, lane
-i) so that the lane loop, with a constant trip count, compiles to one 16-wide vector op per
-step. Each Gaussian of the tile's front-to-back list is tested against the rows it can reach
-(the ellipse's row span, then per row its exact x span) before any exp is taken, rows whose
-pixels are all finished are skipped, and the tile stops once all are.
+i); the lane loop has a constant trip count and is kept a loop (`max_unroll` 1), so clang's
+loop vectoriser turns each step into one 16-wide AVX-512 op. Unrolled, as warp does by default
+for short loops, the 16 copies were left to the SLP vectoriser, which kept most of them scalar
+(backward 4x slower). Lane code avoids `and`/`or` (warp emits short-circuit branches) and calls
+(libm's expf: see `exp_neg`).
 
-Channels go through in groups of 4 (colour chunks); the caller pads and loops.
+Each Gaussian of a tile's front-to-back list is tested against the rows it can reach (its
+ellipse's row span, then per row whether the chord meets the tile) before any exp is taken;
+every 32 blends, rows whose pixels have all stopped are retired, and the tile ends once all
+are. Channels go through in groups of 4; the caller pads and loops.
 
 The backward walks each tile's list back to front, re-evaluating every α with the same code
 as the forward, so it agrees with the forward's decisions about which blends happened; it
-recovers each pixel's transmittance before a blend from the one after, and keeps the colour
-behind as a running sum (see `raster_backward`). `wp.Tape` cannot produce this: the loop
-carries T from one Gaussian to the next.
+recovers each pixel's transmittance before a blend from the one after, and keeps the weighted
+gradient of the blends behind as a running sum (see `raster_backward`). `wp.Tape` cannot
+produce this: the loop carries T from one Gaussian to the next.
 """
 
 from __future__ import annotations
@@ -33,18 +37,13 @@ row_vec = wp.types.vector(length=TILE, dtype=wp.float32)
 
 
 @wp.func
-def row_lanes(mx: float, q: wp.vec3, thr: float, dy: float, x0: float):
-    """Lanes i (pixel centre x0+i+0.5) inside the ellipse on row offset dy; (l0 > l1) if none."""
+def row_hits(mx: float, q: wp.vec3, thr: float, inv_a: float, dy: float, x0: float):
+    """Whether the ellipse's chord on row offset dy reaches the tile's pixel centres
+    [x0 + 0.5, x0 + 15.5]. The chord is centred at mx − b·dy/a with half-width √disc / a;
+    comparing squares keeps the square root and divisions off the row loop."""
     disc = dy * dy * (q[1] * q[1] - q[0] * q[2]) + q[0] * thr
-    l0 = int(16)
-    l1 = int(-1)
-    if disc >= 0.0:
-        h = wp.sqrt(disc)
-        xa = mx + (-q[1] * dy - h) / q[0]
-        xb = mx + (-q[1] * dy + h) / q[0]
-        l0 = wp.max(int(wp.ceil(xa - x0 - 0.5)), 0)
-        l1 = wp.min(int(wp.floor(xb - x0 - 0.5)), 15)
-    return l0, l1
+    gap = wp.max(wp.abs(mx - q[1] * dy * inv_a - (x0 + 8.0)) - 7.5, 0.0)
+    return disc >= 0.0 and gap * gap * q[0] * q[0] <= disc
 
 
 @wp.func
@@ -123,11 +122,11 @@ def raster_forward(
         r0 = wp.max(int(wp.ceil(m[1] - hy - y0 - 0.5)), 0)
         r1 = wp.min(int(wp.floor(m[1] + hy - y0 - 0.5)), 15)
         kf = float(k - start)
+        inv_a = 1.0 / q[0]
         for r in range(r0, r1 + 1):
             if row_live[r] > 0.0:
                 dy = y0 + float(r) + 0.5 - m[1]
-                l0, l1 = row_lanes(m[0], q, thr, dy, x0)
-                if l0 <= l1:
+                if row_hits(m[0], q, thr, inv_a, dy, x0):
                     for i in range(16):
                         dx = x0 + float(i) + 0.5 - m[0]
                         alpha, gexp = blend_alpha(q, o, dx, dy)
@@ -240,6 +239,7 @@ def raster_backward(
         r0 = wp.max(int(wp.ceil(m[1] - hy - y0 - 0.5)), 0)
         r1 = wp.min(int(wp.floor(m[1] + hy - y0 - 0.5)), 15)
         kf = float(k - start)
+        inv_a = 1.0 / q[0]
         # per-lane partial sums, reduced once per Gaussian: keeps the lane loop elementwise
         a_mx = row_vec(0.0)
         a_my = row_vec(0.0)
@@ -253,8 +253,7 @@ def raster_backward(
         a_c3 = row_vec(0.0)
         for r in range(r0, r1 + 1):
             dy = y0 + float(r) + 0.5 - m[1]
-            l0, l1 = row_lanes(m[0], q, thr, dy, x0)
-            if l0 <= l1:
+            if row_hits(m[0], q, thr, inv_a, dy, x0):
                 for i in range(16):
                     dx = x0 + float(i) + 0.5 - m[0]
                     alpha, gexp = blend_alpha(q, o, dx, dy)

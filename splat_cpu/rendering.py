@@ -1,10 +1,11 @@
 """`rasterization`: gsplat's entry point for classic 3DGS, on the CPU, forward and backward.
 
-The pipeline per call: covariances (warp) -> EWA projection (warp) -> per-camera tile binning
-(warp) -> tile compositing (warp, on both cores) -> background and expected depth (torch).
-Two `torch.autograd.Function`s join the warp kernels to torch: one for projection, one for
-compositing, so that `meta["means2d"]` is a real graph node and `.retain_grad()` on it gives
-the screen-space gradients 3DGS densification reads, as in gsplat.
+Per call: validation -> EWA projection of every Gaussian for every camera (`project`) ->
+per-camera tile lists in depth order (`tiles`) -> tile compositing (`raster`) -> background
+and expected depth (torch). Kernels run on all cores by splitting their tasks between threads
+(`_warp.parallel`). Two `torch.autograd.Function`s join the kernels to torch: projection and
+compositing, so `meta["means2d"]` is a real graph node and `.retain_grad()` on it gives the
+screen-space gradients that 3DGS densification reads, as with gsplat.
 """
 
 from __future__ import annotations

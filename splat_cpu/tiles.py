@@ -121,7 +121,10 @@ def tile_pairs(
         ty0, ty1 = tile_range(e.my, -e.hy, e.hy, tiles_y)
         for ty in range(ty0, ty1 + 1):
             y = float(ty * TILE) - e.my
-            lo, hi = band_span(e, y + 0.5, y + 15.5)
+            lo = -e.hx
+            hi = e.hx
+            if ty0 != ty1:  # one tile row holding the whole ellipse needs no chord
+                lo, hi = band_span(e, y + 0.5, y + 15.5)
             if lo <= hi:
                 tx0, tx1 = tile_range(e.mx, lo, hi, tiles_x)
                 for tx in range(tx0, tx1 + 1):

@@ -117,6 +117,21 @@ def test_edge_case_gaussians():
     assert radii[3].min() > W  # the huge one reaches past the image on every side
 
 
+def test_alpha_is_capped_at_0_99():
+    """An opaque Gaussian leaves 1% of the background showing at its centre, as in 3DGS."""
+    views, Ks = cameras(1, 15, 15)  # the Gaussian's centre falls on pixel (7, 7)'s centre
+    one = torch.ones(1)
+    args = (torch.zeros(1, 3), torch.tensor([[1.0, 0, 0, 0]]), torch.full((1, 3), 0.3), one,
+            torch.ones(1, 3), views, Ks, 15, 15)
+    out, ref = render_both(*args, backgrounds=torch.zeros(1, 3))
+    assert_images_match(out, ref)
+    assert out[1].max() == pytest.approx(0.99, abs=1e-6)
+    p = [t.clone().requires_grad_() for t in args[:5]]
+    img, alpha, _ = splat_cpu.rasterization(*p, *args[5:])
+    alpha[0, 7, 7].sum().backward()
+    assert p[3].grad.abs().max() == 0  # clamped: the centre pixel does not depend on opacity
+
+
 def test_saturating_pixels_stop_early():
     """Many opaque layers: transmittance hits the 1e-4 stop on most pixels."""
     W = H = 32

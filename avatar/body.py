@@ -1,0 +1,307 @@
+"""Body models with SMPL's skeleton: SMPL files a user supplies, or the embedded default body.
+
+`BodyModel.forward` follows SMPL's definition (Loper et al. 2015; smplx's `lbs`), in torch,
+batched and differentiable:
+
+1. shape: v_shaped = v_template + shapedirs · betas
+2. joints: J = J_regressor · v_shaped (the fixed rest joints when the model has no regressor)
+3. pose blend shapes: v_posed = v_shaped + posedirs · vec(R(θ_j) − I) over joints 1..23
+4. kinematic chain (`bridge.skeleton.forward_kinematics`): global joint rotations G_j and
+   positions; the skinning transforms A_j = [G_j | p_j − G_j J_j] map rest to posed space
+5. linear blend skinning: v = Σ_j w_j A_j v_posed, then + trans
+
+The default body (`BodyModel.default()`) has no shape or pose blend shapes: steps 1 and 3 are
+the identity for it, and betas are rejected.
+"""
+
+from __future__ import annotations
+
+import pickle
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bridge.rotations import axis_angle_to_matrix
+from bridge.safe_pickle import SafeUnpickler, UnsafePickleError
+from bridge.skeleton import NUM_JOINTS, PARENTS, forward_kinematics
+
+__all__ = ["BodyModel", "BodyOutput", "BodyModelError"]
+
+ASSET = Path(__file__).resolve().parent / "assets" / "default_body.npz"
+SEGMENT_NAMES = ("skin", "hair", "upper_clothing", "lower_clothing", "shoes")
+
+
+class BodyModelError(ValueError):
+    """A body model file or argument is not what a body model needs."""
+
+
+@dataclass
+class BodyOutput:
+    """Posed bodies: vertices (B, V, 3), joints (B, 24, 3), and the skinning transforms
+    (B, 24, 4, 4) that map rest-pose points to posed ones (before `trans` is added)."""
+
+    vertices: torch.Tensor
+    joints: torch.Tensor
+    transforms: torch.Tensor
+
+
+def _tensor(x, dtype=torch.float32):
+    return None if x is None else torch.as_tensor(np.asarray(x), dtype=dtype)
+
+
+class BodyModel:
+    """Template, skinning weights and SMPL's 24-joint skeleton, posed by SMPL axis-angle poses.
+
+    Attributes (torch, float32): v_template (V, 3), faces (F, 3) int64, weights (V, 24),
+    rest_joints (24, 3), parents (24,) int64 (SMPL's), and when the model has them shapedirs
+    (V, 3, S), posedirs (207, V·3) as smplx stores it, J_regressor (24, V). `segments` (V,)
+    int64 indexes SEGMENT_NAMES for the default body, else None.
+    """
+
+    def __init__(self, v_template, faces, weights, rest_joints=None, shapedirs=None,
+                 posedirs=None, J_regressor=None, segments=None, name="body"):
+        self.name = name
+        self.v_template = _tensor(v_template)
+        self.faces = _tensor(faces, torch.int64)
+        self.weights = _tensor(weights)
+        self.shapedirs = _tensor(shapedirs)
+        self.posedirs = _tensor(posedirs)
+        self.J_regressor = _tensor(J_regressor)
+        self.segments = _tensor(segments, torch.int64)
+        self.parents = torch.tensor(PARENTS, dtype=torch.int64)
+        V = self.v_template.shape[0] if self.v_template.dim() == 2 else -1
+        checks = [
+            ("v_template", self.v_template, (V, 3)),
+            ("faces", self.faces, (self.faces.shape[0], 3)),
+            ("weights", self.weights, (V, NUM_JOINTS)),
+        ]
+        if self.shapedirs is not None:
+            checks.append(("shapedirs", self.shapedirs, (V, 3, self.shapedirs.shape[-1])))
+        if self.posedirs is not None:
+            checks.append(("posedirs", self.posedirs, ((NUM_JOINTS - 1) * 9, V * 3)))
+        if self.J_regressor is not None:
+            checks.append(("J_regressor", self.J_regressor, (NUM_JOINTS, V)))
+        if self.segments is not None:
+            checks.append(("segments", self.segments, (V,)))
+        for key, value, shape in checks:
+            if V < 0 or tuple(value.shape) != shape:
+                raise BodyModelError(f"{name}: '{key}' must have shape {shape}, got {tuple(value.shape)}")
+            if value.is_floating_point() and not torch.isfinite(value).all():
+                raise BodyModelError(f"{name}: '{key}' has non-finite values")
+        if self.faces.numel() and (self.faces.min() < 0 or self.faces.max() >= V):
+            raise BodyModelError(f"{name}: 'faces' index vertices outside [0, {V})")
+        if rest_joints is None:
+            if self.J_regressor is None:
+                raise BodyModelError(f"{name}: needs either 'rest_joints' or 'J_regressor'")
+            rest_joints = self.J_regressor @ self.v_template
+        self.rest_joints = _tensor(rest_joints)
+        if tuple(self.rest_joints.shape) != (NUM_JOINTS, 3):
+            raise BodyModelError(f"{name}: 'rest_joints' must have shape (24, 3), got {tuple(self.rest_joints.shape)}")
+
+    @property
+    def num_vertices(self) -> int:
+        return self.v_template.shape[0]
+
+    @property
+    def num_betas(self) -> int:
+        return 0 if self.shapedirs is None else self.shapedirs.shape[-1]
+
+    # ------------------------------------------------------------------ posing
+
+    def shape(self, betas=None):
+        """Steps 1-2: (v_shaped (B, V, 3) or (1, V, 3), joints (B, 24, 3) or (1, 24, 3))."""
+        if betas is None:
+            return self.v_template[None], self.rest_joints[None]
+        betas = torch.as_tensor(betas, dtype=torch.float32)
+        if betas.dim() == 1:
+            betas = betas[None]
+        if betas.dim() != 2 or not torch.isfinite(betas).all():
+            raise BodyModelError(f"{self.name}: betas must be finite, shape (B, S); got {tuple(betas.shape)}")
+        if betas.shape[1] > self.num_betas:
+            if self.num_betas == 0:
+                raise BodyModelError(f"{self.name}: this body has no shape space; pass betas=None")
+            raise BodyModelError(
+                f"{self.name}: {betas.shape[1]} betas given, the model holds {self.num_betas}")
+        v = self.v_template + torch.einsum("bs,vcs->bvc", betas, self.shapedirs[..., :betas.shape[1]])
+        J = torch.einsum("jv,bvc->bjc", self.J_regressor, v) if self.J_regressor is not None else (
+            self.rest_joints.expand(v.shape[0], -1, -1))
+        return v, J
+
+    def forward(self, poses, trans=None, betas=None) -> BodyOutput:
+        """Pose the body.
+
+        Args:
+            poses: (B, 24, 3) or (B, 72) SMPL axis-angle (joint 0 is the global orientation).
+            trans: optional (B, 3) SMPL ``transl``.
+            betas: optional (B, S) or (S,) shape coefficients, S ≤ num_betas.
+        Returns:
+            BodyOutput with vertices (B, V, 3), joints (B, 24, 3), transforms (B, 24, 4, 4).
+        """
+        poses = torch.as_tensor(poses, dtype=torch.float32)
+        if poses.dim() == 2 and poses.shape[1] == NUM_JOINTS * 3:
+            poses = poses.reshape(-1, NUM_JOINTS, 3)
+        if poses.dim() != 3 or poses.shape[1:] != (NUM_JOINTS, 3):
+            raise BodyModelError(f"{self.name}: poses must have shape (B, 24, 3) or (B, 72), got {tuple(poses.shape)}")
+        if not torch.isfinite(poses).all():
+            raise BodyModelError(f"{self.name}: poses has non-finite values")
+        B = poses.shape[0]
+        if trans is not None:
+            trans = torch.as_tensor(trans, dtype=torch.float32)
+            if trans.shape != (B, 3) or not torch.isfinite(trans).all():
+                raise BodyModelError(f"{self.name}: trans must be finite, shape ({B}, 3); got {tuple(trans.shape)}")
+        # 1-2.
+        v_shaped, J = self.shape(betas)
+        if v_shaped.shape[0] not in (1, B):
+            raise BodyModelError(f"{self.name}: {v_shaped.shape[0]} betas rows for {B} poses")
+        # 3.
+        R = axis_angle_to_matrix(poses)
+        v_posed = v_shaped
+        if self.posedirs is not None:
+            feature = (R[:, 1:] - torch.eye(3)).reshape(B, -1)
+            v_posed = v_shaped + (feature @ self.posedirs).reshape(B, -1, 3)
+        # 4.
+        G, joints = forward_kinematics(R, J)
+        t = joints - (G @ J[..., None])[..., 0]
+        A = torch.cat([torch.cat([G, t[..., None]], -1),
+                       torch.tensor([0.0, 0.0, 0.0, 1.0]).expand(B, NUM_JOINTS, 1, 4)], -2)
+        # 5.
+        T = torch.einsum("vj,bjrc->bvrc", self.weights, A[..., :3, :])
+        verts = (T[..., :3] @ v_posed.expand(B, -1, -1)[..., None])[..., 0] + T[..., 3]
+        if trans is not None:
+            verts = verts + trans[:, None]
+            joints = joints + trans[:, None]
+        return BodyOutput(verts, joints, A)
+
+    __call__ = forward
+
+    # ------------------------------------------------------------------ loading
+
+    @classmethod
+    def default(cls) -> "BodyModel":
+        """The embedded default body (derived from Anny's CC0 MakeHuman assets; see
+        avatar/assets/README.md): neutral, in SMPL's T-pose and axes, metres."""
+        if not ASSET.exists():
+            raise BodyModelError(f"{ASSET}: the default body asset is missing from the installation")
+        with np.load(ASSET, allow_pickle=False) as z:
+            return cls(z["v_template"], z["faces"], z["weights"].astype(np.float32),
+                       rest_joints=z["rest_joints"], segments=z["segments"], name="default body")
+
+    @classmethod
+    def from_smpl(cls, path, gender=None) -> "BodyModel":
+        """Load SMPL as distributed: the chumpy-pickled `.pkl` (read without chumpy, through a
+        restricted unpickler) or an smplx-style `.npz`. `gender` only names the model (the
+        file decides); the shape space is whatever the file holds."""
+        path = Path(path)
+        if not path.exists():
+            raise BodyModelError(f"{path}: no such file")
+        name = f"SMPL {gender}" if gender else f"SMPL ({path.name})"
+        if path.suffix == ".npz":
+            try:
+                with np.load(path, allow_pickle=False) as z:
+                    data = {k: z[k] for k in z.files}
+            except (ValueError, zipfile.BadZipFile) as e:
+                raise BodyModelError(f"{path}: not a plain-array .npz ({e})") from None
+        else:
+            data = _load_smpl_pickle(path)
+        return cls._from_smpl_dict(data, path, name)
+
+    @classmethod
+    def _from_smpl_dict(cls, data, path, name):
+        if not isinstance(data, dict):
+            raise BodyModelError(f"{path}: expected a dict of SMPL arrays, got {type(data).__name__}")
+        missing = [k for k in ("v_template", "f", "weights", "J_regressor", "kintree_table") if k not in data]
+        if missing:
+            raise BodyModelError(f"{path}: missing key(s) {', '.join(missing)} (found {', '.join(sorted(data))})")
+        kintree = np.asarray(data["kintree_table"]).astype(np.int64)
+        if kintree.shape != (2, NUM_JOINTS) or tuple(kintree[0, 1:]) != PARENTS[1:]:
+            raise BodyModelError(
+                f"{path}: 'kintree_table' is not SMPL's 24-joint tree (shape {kintree.shape}); "
+                "SMPL+H/SMPL-X files are not supported")
+        v = np.asarray(data["v_template"], dtype=np.float64)
+        posedirs = data.get("posedirs")
+        if posedirs is not None:  # SMPL stores (V, 3, 207); smplx's layout is (207, V·3)
+            posedirs = np.asarray(posedirs, dtype=np.float64)
+            if posedirs.ndim == 3:
+                posedirs = posedirs.reshape(-1, posedirs.shape[-1]).T
+        shapedirs = data.get("shapedirs")
+        return cls(v, np.asarray(data["f"]).astype(np.int64), np.asarray(data["weights"]),
+                   shapedirs=None if shapedirs is None else np.asarray(shapedirs),
+                   posedirs=posedirs, J_regressor=np.asarray(data["J_regressor"]), name=name)
+
+
+# ---------------------------------------------------------------------------------------------
+# SMPL's pickles without chumpy
+
+
+class _ChumpyArray:
+    """Stands in for any chumpy object: its pickled state holds the value as 'x'."""
+
+    def __setstate__(self, state):
+        self.state = state
+
+
+class _SparseMatrix:
+    """Stands in for scipy.sparse csc/csr matrices (SMPL's J_regressor)."""
+
+    def __setstate__(self, state):
+        self.state = state
+
+
+def _reconstructor(cls, base, state):
+    # Python 2's protocol-0/1 pickles build objects with copy_reg._reconstructor; allow it
+    # only for the stand-ins
+    if cls not in (_ChumpyArray, _SparseMatrix):
+        raise UnsafePickleError(f"refusing to reconstruct {cls!r}")
+    return object.__new__(cls)
+
+
+class _SmplUnpickler(SafeUnpickler):
+    def find_class(self, module, name):
+        module, name = self.python3_name(module, name)
+        if module == "chumpy" or module.startswith("chumpy."):
+            return _ChumpyArray
+        if module.startswith("scipy.sparse") and name in ("csc_matrix", "csr_matrix"):
+            return _SparseMatrix
+        if (module, name) == ("copyreg", "_reconstructor"):
+            return _reconstructor
+        if (module, name) == ("builtins", "object"):
+            return object
+        return super().find_class(module, name)
+
+
+def _to_array(obj, key, path):
+    if isinstance(obj, _ChumpyArray):
+        if "x" not in obj.state:
+            raise BodyModelError(f"{path}: '{key}' is a chumpy expression, not a stored array; "
+                                 "only chumpy arrays (Ch) are supported")
+        return np.asarray(obj.state["x"])
+    if isinstance(obj, _SparseMatrix):
+        st = obj.state
+        shape = tuple(st.get("_shape", st.get("shape", ())))
+        fmt = st.get("format", "csc")
+        data, indices, indptr = (np.asarray(st[k]) for k in ("data", "indices", "indptr"))
+        dense = np.zeros(shape)
+        for major in range(len(indptr) - 1):
+            sl = slice(indptr[major], indptr[major + 1])
+            if fmt == "csc":
+                dense[indices[sl], major] = data[sl]
+            else:
+                dense[major, indices[sl]] = data[sl]
+        return dense
+    return obj
+
+
+def _load_smpl_pickle(path):
+    with open(path, "rb") as f:
+        try:
+            data = _SmplUnpickler(f, source=str(path)).load()
+        except UnsafePickleError:
+            raise
+        except (pickle.UnpicklingError, EOFError, AttributeError, KeyError, TypeError) as e:
+            raise BodyModelError(f"{path}: not a readable SMPL pickle ({e})") from None
+    if not isinstance(data, dict):
+        raise BodyModelError(f"{path}: expected a dict of SMPL arrays, got {type(data).__name__}")
+    return {k: _to_array(v, k, path) for k, v in data.items()}

@@ -1,0 +1,130 @@
+"""Exports that need a body: ARAH / 3DGS-Avatar per-frame SMPL files, and posed meshes."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bridge.motion import Motion, MotionFormatError
+
+from .body import BodyModel
+
+__all__ = ["pose_motion", "save_arah_sequence", "save_meshes", "MESH_FORMATS"]
+
+MESH_FORMATS = (".obj", ".ply", ".glb")
+BATCH = 64  # frames posed at once: bounds memory on long motions
+
+
+def body_trans(motion: Motion, body: BodyModel) -> np.ndarray:
+    """The motion's SMPL `transl` for this body: SMPL puts the root at rest_joints[0] + trans,
+    so when the motion was solved on another skeleton, shift by the difference of the rest
+    pelvises to keep the pelvis where the motion puts it."""
+    trans = np.asarray(motion.trans, dtype=np.float64)
+    if motion.rest_joints is not None:
+        trans = trans + np.asarray(motion.rest_joints)[0] - body.rest_joints[0].double().numpy()
+    return trans
+
+
+def pose_motion(motion: Motion, body: BodyModel, frames=None, betas=None):
+    """Yield (frame index, BodyOutput of one frame batch) for the motion's frames (all by
+    default), BATCH frames at a time, without `trans` applied; also yields the trans used."""
+    frames = np.arange(motion.num_frames) if frames is None else np.asarray(frames)
+    trans = body_trans(motion, body)
+    poses = np.asarray(motion.poses, dtype=np.float32)
+    with torch.no_grad():
+        for start in range(0, len(frames), BATCH):
+            idx = frames[start:start + BATCH]
+            b = None if betas is None else torch.as_tensor(betas, dtype=torch.float32).expand(len(idx), -1)
+            yield idx, body.forward(torch.from_numpy(poses[idx]), None, b), trans[idx]
+
+
+def _atomic_write(path: Path, write) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _savez(path, arrays) -> None:
+    with open(path, "wb") as f:  # a file object: np.savez would append ".npz" to a name
+        np.savez(f, **arrays)
+
+
+def save_arah_sequence(motion: Motion, body: BodyModel, folder, betas=None) -> list[Path]:
+    """Write `folder/models/%06d.npz`, the per-frame SMPL files that ARAH and 3DGS-Avatar read
+    for novel-pose animation, one per frame of the motion.
+
+    Each holds root_orient (3), pose_body (63), pose_hand (6) (SMPL's axis-angle split as
+    those projects split it), trans (3), betas, minimal_shape (V, 3: the shaped body in the
+    zero pose), Jtr_posed (24, 3: posed joints, trans included) and bone_transforms
+    (24, 4, 4: the skinning transforms, trans not included), all float32. Existing files of
+    the same names are replaced, each only once complete.
+    """
+    folder = Path(folder)
+    models = folder / "models"
+    try:
+        models.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise MotionFormatError(f"{folder}: cannot create the output folder ({e})") from None
+    nb = body.num_betas
+    b = np.zeros(max(nb, 10), np.float32) if betas is None else np.asarray(betas, np.float32).ravel()
+    minimal_shape = body.shape(None if betas is None else torch.from_numpy(b)[None])[0][0].numpy()
+    poses = np.asarray(motion.poses, dtype=np.float32)
+    written = []
+    for idx, out, trans in pose_motion(motion, body, betas=None if betas is None else b[None]):
+        for k, t in enumerate(idx):
+            path = models / f"{t:06d}.npz"
+            arrays = dict(
+                root_orient=poses[t, 0], pose_body=poses[t, 1:22].reshape(63),
+                pose_hand=poses[t, 22:24].reshape(6), trans=trans[k].astype(np.float32),
+                betas=b, minimal_shape=minimal_shape,
+                Jtr_posed=(out.joints[k].numpy() + trans[k]).astype(np.float32),
+                bone_transforms=out.transforms[k].numpy().astype(np.float32),
+            )
+            _atomic_write(path, lambda tmp, a=arrays: _savez(tmp, a))
+            written.append(path)
+    return written
+
+
+def save_meshes(motion: Motion, body: BodyModel, out, frame: int | None = None) -> list[Path]:
+    """Posed meshes with trimesh. `out` with a mesh extension (.obj, .ply, .glb) gets one
+    frame (`frame`, default 0); any other path is a folder that gets every frame as
+    `%06d.ply` (or one frame when `frame` is given)."""
+    import trimesh
+
+    out = Path(out)
+    single = out.suffix.lower() in MESH_FORMATS
+    if out.suffix and not single:
+        raise MotionFormatError(f"{out}: unknown mesh extension '{out.suffix}'; use "
+                                f"{', '.join(MESH_FORMATS)}, or a folder for all frames")
+    T = motion.num_frames
+    if frame is not None and not 0 <= frame < T:
+        raise MotionFormatError(f"--frame {frame}: the motion has frames 0..{T - 1}")
+    frames = [frame if frame is not None else 0] if single or frame is not None else list(range(T))
+    if single:
+        if not out.parent.exists():
+            raise MotionFormatError(f"{out}: folder {out.parent} does not exist")
+        targets = {frames[0]: out}
+    else:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise MotionFormatError(f"{out}: cannot create the output folder ({e})") from None
+        targets = {t: out / f"{t:06d}.ply" for t in frames}
+    faces = body.faces.numpy()
+    written = []
+    for idx, posed, trans in pose_motion(motion, body, frames):
+        for k, t in enumerate(idx):
+            mesh = trimesh.Trimesh(posed.vertices[k].numpy() + trans[k], faces, process=False)
+            path = targets[int(t)]
+            _atomic_write(path, lambda tmp, m=mesh, p=path: m.export(tmp, file_type=p.suffix[1:].lower()))
+            written.append(path)
+    return written
