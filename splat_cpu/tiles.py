@@ -2,7 +2,7 @@
 
 A Gaussian's alpha passes 1/255 exactly where 2σ = dᵀ Q d ≤ 2 ln(255 o) =: thr (Q its conic),
 an ellipse. Binning by that ellipse instead of its bounding box drops the box's empty corner
-tiles (about a fifth of the pairs on the body-shell scene).
+tiles (308k instead of 371k pairs on the body-shell scene).
 
 Order: the N depths are radix-sorted once (float keys: exact, no depth quantisation as
 32-bit (tile, depth) keys would need) and the pairs are then placed by a counting sort over
