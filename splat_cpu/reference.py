@@ -151,6 +151,7 @@ def composite(means2d, conics, opacities, colors, depths, radii, width, height, 
 def rasterization(
     means, quats, scales, opacities, colors, viewmats, Ks, width, height,
     near_plane=0.01, far_plane=1e10, eps2d=0.3, backgrounds=None, render_mode="RGB", covars=None,
+    sh_degree=None,
 ):
     """Same arguments and outputs as `splat_cpu.rasterization` (meta holds radii, means2d,
     depths, conics only). Accepts float32 or float64."""
@@ -164,7 +165,11 @@ def rasterization(
     radii, means2d, depths, conics = project(
         means, cov3, viewmats, Ks, width, height, opacities, near_plane, far_plane, eps2d
     )
-    if colors.dim() == 2:
+    if sh_degree is not None:
+        from .sh import sh_colors
+
+        colors = sh_colors(sh_degree, means, colors, viewmats)
+    elif colors.dim() == 2:
         colors = colors.expand(C, -1, -1)
     if render_mode in ("D", "ED"):
         colors = depths[..., None]

@@ -18,6 +18,7 @@ from . import raster as _raster
 from . import _warp
 from ._warp import init as _init
 from ._warp import parallel
+from .sh import MAX_DEGREE, sh_colors
 from .tiles import TILE, bin_gaussians, ellipse_thresholds
 
 RENDER_MODES = ("RGB", "D", "ED", "RGB+D", "RGB+ED")
@@ -56,7 +57,7 @@ def _check_tensor(name, x, shape, allow_none=False):
 
 
 def _validate(means, quats, scales, opacities, colors, viewmats, Ks, width, height,
-              near_plane, far_plane, eps2d, backgrounds, render_mode, covars):
+              near_plane, far_plane, eps2d, backgrounds, render_mode, covars, sh_degree=None):
     if render_mode not in RENDER_MODES:
         _fail("render_mode", f"one of {RENDER_MODES}", repr(render_mode))
     for name, v in (("width", width), ("height", height)):
@@ -93,13 +94,25 @@ def _validate(means, quats, scales, opacities, colors, viewmats, Ks, width, heig
             _fail("covars", "of shape [N,6] or [N,3,3]",
                   list(covars.shape) if isinstance(covars, torch.Tensor) else type(covars))
         _check_tensor("covars", covars, (N,) + tuple(covars.shape[1:]))
-    if not isinstance(colors, torch.Tensor) or colors.dim() not in (2, 3):
-        _fail("colors", "of shape [N,D] or [C,N,D]",
-              list(colors.shape) if isinstance(colors, torch.Tensor) else type(colors))
-    _check_tensor("colors", colors, ((N, None) if colors.dim() == 2 else (C, N, None)))
-    D = colors.shape[-1]
-    if render_mode in ("RGB", "RGB+D", "RGB+ED") and D < 1:
-        _fail("colors", "at least one channel", list(colors.shape))
+    if sh_degree is None:
+        if not isinstance(colors, torch.Tensor) or colors.dim() not in (2, 3):
+            _fail("colors", "of shape [N,D] or [C,N,D]",
+                  list(colors.shape) if isinstance(colors, torch.Tensor) else type(colors))
+        _check_tensor("colors", colors, ((N, None) if colors.dim() == 2 else (C, N, None)))
+        D = colors.shape[-1]
+        if render_mode in ("RGB", "RGB+D", "RGB+ED") and D < 1:
+            _fail("colors", "at least one channel", list(colors.shape))
+    else:
+        if isinstance(sh_degree, bool) or not isinstance(sh_degree, int) or not 0 <= sh_degree <= MAX_DEGREE:
+            _fail("sh_degree", f"None or an int in [0, {MAX_DEGREE}]", repr(sh_degree))
+        if not isinstance(colors, torch.Tensor) or colors.dim() not in (3, 4):
+            _fail("colors", "SH coefficients of shape [N,K,3] or [C,N,K,3] when sh_degree is set",
+                  list(colors.shape) if isinstance(colors, torch.Tensor) else type(colors))
+        _check_tensor("colors", colors, ((N, None, 3) if colors.dim() == 3 else (C, N, None, 3)))
+        if colors.shape[-2] < (sh_degree + 1) ** 2:
+            _fail("colors", f"at least {(sh_degree + 1) ** 2} SH coefficients for sh_degree "
+                  f"{sh_degree}", list(colors.shape))
+        D = 3
     _check_tensor("backgrounds", backgrounds, (C, D), allow_none=True)
     return C, N, D
 
@@ -272,6 +285,7 @@ def rasterization(
     backgrounds: torch.Tensor | None = None,
     render_mode: str = "RGB",
     covars: torch.Tensor | None = None,
+    sh_degree: int | None = None,
 ):
     """Render 3D Gaussians to C images: gsplat's `rasterization` for classic 3DGS, on the CPU.
 
@@ -283,7 +297,8 @@ def rasterization(
         quats: rotations, w,x,y,z, any non-zero norm (normalised here). [N, 4]
         scales: standard deviations along the rotated axes, linear. [N, 3]
         opacities: in [0, 1]. [N]
-        colors: per-Gaussian features, any D >= 1; or per camera. [N, D] or [C, N, D]
+        colors: per-Gaussian features, any D >= 1; or per camera. [N, D] or [C, N, D].
+            With sh_degree: spherical-harmonic coefficients. [N, K, 3] or [C, N, K, 3]
         viewmats: world-to-camera matrices (OpenCV: x right, y down, z forward). [C, 4, 4]
         Ks: pinhole intrinsics [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]; pixel centres at +0.5. [C, 3, 3]
         width, height: image size in pixels.
@@ -294,6 +309,9 @@ def rasterization(
             D / alpha), "RGB+D", "RGB+ED" (depth appended as the last channel).
         covars: covariances instead of quats and scales: full, or gsplat's packed upper
             triangle (xx, xy, xz, yy, yz, zz). [N, 3, 3] or [N, 6]
+        sh_degree: None, or 0-3: colors are SH coefficients (K ≥ (sh_degree + 1)²),
+            evaluated per camera at the direction from its centre to each mean, + 0.5 and
+            clamped at 0, as gsplat does (`splat_cpu.sh`).
 
     Returns:
         render_colors: [C, height, width, X], X = D, 1 or D + 1 by render_mode.
@@ -314,7 +332,7 @@ def rasterization(
     semantics as plain torch.
     """
     C, N, D = _validate(means, quats, scales, opacities, colors, viewmats, Ks, width, height,
-                        near_plane, far_plane, eps2d, backgrounds, render_mode, covars)
+                        near_plane, far_plane, eps2d, backgrounds, render_mode, covars, sh_degree)
     if covars is not None:
         quats = scales = None
         if covars.shape[-1] == 6:
@@ -324,7 +342,9 @@ def rasterization(
         means, quats, scales, covars, opacities, viewmats, Ks, width, height, float(eps2d),
         float(near_plane), float(far_plane),
     )
-    if colors.dim() == 2:
+    if sh_degree is not None:
+        colors = sh_colors(sh_degree, means, colors, viewmats)
+    elif colors.dim() == 2:
         colors = colors.expand(C, N, D)
     if render_mode in ("D", "ED"):
         colors = depths[..., None]

@@ -312,3 +312,35 @@ def test_bad_input_names_the_argument(change, needle):
     k.update(change)
     with pytest.raises(ValueError, match=needle):
         splat_cpu.rasterization(**k)
+
+
+@pytest.mark.parametrize("degree", [0, 1, 2, 3])
+def test_spherical_harmonics_match_gsplat(degree):
+    gsplat_impl = pytest.importorskip("gsplat.cuda._torch_impl")
+    from splat_cpu.sh import sh_colors
+
+    means, quats, scales, opac, _, views, Ks, W, H = scene(N=300, C=2)
+    coeffs = torch.randn(300, 16, 3, generator=torch.Generator().manual_seed(degree)) * 0.3
+    ours = sh_colors(degree, means, coeffs, views)
+    campos = torch.inverse(views)[:, :3, 3]
+    dirs = means[None] - campos[:, None]
+    theirs = torch.clamp_min(
+        gsplat_impl._spherical_harmonics(degree, dirs, coeffs.expand(2, -1, -1, -1)) + 0.5, 0.0)
+    torch.testing.assert_close(ours, theirs, rtol=1e-5, atol=1e-6)
+    # and through the rasterizer, with gradients reaching the coefficients
+    c = coeffs.clone().requires_grad_()
+    img, alpha, _ = splat_cpu.rasterization(means, quats, scales, opac, c, views, Ks, W, H,
+                                            sh_degree=degree)
+    ref = splat_cpu.rasterization(means, quats, scales, opac, theirs, views, Ks, W, H)[0]
+    torch.testing.assert_close(img.detach(), ref, atol=ATOL, rtol=0)
+    img.sum().backward()
+    n = (degree + 1) ** 2
+    assert c.grad[:, :n].abs().sum() > 0 and (c.grad[:, n:] == 0).all()
+
+
+def test_sh_degree_bad_input():
+    k = kwargs(scene(N=50))
+    with pytest.raises(ValueError, match="sh_degree"):
+        splat_cpu.rasterization(**k, sh_degree=4)
+    with pytest.raises(ValueError, match="at least 16 SH coefficients"):
+        splat_cpu.rasterization(**{**k, "colors": torch.zeros(50, 9, 3)}, sh_degree=3)
