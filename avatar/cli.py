@@ -10,6 +10,7 @@ import argparse
 import json
 import sys
 from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
 
 
 def _version() -> str:
@@ -58,7 +59,41 @@ def build_parser() -> argparse.ArgumentParser:
     _body_option(mesh)
     _motion_options(mesh)
     mesh.set_defaults(run=_mesh)
+
+    render = verbs.add_parser(
+        "render", help="render a motion on an avatar to .mp4, .webm or PNG frames",
+        description="Render any motion this tool reads on a Gaussian avatar, on the CPU. OUT by "
+                    "extension: .mp4 (mp4v), .webm (VP9, plays in browsers), or a folder of PNG "
+                    "frames with alpha (add --exr for EXR frames: linear RGBA + Z depth).")
+    render.add_argument("input", metavar="MOTION", help="motion file")
+    render.add_argument("--out", required=True, metavar="OUT", help=".mp4, .webm or a folder")
+    render.add_argument("--avatar", default="default", metavar="default",
+                        help="avatar to render (default: the built-in mannequin; fitted avatars are not supported yet)")
+    _render_options(render)
+    _motion_options(render)
+    render.set_defaults(run=_render)
+
+    demo = verbs.add_parser(
+        "demo", help="render a built-in walk on the default avatar",
+        description="Render a built-in procedural walk (arm swing and a turn) on the default "
+                    "avatar, to check the installation and see what render produces.")
+    demo.add_argument("--out", default="demo.webm", metavar="OUT", help="output (default demo.webm)")
+    _render_options(demo)
+    demo.set_defaults(run=_demo)
     return parser
+
+
+def _render_options(p: argparse.ArgumentParser) -> None:
+    from avatar.render import CAMERAS
+
+    p.add_argument("--size", type=int, default=512, help="image width and height in pixels (default 512)")
+    p.add_argument("--fps", type=_positive, default=30.0, help="output frame rate (default 30)")
+    p.add_argument("--camera", choices=CAMERAS, default="front",
+                   help="front/side/orbit frame the whole motion; follow tracks the root (default front)")
+    p.add_argument("--background", default="white", metavar="COLOUR",
+                   help="white, black, #rrggbb or transparent (PNG frames only) (default white)")
+    p.add_argument("--exr", action="store_true", help="also write EXR frames (OUT must be a folder)")
+    p.add_argument("--gaussians", type=int, default=40_000, help="Gaussians on the default avatar (default 40000)")
 
 
 def _body_option(p: argparse.ArgumentParser) -> None:
@@ -85,10 +120,12 @@ def _motion_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--format", choices=FORMATS, help="input format (default: detected from the content)")
 
 
-def _load(args):
+def _load(args, rest_joints=None):
     from bridge.formats import load_motion
 
     options = {"input_fps": args.input_fps} if args.input_fps else {}
+    if rest_joints is not None:  # position-only inputs are solved on this skeleton
+        options["rest_joints"] = rest_joints
     return load_motion(args.input, format=args.format, sample=args.sample, repetition=args.repetition, **options)
 
 
@@ -123,6 +160,41 @@ def _mesh(args) -> int:
     where = written[0] if len(written) == 1 else f"{args.out} ({len(written)} frames)"
     print(f"wrote {where}")
     return 0
+
+
+def _avatar(args):
+    from avatar.default_avatar import build_default_avatar
+    from bridge.motion import MotionFormatError
+
+    if getattr(args, "avatar", "default") != "default":
+        raise MotionFormatError(f"--avatar {args.avatar}: only the default avatar is supported so far")
+    if args.gaussians < 1000:
+        raise MotionFormatError(f"--gaussians: expected at least 1000, got {args.gaussians}")
+    if args.background == "transparent" and Path(args.out).suffix:
+        raise MotionFormatError("--background transparent needs PNG frames: give a folder as --out")
+    return build_default_avatar(num_gaussians=args.gaussians)
+
+
+def _render_to(args, motion, avatar) -> int:
+    from avatar.render import render_motion
+
+    frames = render_motion(motion, avatar, args.out, size=args.size, fps=args.fps, camera=args.camera,
+                           background=args.background, exr=args.exr)
+    print(f"wrote {args.out}: {frames} frames at {args.fps:g} fps, {args.size}x{args.size}")
+    return 0
+
+
+def _render(args) -> int:
+    avatar = _avatar(args)
+    return _render_to(args, _load(args, avatar.body.rest_joints.numpy()), avatar)
+
+
+def _demo(args) -> int:
+    from avatar.demo import procedural_walk
+
+    code = _render_to(args, procedural_walk(seconds=4.0, fps=args.fps), _avatar(args))
+    print("render your own motion with: motion2avatar render results.npy --out motion.webm --sample 0")
+    return code
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -144,16 +144,17 @@ def _pick(path, raw, sample, repetition):
     return index
 
 
-def _solve(joints, input_fps, refine, source):
+def _solve(joints, input_fps, refine, source, rest_joints=None):
     """SMPL poses for position-only formats (HumanML3D's 20 fps unless told otherwise)."""
     from bridge.ik import joints_to_smpl
 
-    m = joints_to_smpl(joints, fps=float(input_fps or 20.0), refine=refine)
+    m = joints_to_smpl(joints, fps=float(input_fps or 20.0), rest_joints=rest_joints, refine=refine)
     m.source_format = source
     return m
 
 
-def _read_mdm_results(path, raw, sample, repetition, person=0, input_fps=None, refine=False):
+def _read_mdm_results(path, raw, sample, repetition, person=0, input_fps=None, refine=False,
+                      rest_joints=None):
     key = "motion" if person == 0 else "other_motion"
     if key not in raw:
         raise MotionFormatError(f"{path}: {key}: key missing (person={person}); keys are {sorted(raw)}")
@@ -173,7 +174,7 @@ def _read_mdm_results(path, raw, sample, repetition, person=0, input_fps=None, r
         if not 0 < length <= T:
             raise MotionFormatError(f"{path}: lengths[{index}]: expected 1..{T}, found {length}")
     joints = np.asarray(motion[index, :, :, :length], dtype=np.float64).transpose(2, 0, 1)
-    m = _solve(joints, input_fps, refine, "mdm_results")
+    m = _solve(joints, input_fps, refine, "mdm_results", rest_joints)
     texts = raw.get("text")
     m.text = str(texts[index]) if isinstance(texts, (list, tuple)) and index < len(texts) else ""
     return m
@@ -206,7 +207,8 @@ def _read_rot6d(path, raw, sample, repetition, input_fps=None):
     return Motion(poses=poses, trans=arr[NUM_JOINTS, :3].T, fps=float(input_fps or 20.0), source_format="rot6d")
 
 
-def _read_humanml3d(path, raw, sample, repetition, input_fps=None, mean=None, std=None, refine=False):
+def _read_humanml3d(path, raw, sample, repetition, input_fps=None, mean=None, std=None, refine=False,
+                    rest_joints=None):
     from bridge.humanml3d import features_to_joints
 
     feats = check_array(raw, "array", (None, None), source=str(path))
@@ -216,14 +218,15 @@ def _read_humanml3d(path, raw, sample, repetition, input_fps=None, mean=None, st
         mean = np.load(mean)
     if std is not None and not hasattr(std, "shape"):
         std = np.load(std)
-    return _solve(features_to_joints(feats, mean=mean, std=std), input_fps, refine, "humanml3d")
+    return _solve(features_to_joints(feats, mean=mean, std=std), input_fps, refine, "humanml3d",
+                  rest_joints)
 
 
-def _read_joints(path, raw, sample, repetition, input_fps=None, refine=False):
+def _read_joints(path, raw, sample, repetition, input_fps=None, refine=False, rest_joints=None):
     joints = check_array(raw, "array", (None, None, 3), source=str(path))
     if joints.shape[1] not in (22, NUM_JOINTS):
         raise MotionFormatError(f"{path}: array: expected [T, 22, 3] or [T, 24, 3] joints, found {joints.shape}")
-    return _solve(joints, input_fps, refine, "joints")
+    return _solve(joints, input_fps, refine, "joints", rest_joints)
 
 
 def _read_amass(path, raw, sample, repetition, input_fps=None):
@@ -293,17 +296,25 @@ def load_motion(path, *, format: str | None = None, sample: int = 0, repetition:
 
     Options: ``input_fps`` (override the format's frame rate), ``person`` (1 = PriorMDM's
     ``other_motion``), ``mean`` / ``std`` (HumanML3D de-normalisation, arrays or .npy paths),
-    ``refine`` (IK refinement for position inputs).
+    ``refine`` (IK refinement for position inputs), ``rest_joints`` ((24, 3) skeleton to solve
+    position inputs on, e.g. the avatar's; formats that carry rotations ignore it).
     """
     raw, fmt = _read(path, format)
     reader = _READERS[fmt]
-    unknown = sorted(set(options) - set(inspect.signature(reader).parameters))
+    accepted = set(inspect.signature(reader).parameters)
+    if "rest_joints" not in accepted:
+        options.pop("rest_joints", None)
+    unknown = sorted(set(options) - accepted)
     if unknown:
         raise MotionFormatError(f"{path}: format {fmt} takes no option {', '.join(unknown)}")
     try:
         return reader(Path(path), raw, sample, repetition, **options)
     except KeyError as e:
         raise MotionFormatError(f"{path}: {e.args[0]}: key missing for format {fmt}") from None
+    except MotionFormatError:
+        raise
+    except ValueError as e:  # e.g. the IK on an empty motion: still the file's fault
+        raise MotionFormatError(f"{path}: {e}") from None
 
 
 def describe(path) -> dict:

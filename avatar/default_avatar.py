@@ -1,0 +1,115 @@
+"""The default avatar: Gaussians on the default body's surface, coloured by segment. No training.
+
+Each Gaussian is a flat disc lying on the mesh (normal axis an eighth of the tangent ones),
+placed by area-weighted sampling of the triangles, skinned with the barycentric blend of its
+triangle's vertex weights, and coloured by its triangle's segment (skin, hair, shirt,
+trousers, shoes) with soft shading baked in from a fixed key light and a sky/ground ambient
+term, so form reads in a render without any lighting model at render time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .body import SEGMENT_NAMES, BodyModel
+
+# sRGB-ish base colours: a neutral mannequin in a blue shirt and dark trousers
+PALETTE = {
+    "skin": (0.87, 0.72, 0.62),
+    "hair": (0.22, 0.15, 0.11),
+    "upper_clothing": (0.25, 0.45, 0.78),
+    "lower_clothing": (0.22, 0.23, 0.28),
+    "shoes": (0.12, 0.12, 0.13),
+}
+KEY_LIGHT = np.array([0.35, 0.75, 0.55])
+
+
+@dataclass
+class GaussianAvatar:
+    """Canonical (rest-pose) Gaussians of an avatar and the body that skins them.
+
+    means (N, 3), rotations (N, 3, 3) (columns: tangent, bitangent, normal), scales (N, 3),
+    opacities (N,), colors (N, 3), weights (N, 24), all float32 torch tensors.
+    """
+
+    body: BodyModel
+    means: torch.Tensor
+    rotations: torch.Tensor
+    scales: torch.Tensor
+    opacities: torch.Tensor
+    colors: torch.Tensor
+    weights: torch.Tensor
+
+    @property
+    def num_gaussians(self) -> int:
+        return self.means.shape[0]
+
+    def pose(self, poses: torch.Tensor, trans: torch.Tensor | None = None):
+        """Posed means (B, N, 3) and covariances (B, N, 3, 3) for SMPL poses (B, 24, 3).
+
+        Linear blend skinning of the centres, and of the covariances by the blended
+        transform's linear part: Σ' = M Σ Mᵀ with M = Σⱼ wⱼ Aⱼ[:3, :3].
+        """
+        A = self.body.forward(poses, None).transforms  # (B, 24, 4, 4)
+        T = torch.einsum("nj,bjrc->bnrc", self.weights, A[..., :3, :])  # (B, N, 3, 4)
+        means = (T[..., :3] @ self.means[..., None])[..., 0] + T[..., 3]
+        if trans is not None:
+            means = means + torch.as_tensor(trans, dtype=torch.float32)[:, None]
+        L = T[..., :3] @ (self.rotations * self.scales[:, None, :])  # M R S
+        return means, L @ L.transpose(-1, -2)
+
+
+def _frames(normals: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations whose third column is each unit normal."""
+    helper = np.where(np.abs(normals[:, 1:2]) < 0.9, [[0.0, 1.0, 0.0]], [[1.0, 0.0, 0.0]])
+    t = np.cross(helper, normals)
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    b = np.cross(normals, t)
+    return np.stack([t, b, normals], axis=2)
+
+
+def build_default_avatar(body: BodyModel | None = None, num_gaussians: int = 40_000,
+                         seed: int = 0) -> GaussianAvatar:
+    """Gaussians on `body` (the default body unless given, which must carry segments)."""
+    body = BodyModel.default() if body is None else body
+    if body.segments is None:
+        raise ValueError("build_default_avatar: the body has no segment labels (use the default body)")
+    v = body.v_template.double().numpy()
+    f = body.faces.numpy()
+    tri = v[f]  # (F, 3, 3)
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    area = 0.5 * np.linalg.norm(cross, axis=1)
+    face_n = cross / np.maximum(2 * area[:, None], 1e-12)
+    vert_n = np.zeros_like(v)
+    np.add.at(vert_n, f.ravel(), np.repeat(cross, 3, axis=0))  # area-weighted vertex normals
+    vert_n /= np.maximum(np.linalg.norm(vert_n, axis=1, keepdims=True), 1e-12)
+
+    rng = np.random.default_rng(seed)
+    faces = rng.choice(len(f), size=num_gaussians, p=area / area.sum())
+    r1, r2 = rng.random(num_gaussians), rng.random(num_gaussians)
+    s = np.sqrt(r1)
+    bary = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)  # uniform on each triangle
+    idx = f[faces]
+    means = np.einsum("nk,nkc->nc", bary, v[idx])
+    normals = np.einsum("nk,nkc->nc", bary, vert_n[idx])
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+    flip = np.einsum("nc,nc->n", normals, face_n[faces]) < 0
+    normals[flip] *= -1
+    weights = np.einsum("nk,nkj->nj", bary, body.weights.double().numpy()[idx])
+
+    # discs about as wide as the spacing between samples, so the surface closes
+    spacing = np.sqrt(area.sum() / num_gaussians)
+    scales = np.tile([0.7 * spacing, 0.7 * spacing, 0.09 * spacing], (num_gaussians, 1))
+
+    segment = body.segments.numpy()[idx[np.arange(num_gaussians), bary.argmax(1)]]
+    base = np.array([PALETTE[name] for name in SEGMENT_NAMES])[segment]
+    key = np.clip(normals @ (KEY_LIGHT / np.linalg.norm(KEY_LIGHT)), 0.0, 1.0)
+    ambient = 0.55 + 0.2 * normals[:, 1]  # brighter facing the sky than the ground
+    colors = np.clip(base * (ambient + 0.45 * key)[:, None], 0.0, 1.0)
+
+    as_t = (lambda a: torch.from_numpy(np.ascontiguousarray(a)).float())
+    return GaussianAvatar(body, as_t(means), as_t(_frames(normals)), as_t(scales),
+                          torch.full((num_gaussians,), 0.95), as_t(colors), as_t(weights))

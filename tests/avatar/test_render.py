@@ -1,0 +1,121 @@
+"""Rendering motions on the default avatar: outputs, framing, atomicity, user errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from avatar.cli import main
+from avatar.default_avatar import build_default_avatar
+from avatar.demo import procedural_walk
+from avatar.render import render_motion
+
+cv2 = pytest.importorskip("cv2")
+
+
+@pytest.fixture(scope="module")
+def avatar():
+    return build_default_avatar(num_gaussians=8000)
+
+
+@pytest.fixture(scope="module")
+def walk():
+    return procedural_walk(seconds=0.1, fps=30.0)  # 3 frames
+
+
+def test_default_avatar_skins_like_the_body(avatar):
+    """Gaussian centres follow the body's LBS: a Gaussian sitting on a vertex moves with it."""
+    body = avatar.body
+    poses = torch.zeros(1, 24, 3)
+    poses[0, 18] = torch.tensor([0.0, -1.2, 0.0])
+    poses[0, 0] = torch.tensor([0.0, 0.7, 0.0])
+    means, covs = avatar.pose(poses, torch.tensor([[0.1, 0.0, 0.5]]))
+    # one vertex-coincident Gaussian per segment check: rebuild with the body's own vertices
+    out = body.forward(poses, torch.tensor([[0.1, 0.0, 0.5]]))
+    d = torch.cdist(avatar.means, body.v_template)
+    i = d.min(1).values.argmin()
+    j = d[i].argmin()
+    assert d[i, j] < 2e-3
+    assert (means[0, i] - out.vertices[0, j]).norm() < 0.01
+    assert torch.isfinite(covs).all() and (torch.linalg.eigvalsh(covs[0]) > -1e-9).all()
+
+
+@pytest.mark.parametrize("ext", [".mp4", ".webm"])
+def test_video_has_expected_size_and_frames(tmp_path, avatar, walk, ext):
+    out = tmp_path / f"walk{ext}"
+    assert render_motion(walk, avatar, out, size=64, fps=30.0, progress=False) == 3
+    cap = cv2.VideoCapture(str(out))
+    frames = []
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        frames.append(frame)
+    assert len(frames) == 3 and frames[0].shape == (64, 64, 3)
+    assert not list(tmp_path.glob(".*"))  # no temporary file left
+
+
+def test_png_frames_have_alpha_and_a_person_in_frame(tmp_path, avatar, walk):
+    out = tmp_path / "frames"
+    render_motion(walk, avatar, out, size=64, camera="follow", background="transparent", progress=False)
+    files = sorted(out.glob("*.png"))
+    assert [f.name for f in files] == ["000000.png", "000001.png", "000002.png"]
+    for f in files:
+        rgba = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+        assert rgba.shape == (64, 64, 4)
+        covered = (rgba[..., 3] > 128).mean()
+        assert 0.03 < covered < 0.6
+        border = np.concatenate([rgba[0, :, 3], rgba[-1, :, 3], rgba[:, 0, 3], rgba[:, -1, 3]])
+        assert border.max() < 128  # the whole person stays inside the frame
+
+
+def test_exr_frames_have_rgba_and_depth(tmp_path, avatar, walk):
+    OpenEXR = pytest.importorskip("OpenEXR")
+    out = tmp_path / "exr"
+    render_motion(walk, avatar, out, size=32, exr=True, progress=False)
+    f = OpenEXR.File(str(out / "000001.exr"), separate_channels=True)
+    channels = f.channels()
+    assert set(channels) == {"R", "G", "B", "A", "Z"}
+    a, z = channels["A"].pixels, channels["Z"].pixels
+    assert a.dtype == np.float32 and a.max() > 0.9 and a.min() == 0
+    assert 1.0 < z[a > 0.9].mean() < 20.0  # metres from the camera
+
+
+def test_interrupted_render_leaves_nothing(tmp_path, avatar, walk, monkeypatch):
+    import splat_cpu
+
+    real = splat_cpu.rasterization
+    calls = []
+
+    def failing(*args, **kw):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kw)
+
+    monkeypatch.setattr(splat_cpu, "rasterization", failing)
+    for out in (tmp_path / "x.mp4", tmp_path / "frames"):
+        calls.clear()
+        with pytest.raises(KeyboardInterrupt):
+            render_motion(walk, avatar, out, size=32, progress=False)
+        assert list(tmp_path.iterdir()) == []
+
+
+def test_render_verb_and_user_errors(tmp_path, capsys):
+    from bridge.skeleton import NEUTRAL_REST_JOINTS
+
+    joints = NEUTRAL_REST_JOINTS[None, :22] + np.linspace(0, 0.2, 3)[:, None, None] * [0, 0, 1]
+    np.save(tmp_path / "j.npy", joints)
+    args = ["render", str(tmp_path / "j.npy"), "--size", "32", "--gaussians", "2000"]
+    assert main(args + ["--out", str(tmp_path / "j.mp4")]) == 0
+    assert "4 frames at 30 fps" in capsys.readouterr().out  # 3 frames at 20 fps, retimed
+    assert main(args + ["--out", str(tmp_path / "j.gif")]) == 2
+    assert "unknown output extension '.gif'" in capsys.readouterr().err
+    assert main(args + ["--out", str(tmp_path / "missing" / "j.mp4")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(args + ["--out", str(tmp_path / "j.webm"), "--background", "pink"]) == 2
+    assert "--background" in capsys.readouterr().err
+    np.save(tmp_path / "empty.npy", np.zeros((0, 22, 3)))
+    assert main(["render", str(tmp_path / "empty.npy"), "--out", str(tmp_path / "e.mp4")]) == 2
+    assert "empty.npy: joints_to_smpl: joints: expected at least one frame" in capsys.readouterr().err
