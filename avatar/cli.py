@@ -63,13 +63,14 @@ def build_parser() -> argparse.ArgumentParser:
     render = verbs.add_parser(
         "render", help="render a motion on an avatar to .mp4, .webm or PNG frames",
         description="Render any motion this tool reads on a Gaussian avatar, on the CPU. OUT by "
-                    "extension: .mp4 (mp4v), .webm (VP9, plays in browsers), or a folder of PNG "
-                    "frames with alpha (add --exr for EXR frames: linear RGBA + Z depth).")
+                    "extension: .mp4 (mp4v), .webm (VP9, plays in browsers), .png (a contact sheet "
+                    "of 8 frames), or a folder of PNG frames with alpha (add --exr for EXR frames: "
+                    "linear premultiplied RGBA + Z depth).")
     render.add_argument("input", metavar="MOTION", help="motion file")
-    render.add_argument("--out", required=True, metavar="OUT", help=".mp4, .webm or a folder")
+    render.add_argument("--out", required=True, metavar="OUT", help=".mp4, .webm, .png or a folder")
     render.add_argument("--avatar", default="default", metavar="default",
                         help="avatar to render (default: the built-in mannequin; fitted avatars are not supported yet)")
-    _render_options(render)
+    _render_options(render, camera="front")
     _motion_options(render)
     render.set_defaults(run=_render)
 
@@ -78,18 +79,18 @@ def build_parser() -> argparse.ArgumentParser:
         description="Render a built-in procedural walk (arm swing and a turn) on the default "
                     "avatar, to check the installation and see what render produces.")
     demo.add_argument("--out", default="demo.webm", metavar="OUT", help="output (default demo.webm)")
-    _render_options(demo)
+    _render_options(demo, camera="follow")
     demo.set_defaults(run=_demo)
     return parser
 
 
-def _render_options(p: argparse.ArgumentParser) -> None:
+def _render_options(p: argparse.ArgumentParser, camera: str) -> None:
     from avatar.render import CAMERAS
 
     p.add_argument("--size", type=int, default=512, help="image width and height in pixels (default 512)")
     p.add_argument("--fps", type=_positive, default=30.0, help="output frame rate (default 30)")
-    p.add_argument("--camera", choices=CAMERAS, default="front",
-                   help="front/side/orbit frame the whole motion; follow tracks the root (default front)")
+    p.add_argument("--camera", choices=CAMERAS, default=camera,
+                   help=f"front/side/orbit frame the whole motion; follow tracks the root (default {camera})")
     p.add_argument("--background", default="white", metavar="COLOUR",
                    help="white, black, #rrggbb or transparent (PNG frames only) (default white)")
     p.add_argument("--exr", action="store_true", help="also write EXR frames (OUT must be a folder)")

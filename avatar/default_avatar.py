@@ -82,7 +82,6 @@ def build_default_avatar(body: BodyModel | None = None, num_gaussians: int = 40_
     tri = v[f]  # (F, 3, 3)
     cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     area = 0.5 * np.linalg.norm(cross, axis=1)
-    face_n = cross / np.maximum(2 * area[:, None], 1e-12)
     vert_n = np.zeros_like(v)
     np.add.at(vert_n, f.ravel(), np.repeat(cross, 3, axis=0))  # area-weighted vertex normals
     vert_n /= np.maximum(np.linalg.norm(vert_n, axis=1, keepdims=True), 1e-12)
@@ -95,14 +94,14 @@ def build_default_avatar(body: BodyModel | None = None, num_gaussians: int = 40_
     idx = f[faces]
     means = np.einsum("nk,nkc->nc", bary, v[idx])
     normals = np.einsum("nk,nkc->nc", bary, vert_n[idx])
+    # vertex normals, not the face's: a few of the mesh's triangles wind the other way, and
+    # their own normals point inwards (dark specks under the key light)
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
-    flip = np.einsum("nc,nc->n", normals, face_n[faces]) < 0
-    normals[flip] *= -1
     weights = np.einsum("nk,nkj->nj", bary, body.weights.double().numpy()[idx])
 
     # discs about as wide as the spacing between samples, so the surface closes
     spacing = np.sqrt(area.sum() / num_gaussians)
-    scales = np.tile([0.7 * spacing, 0.7 * spacing, 0.09 * spacing], (num_gaussians, 1))
+    scales = np.tile([1.0 * spacing, 1.0 * spacing, 0.1 * spacing], (num_gaussians, 1))
 
     segment = body.segments.numpy()[idx[np.arange(num_gaussians), bary.argmax(1)]]
     base = np.array([PALETTE[name] for name in SEGMENT_NAMES])[segment]

@@ -26,6 +26,7 @@ from .export import body_trans
 
 CAMERAS = ("front", "side", "orbit", "follow")
 VIDEO_FORMATS = {".mp4": "mp4v", ".webm": "VP90"}
+SHEET_FRAMES = 8  # a .png output is a contact sheet of this many frames, evenly spaced
 FOCAL = 1.2  # focal length in units of the image size (about 45° field of view)
 
 
@@ -110,7 +111,7 @@ class FrameWriter:
     """Writes RGB(A) uint8 frames to .mp4 / .webm (OpenCV) or a folder of PNGs (+ EXRs),
     under a temporary name until `close()`; `abort()` removes everything written."""
 
-    def __init__(self, out, size: int, fps: float, exr: bool = False):
+    def __init__(self, out, size: int, fps: float, exr: bool = False, total: int = 0):
         # FFmpeg's note that the VP9 tag is not WebM's own is noise here
         os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
         os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
@@ -119,9 +120,10 @@ class FrameWriter:
         self.out = Path(out)
         self.exr = exr
         suffix = self.out.suffix.lower()
-        if suffix and suffix not in VIDEO_FORMATS:
+        if suffix and suffix not in VIDEO_FORMATS and suffix != ".png":
             raise MotionFormatError(
-                f"{out}: unknown output extension '{self.out.suffix}'; use .mp4, .webm, or a folder for PNG frames")
+                f"{out}: unknown output extension '{self.out.suffix}'; use .mp4, .webm, .png (a contact "
+                "sheet), or a folder for PNG frames")
         parent = self.out.parent
         if not parent.exists():
             raise MotionFormatError(f"{out}: folder {parent} does not exist")
@@ -131,7 +133,14 @@ class FrameWriter:
             raise MotionFormatError("--exr writes frames into a folder: give a folder as OUT")
         self.video = None
         self.count = 0
-        if suffix:
+        self.sheet = None
+        if suffix == ".png":
+            fd, tmp = tempfile.mkstemp(prefix=f".{self.out.name}.", suffix=".tmp.png", dir=parent)
+            os.close(fd)
+            self.tmp = Path(tmp)
+            picks = np.linspace(0, max(total - 1, 0), min(SHEET_FRAMES, max(total, 1))).round()
+            self.sheet = {int(i): None for i in picks}
+        elif suffix:
             fd, tmp = tempfile.mkstemp(prefix=f".{self.out.name}.", suffix=".tmp" + suffix, dir=parent)
             os.close(fd)
             self.tmp = Path(tmp)
@@ -149,7 +158,10 @@ class FrameWriter:
         import cv2
 
         rgb8 = (np.clip(rgba[..., :3], 0, 1) * 255 + 0.5).astype(np.uint8)
-        if self.video is not None:
+        if self.sheet is not None:
+            if self.count in self.sheet:
+                self.sheet[self.count] = rgb8
+        elif self.video is not None:
             self.video.write(cv2.cvtColor(rgb8, cv2.COLOR_RGB2BGR))
         else:
             a8 = (np.clip(rgba[..., 3:], 0, 1) * 255 + 0.5).astype(np.uint8)
@@ -172,7 +184,16 @@ class FrameWriter:
         OpenEXR.File(header, channels).write(str(self.tmp / f"{self.count:06d}.exr"))
 
     def close(self) -> None:
-        if self.video is not None:
+        if self.sheet is not None:
+            import cv2
+
+            tiles = [im for im in self.sheet.values() if im is not None]
+            cols = min(4, len(tiles))
+            rows = [np.concatenate(tiles[i:i + cols] + [np.full_like(tiles[0], 255)] * (cols - len(tiles[i:i + cols])), 1)
+                    for i in range(0, len(tiles), cols)]
+            cv2.imwrite(str(self.tmp), cv2.cvtColor(np.concatenate(rows, 0), cv2.COLOR_RGB2BGR))
+            os.replace(self.tmp, self.out)
+        elif self.video is not None:
             self.video.release()
             os.replace(self.tmp, self.out)
         else:
@@ -181,7 +202,7 @@ class FrameWriter:
             os.replace(self.tmp, self.out)
 
     def abort(self) -> None:
-        if self.video is not None:
+        if self.video is not None and self.sheet is None:
             self.video.release()
         if self.tmp.is_dir():
             shutil.rmtree(self.tmp, ignore_errors=True)
@@ -213,9 +234,13 @@ def shadow_gaussians(joints: np.ndarray, floor: float):
 
 def render_motion(motion: Motion, avatar: GaussianAvatar, out, *, size: int = 512, fps: float = 30.0,
                   camera: str = "front", background: str = "white", exr: bool = False,
-                  progress: bool = True) -> int:
-    """Render `motion` on `avatar` to `out` (.mp4, .webm, or a folder of PNG frames with alpha,
-    plus EXR frames with `exr`), retimed to `fps`. Returns the number of frames written."""
+                  progress: bool = True, timings: dict | None = None) -> int:
+    """Render `motion` on `avatar` to `out` (.mp4, .webm, a folder of PNG frames with alpha,
+    plus EXR frames with `exr`, or a .png contact sheet of 8 frames), retimed to `fps`.
+    Returns the number of frames rendered. `timings`, if given, accumulates seconds spent
+    posing, rasterizing and encoding."""
+    import time
+
     from tqdm import tqdm
 
     import splat_cpu
@@ -237,25 +262,32 @@ def render_motion(motion: Motion, avatar: GaussianAvatar, out, *, size: int = 51
     shadow_color = torch.tensor([[0.1, 0.1, 0.12]])
     poses = torch.as_tensor(motion.poses, dtype=torch.float32)
     trans_t = torch.as_tensor(trans, dtype=torch.float32)
-    writer = FrameWriter(out, size, fps, exr=exr)
+    writer = FrameWriter(out, size, fps, exr=exr, total=motion.num_frames)
     try:
         with torch.no_grad():
+            clock = {"pose": 0.0, "raster": 0.0, "encode": 0.0} if timings is None else timings
             for t in tqdm(range(motion.num_frames), desc="render", unit="frame", disable=not progress):
+                t0 = time.perf_counter()
                 means, covs = avatar.pose(poses[t:t + 1], trans_t[t:t + 1])
                 sm, sc, so = shadow_gaussians(joints[t], floor)
                 all_means = torch.cat([means[0], torch.from_numpy(sm).float()])
                 all_covs = torch.cat([covs[0], torch.from_numpy(sc).float()])
                 ops = torch.cat([avatar.opacities, torch.from_numpy(so).float()])
                 cols = torch.cat([avatar.colors, shadow_color.expand(len(so), 3)])
+                t1 = time.perf_counter()
                 img, alpha, _ = splat_cpu.rasterization(
                     all_means, None, None, ops, cols, torch.from_numpy(views[t]).float()[None], K,
                     size, size, render_mode="RGB+ED" if exr else "RGB", covars=all_covs)
+                t2 = time.perf_counter()
                 premul, a = img[0, ..., :3].numpy(), alpha[0].numpy()
                 straight = premul / np.maximum(a, 1e-6)
                 layer = np.concatenate([straight, a], -1)
                 frame = layer if transparent else np.concatenate(
                     [premul + bg * (1 - a), np.ones_like(a)], -1)
                 writer.write(frame, layer, img[0, ..., 3].numpy() if exr else None)
+                t3 = time.perf_counter()
+                for key, dt in (("pose", t1 - t0), ("raster", t2 - t1), ("encode", t3 - t2)):
+                    clock[key] = clock.get(key, 0.0) + dt
         writer.close()
     except BaseException:
         writer.abort()
