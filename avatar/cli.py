@@ -81,6 +81,19 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--out", default="demo.webm", metavar="OUT", help="output (default demo.webm)")
     _render_options(demo, camera="follow")
     demo.set_defaults(run=_demo)
+
+    synth = verbs.add_parser(
+        "synth", help="write a synthetic multi-view dataset (ZJU-MoCap raw layout)",
+        description="Render the default body, textured and optionally clothed, from cameras on a "
+                    "circle with a triangle-mesh ray caster, in ZJU-MoCap's raw layout (annots.npy, "
+                    "Camera_B*/, mask_cihp/, params/, vertices/), for fitting tests and benchmarks.")
+    synth.add_argument("output", metavar="OUT", help="new folder to create")
+    synth.add_argument("--cameras", type=int, default=8, help="number of cameras (default 8)")
+    synth.add_argument("--frames", type=int, default=60, help="number of frames (default 60)")
+    synth.add_argument("--size", type=int, default=512, help="image width and height (default 512)")
+    synth.add_argument("--motion", metavar="FILE", help="motion to pose the subject (default: the built-in walk)")
+    synth.add_argument("--no-clothing", action="store_true", help="render the bare template surface")
+    synth.set_defaults(run=_synth)
     return parser
 
 
@@ -196,6 +209,21 @@ def _demo(args) -> int:
     code = _render_to(args, procedural_walk(seconds=4.0, fps=args.fps), _avatar(args))
     print("render your own motion with: motion2avatar render results.npy --out motion.webm --sample 0")
     return code
+
+
+def _synth(args) -> int:
+    from avatar.demo import procedural_walk
+    from avatar.synth import write_synthetic
+    from bridge.formats import load_motion
+
+    if args.frames < 1:
+        from bridge.motion import MotionFormatError
+        raise MotionFormatError(f"--frames: expected at least 1, got {args.frames}")
+    motion = load_motion(args.motion) if args.motion else procedural_walk(seconds=args.frames / 15.0, fps=15.0)
+    out = write_synthetic(args.output, motion, cameras=args.cameras, size=args.size, frames=args.frames,
+                          clothing=not args.no_clothing)
+    print(f"wrote {out}: {min(args.frames, motion.num_frames)} frames x {args.cameras} cameras at {args.size}x{args.size}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,190 @@
+"""Synthetic multi-view data in ZJU-MoCap's raw layout, for fitting tests and benchmarks.
+
+A subject (the default body, optionally "clothed": pushed out along its normals by a smooth
+offset so its surface is not the template's) is posed by a motion and rendered from cameras on
+a circle by a triangle-mesh ray caster (warp's BVH mesh queries, independent of splat_cpu),
+with a procedural high-frequency texture fixed to the body and Lambert shading. Masks are
+exact. Files written, as ZJU-MoCap's raw release lays them out:
+
+    annots.npy                        {"cams": {"K", "D", "R", "T" (mm)}, "ims": [{"ims": [...]}]}
+    Camera_B{c}/{t:06d}.jpg           images (quality 95)
+    mask_cihp/Camera_B{c}/{t:06d}.png masks (255 = subject)
+    params/{t}.npy                    {"Rh", "Th", "poses", "shapes"} (EasyMocap convention)
+    vertices/{t}.npy                  world-space vertices (the clothed surface that was rendered)
+
+EasyMocap's convention: world vertices = R(Rh)·v + Th, with v the body posed by `poses` whose
+root rotation is zero and without translation; cameras map world x to R x + T/1000.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+import warp as wp
+
+from bridge.motion import Motion, MotionFormatError
+from bridge.rotations import axis_angle_to_matrix
+
+from splat_cpu._warp import DEVICE  # also quiets warp's start-up banner, as in the rasterizer
+
+from .body import BodyModel
+
+wp.set_module_options({"enable_backward": False})
+
+
+@wp.func
+def texture(p: wp.vec3):
+    """A pattern in the body's rest-pose coordinates: 3 cm checks under finer stripes."""
+    c = wp.sin(p[0] * 105.0) * wp.sin(p[1] * 105.0) * wp.sin(p[2] * 105.0)
+    s = wp.sin((p[0] + 0.7 * p[1] - 0.4 * p[2]) * 310.0)
+    return 0.62 + 0.25 * wp.where(c > 0.0, 1.0, -1.0) + 0.08 * s
+
+
+@wp.kernel
+def ray_cast(
+    posed: wp.uint64,
+    rest: wp.uint64,
+    colors: wp.array(dtype=wp.vec3),  # per face
+    cam_R: wp.mat33,  # world-to-camera rotation
+    cam_c: wp.vec3,  # camera centre, world
+    fx: float, fy: float, cx: float, cy: float,
+    light: wp.vec3,
+    image: wp.array2d(dtype=wp.vec3),
+    mask: wp.array2d(dtype=wp.uint8),
+):
+    y, x = wp.tid()
+    d_cam = wp.vec3((float(x) + 0.5 - cx) / fx, (float(y) + 0.5 - cy) / fy, 1.0)
+    d = wp.normalize(wp.transpose(cam_R) * d_cam)
+    q = wp.mesh_query_ray(posed, cam_c, d, 100.0)
+    if q.result:
+        p_rest = wp.mesh_eval_position(rest, q.face, q.u, q.v)
+        n = q.normal
+        if wp.dot(n, d) > 0.0:
+            n = -n
+        shade = 0.35 + 0.65 * wp.max(wp.dot(n, light), 0.0)
+        image[y, x] = colors[q.face] * (texture(p_rest) * shade)
+        mask[y, x] = wp.uint8(255)
+    else:
+        image[y, x] = wp.vec3(0.5, 0.5, 0.5)
+        mask[y, x] = wp.uint8(0)
+
+
+SEGMENT_COLORS = np.array([[0.95, 0.75, 0.62], [0.30, 0.20, 0.14], [0.85, 0.25, 0.20],
+                           [0.20, 0.35, 0.65], [0.25, 0.22, 0.20]])
+
+
+def clothing_offset(body: BodyModel, amount: float = 0.015) -> np.ndarray:
+    """Per-vertex offsets along the normals: up to `amount` metres on the clothed segments,
+    varying smoothly (a few cm scale) so the surface is no longer the template's."""
+    v = body.v_template.double().numpy()
+    f = body.faces.numpy()
+    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n = np.zeros_like(v)
+    np.add.at(n, f.ravel(), np.repeat(cross, 3, axis=0))
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    clothed = np.isin(body.segments.numpy(), [2, 3]) if body.segments is not None else np.ones(len(v), bool)
+    wave = 0.6 + 0.4 * np.sin(v[:, 1] * 25.0) * np.cos(v[:, 0] * 18.0)
+    return n * (amount * wave * clothed)[:, None]
+
+
+def ring_cameras(n: int, size: int, radius: float = 3.0, height: float = 0.3, target_y: float = 0.0):
+    """n cameras on a circle around the origin, looking at (0, target_y, 0): K (n,3,3),
+    R (n,3,3) world-to-camera, centres (n,3)."""
+    from .render import look_at
+
+    Ks, Rs, cs = [], [], []
+    for i in range(n):
+        a = 2 * math.pi * i / n
+        c = np.array([radius * math.sin(a), target_y + height, radius * math.cos(a)])
+        V = look_at(c, [0.0, target_y, 0.0])
+        Ks.append([[1.1 * size, 0, size / 2], [0, 1.1 * size, size / 2], [0, 0, 1]])
+        Rs.append(V[:3, :3])
+        cs.append(c)
+    return np.array(Ks, float), np.array(Rs), np.array(cs)
+
+
+def write_synthetic(out, motion: Motion, *, cameras: int = 8, size: int = 512, frames: int | None = None,
+                    clothing: bool = True, progress: bool = True) -> Path:
+    """Render `motion` (its first `frames` frames) on the default body into `out` in the ZJU
+    raw layout (see the module docstring). Written to a temporary folder, renamed at the end."""
+    import cv2
+    from tqdm import tqdm
+
+    out = Path(out)
+    if not out.parent.exists():
+        raise MotionFormatError(f"{out}: folder {out.parent} does not exist")
+    if out.exists():
+        raise MotionFormatError(f"{out}: already exists; choose a new folder")
+    if cameras < 1 or size < 16:
+        raise MotionFormatError(f"--cameras must be >= 1 and --size >= 16, got {cameras} and {size}")
+    body = BodyModel.default()
+    T = motion.num_frames if frames is None else min(frames, motion.num_frames)
+    if T < 1:
+        raise MotionFormatError("the motion has no frames")
+    poses = torch.as_tensor(motion.poses[:T], dtype=torch.float32)
+    trans = np.asarray(motion.trans[:T], dtype=np.float64).copy()
+    trans[:, [0, 2]] -= trans[:, [0, 2]].mean(0)  # keep the subject inside the ring
+    offset = torch.from_numpy(clothing_offset(body) if clothing else np.zeros((body.num_vertices, 3))).float()
+    # skin the clothed surface with the body's transforms
+    rest = body.v_template + offset
+    K, R, centres = ring_cameras(cameras, size, target_y=float(body.rest_joints[0, 1]))
+    T_mm = np.einsum("nij,nj->ni", -R, centres) * 1000.0
+    faces = body.faces.numpy()
+    face_seg = body.segments.numpy()[faces[:, 0]]
+    face_colors = wp.array(SEGMENT_COLORS[face_seg], dtype=wp.vec3, device=DEVICE)
+    rest_mesh = wp.Mesh(points=wp.array(rest.numpy(), dtype=wp.vec3, device=DEVICE),
+                        indices=wp.array(faces.astype(np.int32).ravel(), dtype=int, device=DEVICE))
+    posed_pts = wp.array(rest.numpy(), dtype=wp.vec3, device=DEVICE)
+    posed_mesh = wp.Mesh(points=posed_pts, indices=wp.array(faces.astype(np.int32).ravel(), dtype=int, device=DEVICE))
+    light = wp.vec3(*(np.array([0.4, 0.8, 0.45]) / np.linalg.norm([0.4, 0.8, 0.45])))
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    try:
+        for c in range(cameras):
+            (tmp / f"Camera_B{c + 1}").mkdir()
+            (tmp / "mask_cihp" / f"Camera_B{c + 1}").mkdir(parents=True)
+        (tmp / "params").mkdir()
+        (tmp / "vertices").mkdir()
+        image = wp.zeros((size, size), dtype=wp.vec3, device=DEVICE)
+        mask = wp.zeros((size, size), dtype=wp.uint8, device=DEVICE)
+        root_R = axis_angle_to_matrix(poses[:, 0]).double().numpy()
+        J0 = body.rest_joints[0].double().numpy()
+        local = poses.clone()
+        local[:, 0] = 0.0
+        ims = []
+        for t in tqdm(range(T), desc="synth", unit="frame", disable=not progress):
+            A = body.forward(poses[t:t + 1]).transforms[0]
+            M = torch.einsum("vj,jrc->vrc", body.weights, A[:, :3, :])
+            world = ((M[..., :3] @ rest[..., None])[..., 0] + M[..., 3]).double().numpy() + trans[t]
+            posed_pts.assign(world.astype(np.float32))
+            posed_mesh.refit()
+            names = []
+            for c in range(cameras):
+                wp.launch(ray_cast, (size, size), device=DEVICE, inputs=[
+                    posed_mesh.id, rest_mesh.id, face_colors, wp.mat33(*R[c].ravel()),
+                    wp.vec3(*centres[c]), float(K[c, 0, 0]), float(K[c, 1, 1]), float(K[c, 0, 2]),
+                    float(K[c, 1, 2]), light], outputs=[image, mask])
+                rgb = (np.clip(image.numpy(), 0, 1) * 255 + 0.5).astype(np.uint8)
+                name = f"Camera_B{c + 1}/{t:06d}.jpg"
+                cv2.imwrite(str(tmp / name), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 95])
+                cv2.imwrite(str(tmp / "mask_cihp" / f"Camera_B{c + 1}/{t:06d}.png"), mask.numpy())
+                names.append(name)
+            ims.append({"ims": names})
+            # EasyMocap: world = R(Rh) v + Th, v posed without root rotation or translation
+            Th = trans[t] + J0 - root_R[t] @ J0
+            np.save(tmp / "params" / f"{t}.npy", {
+                "Rh": poses[t, 0].double().numpy()[None], "Th": Th[None],
+                "poses": local[t].reshape(1, 72).double().numpy(), "shapes": np.zeros((1, 10))})
+            np.save(tmp / "vertices" / f"{t}.npy", world.astype(np.float32))
+        np.save(tmp / "annots.npy", {"cams": {"K": list(K), "D": [np.zeros((5, 1)) for _ in range(cameras)],
+                                              "R": list(R), "T": list(T_mm[..., None])}, "ims": ims})
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
