@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from .body import SEGMENT_NAMES, BodyModel
+from .surface import sample_surface, vertex_normals
 
 # sRGB-ish base colours: a neutral mannequin in a blue shirt and dark trousers
 PALETTE = {
@@ -80,22 +81,13 @@ def build_default_avatar(body: BodyModel | None = None, num_gaussians: int = 40_
     v = body.v_template.double().numpy()
     f = body.faces.numpy()
     tri = v[f]  # (F, 3, 3)
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    area = 0.5 * np.linalg.norm(cross, axis=1)
-    vert_n = np.zeros_like(v)
-    np.add.at(vert_n, f.ravel(), np.repeat(cross, 3, axis=0))  # area-weighted vertex normals
-    vert_n /= np.maximum(np.linalg.norm(vert_n, axis=1, keepdims=True), 1e-12)
-
-    rng = np.random.default_rng(seed)
-    faces = rng.choice(len(f), size=num_gaussians, p=area / area.sum())
-    r1, r2 = rng.random(num_gaussians), rng.random(num_gaussians)
-    s = np.sqrt(r1)
-    bary = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)  # uniform on each triangle
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    vert_n = vertex_normals(v, f)
+    faces, bary = sample_surface(v, f, num_gaussians, np.random.default_rng(seed))
     idx = f[faces]
     means = np.einsum("nk,nkc->nc", bary, v[idx])
     normals = np.einsum("nk,nkc->nc", bary, vert_n[idx])
-    # vertex normals, not the face's: a few of the mesh's triangles wind the other way, and
-    # their own normals point inwards (dark specks under the key light)
+    # interpolated vertex normals: shading varies smoothly across triangles
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
     weights = np.einsum("nk,nkj->nj", bary, body.weights.double().numpy()[idx])
 

@@ -34,6 +34,7 @@ from bridge.rotations import axis_angle_to_matrix
 from splat_cpu._warp import DEVICE  # also quiets warp's start-up banner, as in the rasterizer
 
 from .body import BodyModel
+from .surface import vertex_normals
 
 wp.set_module_options({"enable_backward": False})
 
@@ -83,11 +84,7 @@ def clothing_offset(body: BodyModel, amount: float = 0.015) -> np.ndarray:
     """Per-vertex offsets along the normals: up to `amount` metres on the clothed segments,
     varying smoothly (a few cm scale) so the surface is no longer the template's."""
     v = body.v_template.double().numpy()
-    f = body.faces.numpy()
-    cross = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    np.add.at(n, f.ravel(), np.repeat(cross, 3, axis=0))
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    n = vertex_normals(v, body.faces.numpy())
     clothed = np.isin(body.segments.numpy(), [2, 3]) if body.segments is not None else np.ones(len(v), bool)
     wave = 0.6 + 0.4 * np.sin(v[:, 1] * 25.0) * np.cos(v[:, 0] * 18.0)
     return n * (amount * wave * clothed)[:, None]

@@ -1,0 +1,72 @@
+"""Losses and the skinning field on hand-checkable inputs."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from avatar.losses import (as_isometric_as_possible, cov6, knn, mask_l1, psnr, rgb_l1, skinning_mse,
+                           ssim)
+from avatar.model.skinning import SkinningField, hierarchical_softmax, surface_samples
+
+
+def test_simple_losses():
+    a = torch.tensor([[[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]]])
+    assert rgb_l1(a, torch.ones_like(a)) == 0.5
+    assert mask_l1(torch.tensor([[0.25, 1.0]]), torch.tensor([[False, True]])) == 0.125
+    one_hot = torch.eye(24)[:2]
+    assert skinning_mse(one_hot, one_hot) == 0
+    assert math.isclose(float(skinning_mse(one_hot, torch.full((2, 24), 1 / 24))),
+                        (23 / 24) ** 2 + 23 / 24 ** 2, rel_tol=1e-6)
+    img = torch.rand(20, 20, 3, generator=torch.Generator().manual_seed(0))
+    assert math.isclose(float(ssim(img, img)), 1.0, rel_tol=1e-6)
+    assert ssim(img, torch.rand(20, 20, 3)) < 0.3
+    assert math.isclose(psnr(img, img + 0.1), 20.0, rel_tol=1e-5)
+
+
+def test_aiap_is_zero_for_rigid_motion_and_measures_stretch():
+    x = torch.randn(200, 3, generator=torch.Generator().manual_seed(1))
+    nn = knn(x, 5)
+    assert nn.shape == (200, 5) and (nn != torch.arange(200)[:, None]).all()
+    R = torch.linalg.qr(torch.randn(3, 3))[0]
+    assert as_isometric_as_possible(x, x @ R.T + 2.0, nn) < 1e-6
+    d = (x[:, None] - x[nn]).norm(dim=-1).mean()
+    torch.testing.assert_close(as_isometric_as_possible(x, 2 * x, nn), d)
+    cov = torch.diag_embed(torch.rand(200, 3) + 0.1)
+    assert torch.equal(cov6(cov)[:, [0, 3, 5]], torch.diagonal(cov, dim1=-2, dim2=-1))
+
+
+def test_hierarchical_softmax():
+    logits = torch.randn(1000, 25, generator=torch.Generator().manual_seed(2)) * 3
+    w = hierarchical_softmax(logits)
+    assert (w > 0).all()
+    torch.testing.assert_close(w.sum(-1), torch.ones(1000))
+    # all mass kept by the pelvis when nothing passes it on
+    assert hierarchical_softmax(torch.full((1, 25), -30.0))[0, 0] > 0.999
+    # passed on at the pelvis, to the left hip, and kept there
+    x = torch.full((1, 25), -30.0)
+    x[0, 0] = 30.0  # pelvis passes its mass on
+    x[0, 1] = 10.0  # ... mostly to the left hip (softmax over 1, 2, 3)
+    assert hierarchical_softmax(x)[0, 1] > 0.999
+
+
+def test_skinning_field_learns_body_weights():
+    from avatar.body import BodyModel
+
+    body = BodyModel.default()
+    v = body.v_template.numpy().astype(np.float64)
+    points, target = surface_samples(v, body.faces.numpy(), body.weights.numpy(), 2000,
+                                     np.random.default_rng(0))
+    torch.testing.assert_close(target.sum(-1), torch.ones(2000), atol=1e-5, rtol=0)
+    field = SkinningField(v.min(0) - 0.1, v.max(0) + 0.1)
+    opt = torch.optim.Adam(field.parameters(), lr=1e-3)
+    first = None
+    for _ in range(150):
+        loss = skinning_mse(field(points), target)
+        first = first if first is not None else loss.item()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert loss.item() < 0.5 * first
