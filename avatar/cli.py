@@ -68,8 +68,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "linear premultiplied RGBA + Z depth).")
     render.add_argument("input", metavar="MOTION", help="motion file")
     render.add_argument("--out", required=True, metavar="OUT", help=".mp4, .webm, .png or a folder")
-    render.add_argument("--avatar", default="default", metavar="default",
-                        help="avatar to render (default: the built-in mannequin; fitted avatars are not supported yet)")
+    render.add_argument("--avatar", default="default", metavar="default|AVATAR",
+                        help="the built-in mannequin (default) or an avatar file written by 'fit'")
     _render_options(render, camera="front")
     _motion_options(render)
     render.set_defaults(run=_render)
@@ -94,6 +94,43 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--motion", metavar="FILE", help="motion to pose the subject (default: the built-in walk)")
     synth.add_argument("--no-clothing", action="store_true", help="render the bare template surface")
     synth.set_defaults(run=_synth)
+
+    fit = verbs.add_parser(
+        "fit", help="fit a Gaussian avatar to multi-view frames (ZJU-MoCap or 3DGS-Avatar layout)",
+        description="Fit a deformable Gaussian avatar (skinning field, non-rigid deformer, colour "
+                    "network) to a multi-view dataset on the CPU. Writes AVATAR (.pt) with periodic "
+                    "atomic checkpoints and AVATAR.curve.png; --resume continues an interrupted fit.")
+    fit.add_argument("data", metavar="DATA", help="dataset folder (annots.npy or cam_params.json)")
+    fit.add_argument("--out", required=True, metavar="AVATAR", help="avatar file to write (.pt)")
+    fit.add_argument("--body", default="default", metavar="default|PATH", help="body model (default: built-in)")
+    fit.add_argument("--iters", type=int, default=2000, help="iterations (default 2000)")
+    fit.add_argument("--size", type=int, default=256, help="image width used for fitting (default 256)")
+    fit.add_argument("--gaussians", type=int, default=20_000, help="number of Gaussians (default 20000)")
+    fit.add_argument("--train-cams", metavar="LIST", help="cameras to fit on, e.g. 1,7,13,19 (default all)")
+    fit.add_argument("--frames", metavar="A:B:C", help="frames to fit on, a Python slice (default all)")
+    fit.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
+    fit.set_defaults(run=_fit)
+
+    ev = verbs.add_parser(
+        "eval", help="PSNR and SSIM of a fitted avatar on dataset views (JSON)",
+        description="Render a fitted avatar at dataset cameras and frames and print PSNR and SSIM "
+                    "(full image and inside the mask) as JSON; --save writes side-by-side images.")
+    ev.add_argument("avatar", metavar="AVATAR")
+    ev.add_argument("data", metavar="DATA")
+    ev.add_argument("--cams", metavar="LIST", help="cameras (default all)")
+    ev.add_argument("--frames", metavar="A:B:C", help="frames (default all)")
+    ev.add_argument("--size", type=int, default=256, help="image width (default 256)")
+    ev.add_argument("--save", metavar="DIR", help="folder for target | render images")
+    ev.set_defaults(run=_eval)
+
+    ply = verbs.add_parser(
+        "export-ply", help="write a fitted avatar as a standard 3DGS .ply",
+        description="Write the avatar's Gaussians as the standard 3DGS .ply that splat viewers "
+                    "open: canonical, or posed as training frame --frame.")
+    ply.add_argument("avatar", metavar="AVATAR")
+    ply.add_argument("output", metavar="OUT.ply")
+    ply.add_argument("--frame", type=int, help="training frame to pose it in (default: canonical)")
+    ply.set_defaults(run=_export_ply)
     return parser
 
 
@@ -181,7 +218,9 @@ def _avatar(args):
     from bridge.motion import MotionFormatError
 
     if getattr(args, "avatar", "default") != "default":
-        raise MotionFormatError(f"--avatar {args.avatar}: only the default avatar is supported so far")
+        from avatar.fit import FittedAvatar, load_avatar
+
+        return FittedAvatar(load_avatar(args.avatar))
     if args.gaussians < 1000:
         raise MotionFormatError(f"--gaussians: expected at least 1000, got {args.gaussians}")
     if args.background == "transparent" and Path(args.out).suffix:
@@ -223,6 +262,101 @@ def _synth(args) -> int:
     out = write_synthetic(args.output, motion, cameras=args.cameras, size=args.size, frames=args.frames,
                           clothing=not args.no_clothing)
     print(f"wrote {out}: {min(args.frames, motion.num_frames)} frames x {args.cameras} cameras at {args.size}x{args.size}")
+    return 0
+
+
+def _cam_list(text):
+    return None if not text else [t.strip() for t in text.split(",") if t.strip()]
+
+
+def _dataset(path, cams, frames_text, size, body):
+    from avatar.data import load_dataset
+    from bridge.motion import MotionFormatError
+
+    frames = None
+    if frames_text:
+        try:
+            parts = [int(p) if p else None for p in frames_text.split(":")]
+            sl = slice(*parts)
+        except (ValueError, TypeError):
+            raise MotionFormatError(f"--frames: expected a slice like 0:300:5, got {frames_text!r}") from None
+    ds_all = load_dataset(path, pelvis=body.rest_joints[0].numpy(), size=size)
+    if frames_text:
+        frames = list(range(len(ds_all.frames)))[sl] if ds_all.layout == "zju" else ds_all.frames[sl]
+    if cams and ds_all.layout == "zju":
+        try:
+            cams = [int(c) - 1 for c in cams]  # ZJU cameras are numbered from 1 (Camera_B1)
+        except ValueError:
+            raise MotionFormatError(f"--cams: ZJU-MoCap cameras are numbers, got {cams}") from None
+    if cams is None and frames is None:
+        return ds_all
+    return load_dataset(path, pelvis=body.rest_joints[0].numpy(), size=size, cameras=cams, frames=frames)
+
+
+def _fit(args) -> int:
+    from avatar.body import BodyModel
+    from avatar.fit import fit, save_curve_png
+    from bridge.motion import MotionFormatError
+
+    if args.iters < 1 or args.gaussians < 100 or args.size < 16:
+        raise MotionFormatError("--iters, --gaussians and --size must be at least 1, 100 and 16")
+    body = BodyModel.default() if args.body == "default" else BodyModel.from_smpl(args.body)
+    ds = _dataset(args.data, _cam_list(args.train_cams), args.frames, args.size, body)
+    fit(ds, body, args.out, iterations=args.iters, num_gaussians=args.gaussians, resume=args.resume,
+        body_source=args.body if args.body == "default" else str(Path(args.body).resolve()))
+    from avatar.fit import load_avatar
+
+    model = load_avatar(args.out)
+    curve = Path(str(args.out) + ".curve.png")
+    save_curve_png(model.curve, curve)
+    last = model.curve[-1] if model.curve else (0, float("nan"), float("nan"))
+    print(f"wrote {args.out} ({len(ds.cameras)} cameras x {len(ds.frames)} frames, {last[0] + 1} iterations, "
+          f"last PSNR {last[2]:.2f} dB) and {curve}")
+    return 0
+
+
+def _eval(args) -> int:
+    import numpy as np
+    import torch
+
+    from avatar.fit import load_avatar, render
+    from avatar.losses import psnr, ssim
+
+    model = load_avatar(args.avatar)
+    ds = _dataset(args.data, _cam_list(args.cams), args.frames, args.size, model.body)
+    results = []
+    if args.save:
+        Path(args.save).mkdir(parents=True, exist_ok=True)
+    with torch.no_grad():
+        for c in range(len(ds.cameras)):
+            for f in range(len(ds.frames)):
+                img, _, _ = render(model, ds, c, f, frame_latent=None)
+                target, mask = ds.load(c, f)
+                t, m = torch.from_numpy(target), torch.from_numpy(mask)
+                results.append((psnr(img, t), psnr(img, t, m), float(ssim(img, t))))
+                if args.save:
+                    import cv2
+
+                    pair = np.concatenate([target, img.clamp(0, 1).numpy()], 1)
+                    cv2.imwrite(str(Path(args.save) / f"{ds.cameras[c].name}_{ds.frames[f]:06d}.png"),
+                                cv2.cvtColor((pair * 255 + 0.5).astype(np.uint8), cv2.COLOR_RGB2BGR))
+    r = np.array(results)
+    print(json.dumps({"views": len(results), "psnr": round(float(r[:, 0].mean()), 3),
+                      "psnr_masked": round(float(r[:, 1].mean()), 3), "ssim": round(float(r[:, 2].mean()), 4)}))
+    return 0
+
+
+def _export_ply(args) -> int:
+    from avatar.fit import export_ply, load_avatar
+    from bridge.motion import MotionFormatError
+
+    model = load_avatar(args.avatar)
+    if args.frame is not None and not 0 <= args.frame < len(model.training_poses):
+        raise MotionFormatError(f"--frame {args.frame}: the avatar has training frames 0..{len(model.training_poses) - 1}")
+    if not Path(args.output).parent.exists():
+        raise MotionFormatError(f"{args.output}: folder {Path(args.output).parent} does not exist")
+    export_ply(model, args.output, args.frame)
+    print(f"wrote {args.output}: {model.num_gaussians} Gaussians")
     return 0
 
 

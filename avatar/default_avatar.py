@@ -62,6 +62,12 @@ class GaussianAvatar:
         L = T[..., :3] @ (self.rotations * self.scales[:, None, :])  # M R S
         return means, L @ L.transpose(-1, -2)
 
+    def frame(self, poses: torch.Tensor, trans: torch.Tensor, cam_centre: torch.Tensor):
+        """One frame for the renderer: means, covariances, colours, opacities (poses (24, 3),
+        trans (3,)); colours do not depend on the view."""
+        means, covs = self.pose(poses[None], trans[None])
+        return means[0], covs[0], self.colors, self.opacities
+
 
 def _frames(normals: np.ndarray) -> np.ndarray:
     """(N, 3, 3) rotations whose third column is each unit normal."""

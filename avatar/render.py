@@ -21,7 +21,6 @@ from bridge.motion import Motion, MotionFormatError
 from bridge.skeleton import forward_kinematics
 from bridge.rotations import axis_angle_to_matrix
 
-from .default_avatar import GaussianAvatar
 from .export import body_trans
 
 CAMERAS = ("front", "side", "orbit", "follow")
@@ -213,7 +212,7 @@ class FrameWriter:
 # --------------------------------------------------------------------------------- render
 
 
-def motion_joints(motion: Motion, avatar: GaussianAvatar, trans: np.ndarray) -> np.ndarray:
+def motion_joints(motion: Motion, avatar, trans: np.ndarray) -> np.ndarray:
     R = axis_angle_to_matrix(torch.as_tensor(motion.poses, dtype=torch.float32))
     return forward_kinematics(R, avatar.body.rest_joints, torch.as_tensor(trans, dtype=torch.float32))[1].numpy()
 
@@ -232,11 +231,13 @@ def shadow_gaussians(joints: np.ndarray, floor: float):
     return np.array(means), np.array(covs), np.array(ops)
 
 
-def render_motion(motion: Motion, avatar: GaussianAvatar, out, *, size: int = 512, fps: float = 30.0,
+def render_motion(motion: Motion, avatar, out, *, size: int = 512, fps: float = 30.0,
                   camera: str = "front", background: str = "white", exr: bool = False,
                   progress: bool = True, timings: dict | None = None) -> int:
     """Render `motion` on `avatar` to `out` (.mp4, .webm, a folder of PNG frames with alpha,
     plus EXR frames with `exr`, or a .png contact sheet of 8 frames), retimed to `fps`.
+    `avatar`: anything with `.body` and `.frame(poses (24, 3), trans (3,), camera centre (3,))`
+    returning means, covariances, colours and opacities (the default avatar, a fitted one).
     Returns the number of frames rendered. `timings`, if given, accumulates seconds spent
     posing, rasterizing and encoding."""
     import time
@@ -268,15 +269,16 @@ def render_motion(motion: Motion, avatar: GaussianAvatar, out, *, size: int = 51
             clock = {"pose": 0.0, "raster": 0.0, "encode": 0.0} if timings is None else timings
             for t in tqdm(range(motion.num_frames), desc="render", unit="frame", disable=not progress):
                 t0 = time.perf_counter()
-                means, covs = avatar.pose(poses[t:t + 1], trans_t[t:t + 1])
+                V = torch.from_numpy(views[t]).float()
+                means, covs, colors, opacities = avatar.frame(poses[t], trans_t[t], -(V[:3, :3].T @ V[:3, 3]))
                 sm, sc, so = shadow_gaussians(joints[t], floor)
-                all_means = torch.cat([means[0], torch.from_numpy(sm).float()])
-                all_covs = torch.cat([covs[0], torch.from_numpy(sc).float()])
-                ops = torch.cat([avatar.opacities, torch.from_numpy(so).float()])
-                cols = torch.cat([avatar.colors, shadow_color.expand(len(so), 3)])
+                all_means = torch.cat([means, torch.from_numpy(sm).float()])
+                all_covs = torch.cat([covs, torch.from_numpy(sc).float()])
+                ops = torch.cat([opacities, torch.from_numpy(so).float()])
+                cols = torch.cat([colors, shadow_color.expand(len(so), 3)])
                 t1 = time.perf_counter()
                 img, alpha, _ = splat_cpu.rasterization(
-                    all_means, None, None, ops, cols, torch.from_numpy(views[t]).float()[None], K,
+                    all_means, None, None, ops, cols, V[None], K,
                     size, size, render_mode="RGB+ED" if exr else "RGB", covars=all_covs)
                 t2 = time.perf_counter()
                 premul, a = img[0, ..., :3].numpy(), alpha[0].numpy()

@@ -1,0 +1,137 @@
+"""A deformable Gaussian avatar in the manner of 3DGS-Avatar (Qian et al., CVPR 2024).
+
+Canonical Gaussians (exp scales, sigmoid opacities, unit quaternions) live on the canonical
+body; a frame poses them in three steps:
+
+1. non-rigid (after a warm-up): an MLP of the frequency-encoded canonical position and the
+   pose code (the body joints' R − I) predicts Δposition, Δlog-scale, Δrotation (a quaternion
+   added to the identity) and a feature;
+2. rigid: the skinning field gives 24 weights; T = Σ wⱼ Aⱼ (the body's skinning transforms)
+   moves centres and turns covariances (R' = T[:3, :3]·R);
+3. colour: an MLP of the per-Gaussian feature, the degree-3 SH basis of the view direction
+   taken back into canonical space, the non-rigid feature and a per-frame latent (frames
+   not seen in training use the last latent) gives RGB through a sigmoid.
+
+Encoding: tiny-cuda-nn's hash grid does not exist on the CPU; this uses a plain frequency
+encoding (6 octaves), which needs no custom kernels. A measured comparison with a torch hash
+grid has not been made yet.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from torch import nn
+
+from bridge.rotations import axis_angle_to_matrix, quat_to_matrix
+from splat_cpu.sh import sh_bases
+
+from ..body import BodyModel
+from ..surface import sample_surface
+from .skinning import SkinningField
+
+
+def frequency_encoding(x: torch.Tensor, octaves: int = 6) -> torch.Tensor:
+    """(N, 3) in about [−1, 1] -> (N, 3 + 6·octaves): x, sin(2ᵏπx), cos(2ᵏπx)."""
+    f = (2.0 ** torch.arange(octaves, dtype=x.dtype)) * math.pi
+    xf = x[..., None] * f
+    return torch.cat([x, torch.sin(xf).flatten(-2), torch.cos(xf).flatten(-2)], dim=-1)
+
+
+def mlp(d_in: int, d_out: int, width: int, depth: int) -> nn.Sequential:
+    layers, d = [], d_in
+    for _ in range(depth):
+        layers += [nn.Linear(d, width), nn.ReLU()]
+        d = width
+    layers.append(nn.Linear(d, d_out))
+    return nn.Sequential(*layers)
+
+
+class GaussianAvatarModel(nn.Module):
+    FEATURE = 32
+    NR_FEATURE = 16
+    LATENT = 16
+
+    def __init__(self, body: BodyModel, num_gaussians: int = 20_000, num_frames: int = 1,
+                 seed: int = 0, betas=None):
+        super().__init__()
+        self.body = body
+        self.betas = None if betas is None else torch.as_tensor(betas, dtype=torch.float32)
+        v_shaped = body.shape(None if self.betas is None else self.betas[None])[0][0]
+        v = v_shaped.double().numpy()
+        f = body.faces.numpy()
+        rng = np.random.default_rng(seed)
+        face, bary = sample_surface(v, f, num_gaussians, rng)
+        xyz = np.einsum("nk,nkc->nc", bary, v[f[face]])
+        from scipy.spatial import cKDTree
+
+        d, _ = cKDTree(xyz).query(xyz, k=4)
+        scale = np.clip(d[:, 1:].mean(1), 1e-4, 0.05)
+        lo, hi = v.min(0) - 0.1, v.max(0) + 0.1
+        self.register_buffer("lo", torch.tensor(lo, dtype=torch.float32))
+        self.register_buffer("hi", torch.tensor(hi, dtype=torch.float32))
+        self.xyz = nn.Parameter(torch.tensor(xyz, dtype=torch.float32))
+        self.log_scales = nn.Parameter(torch.tensor(np.log(scale), dtype=torch.float32)[:, None].repeat(1, 3))
+        self.quats = nn.Parameter(torch.tensor([[1.0, 0.0, 0.0, 0.0]]).repeat(num_gaussians, 1))
+        self.opacity_logits = nn.Parameter(torch.full((num_gaussians,), math.log(0.1 / 0.9)))
+        g = torch.Generator().manual_seed(seed)
+        self.features = nn.Parameter(torch.randn(num_gaussians, self.FEATURE, generator=g) * 0.1)
+        self.skinning = SkinningField(lo, hi)
+        enc = 3 + 6 * 6
+        self.non_rigid = mlp(enc + 23 * 9, 3 + 3 + 4 + self.NR_FEATURE, 128, 3)
+        nn.init.zeros_(self.non_rigid[-1].weight)
+        nn.init.zeros_(self.non_rigid[-1].bias)
+        self.latents = nn.Embedding(max(num_frames, 1), self.LATENT)
+        nn.init.normal_(self.latents.weight, std=0.01)
+        self.color = mlp(self.FEATURE + 16 + self.NR_FEATURE + self.LATENT, 3, 64, 2)
+
+    @property
+    def num_gaussians(self) -> int:
+        return self.xyz.shape[0]
+
+    def normalized(self, x):
+        return 2 * (x - self.lo) / (self.hi - self.lo) - 1
+
+    def pose(self, poses: torch.Tensor, trans: torch.Tensor, cam_centre: torch.Tensor,
+             frame: int | None, non_rigid: bool = True):
+        """Posed means (N, 3), covariances (N, 3, 3), colours (N, 3), opacities (N,), and the
+        canonical/deformed centres and covariances the isometry losses compare.
+
+        poses (24, 3) axis-angle, trans (3,), cam_centre (3,) world; frame: index of the
+        training frame's latent (None: the last one)."""
+        R_pose = axis_angle_to_matrix(poses)
+        code = (R_pose[1:] - torch.eye(3)).reshape(1, -1)
+        xyz, log_s, q = self.xyz, self.log_scales, self.quats
+        nr_feat = torch.zeros(self.num_gaussians, self.NR_FEATURE)
+        if non_rigid:
+            h = self.non_rigid(torch.cat([frequency_encoding(self.normalized(xyz)),
+                                          code.expand(self.num_gaussians, -1)], -1))
+            xyz = xyz + h[:, :3]
+            log_s = log_s + h[:, 3:6]
+            q = q + h[:, 6:10]
+            nr_feat = h[:, 10:]
+        rot = quat_to_matrix(q / q.norm(dim=-1, keepdim=True))
+        scales = torch.exp(log_s)
+        cov_can = (rot * scales[:, None, :] ** 2) @ rot.transpose(-1, -2)
+        w = self.skinning(self.xyz)  # weights from the undeformed canonical position
+        A = self.body.forward(poses[None], None, None if self.betas is None else self.betas[None]).transforms[0]
+        T = torch.einsum("nj,jrc->nrc", w, A[:, :3, :])
+        means = (T[..., :3] @ xyz[..., None])[..., 0] + T[..., 3] + trans
+        L = T[..., :3] @ (rot * scales[:, None, :])
+        cov = L @ L.transpose(-1, -2)
+        # view direction in canonical space: the inverse of the posing rotation (≈ Tᵀ)
+        d = means - cam_centre
+        d = d / d.norm(dim=-1, keepdim=True).clamp(min=1e-8)
+        d_can = (T[..., :3].transpose(-1, -2) @ d[..., None])[..., 0]
+        d_can = d_can / d_can.norm(dim=-1, keepdim=True).clamp(min=1e-8)
+        idx = self.latents.num_embeddings - 1 if frame is None else min(frame, self.latents.num_embeddings - 1)
+        latent = self.latents.weight[idx].expand(self.num_gaussians, -1)
+        colors = torch.sigmoid(self.color(torch.cat([self.features, sh_bases(3, d_can), nr_feat, latent], -1)))
+        return {
+            "means": means, "covars": cov, "colors": colors,
+            "opacities": torch.sigmoid(self.opacity_logits),
+            "xyz_canonical": self.xyz, "xyz_deformed": means, "cov_canonical": cov_can, "cov_deformed": cov,
+            "weights": w,
+        }

@@ -1,0 +1,90 @@
+"""Fitting a Gaussian avatar on tiny synthetic data: it learns, it checkpoints, it resumes."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from avatar.body import BodyModel
+from avatar.cli import main
+from avatar.data import load_zju
+from avatar.demo import procedural_walk
+from avatar.fit import export_ply, fit, load_avatar, mean_psnr, render
+from avatar.model.avatar import GaussianAvatarModel
+from avatar.synth import write_synthetic
+
+pytest.importorskip("cv2")
+
+
+@pytest.fixture(scope="module")
+def body():
+    return BodyModel.default()
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory, body):
+    root = tmp_path_factory.mktemp("fit") / "subject"
+    write_synthetic(root, procedural_walk(seconds=0.4, fps=15.0), cameras=2, size=64, frames=2, progress=False)
+    return root, load_zju(root, pelvis=body.rest_joints[0].numpy())
+
+
+def test_gaussian_lbs_matches_body_lbs_at_vertices(body):
+    model = GaussianAvatarModel(body, num_gaussians=200, num_frames=1)
+    idx = torch.arange(0, body.num_vertices, body.num_vertices // 200)[:200]
+    with torch.no_grad():
+        model.xyz.copy_(body.v_template[idx])
+    class BodyWeights(torch.nn.Module):  # the body's own weights at those vertices
+        def forward(self, x):
+            return body.weights[idx]
+
+    model.skinning = BodyWeights()
+    poses = torch.randn(24, 3, generator=torch.Generator().manual_seed(0)) * 0.4
+    trans = torch.tensor([0.2, -0.1, 0.3])
+    posed = model.pose(poses, trans, torch.zeros(3), 0, non_rigid=False)
+    ref = body.forward(poses[None], trans[None]).vertices[0, idx]
+    torch.testing.assert_close(posed["means"], ref, atol=1e-5, rtol=0)
+
+
+def test_tiny_fit_learns_checkpoints_and_resumes(tmp_path, data, body):
+    root, ds = data
+    before = mean_psnr(GaussianAvatarModel(body, 3000, 2), ds, [0, 1], [0, 1])
+    out = tmp_path / "avatar.pt"
+    fit(ds, body, out, iterations=60, num_gaussians=3000, checkpoint_every=30, progress=False)
+    model = load_avatar(out)
+    assert len(model.curve) == 60
+    fit(ds, body, out, iterations=100, num_gaussians=3000, checkpoint_every=30, resume=True, progress=False)
+    model = load_avatar(out)
+    assert [c[0] for c in model.curve] == list(range(100))  # continued from 60, not restarted
+    after = mean_psnr(model, ds, [0, 1], [0, 1])
+    assert after >= before + 5.0, (before, after)
+    # the checkpoint reproduces the model exactly
+    with torch.no_grad():
+        a = render(model, ds, 0, 1)[0]
+        b = render(load_avatar(out), ds, 0, 1)[0]
+    assert torch.equal(a, b)
+    ply = tmp_path / "avatar.ply"
+    export_ply(model, ply, frame=1)
+    head = ply.read_bytes()[:1000].split(b"end_header\n")[0].decode()
+    assert "element vertex 3000" in head and "property float rot_3" in head and "f_dc_2" in head
+    assert ply.stat().st_size == len(head) + len("end_header\n") + 3000 * 17 * 4
+
+
+def test_fit_eval_export_verbs(tmp_path, data, capsys):
+    root, _ = data
+    out = tmp_path / "a.pt"
+    args = ["fit", str(root), "--out", str(out), "--iters", "5", "--size", "32", "--gaussians", "1000"]
+    assert main(args + ["--train-cams", "1"]) == 0
+    assert (tmp_path / "a.pt.curve.png").exists()
+    capsys.readouterr()
+    assert main(["eval", str(out), str(root), "--cams", "2", "--size", "32", "--save", str(tmp_path / "ev")]) == 0
+    import json
+
+    r = json.loads(capsys.readouterr().out)
+    assert r["views"] == 2 and 0 < r["ssim"] <= 1 and r["psnr"] > 5
+    assert len(list((tmp_path / "ev").glob("*.png"))) == 2
+    assert main(["export-ply", str(out), str(tmp_path / "a.ply")]) == 0
+    assert main(["export-ply", str(out), str(tmp_path / "a.ply"), "--frame", "9"]) == 2
+    assert main(["fit", str(tmp_path), "--out", str(out)]) == 2
+    assert "neither ZJU-MoCap" in capsys.readouterr().err
+    assert main(["render", str(root / "params" / "0.npy"), "--avatar", str(tmp_path / "none.pt"),
+                 "--out", str(tmp_path / "x.mp4")]) == 2
