@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from bridge.formats import atomic_output
 from bridge.motion import Motion, MotionFormatError
 
 from .body import BodyModel
@@ -40,17 +39,6 @@ def pose_motion(motion: Motion, body: BodyModel, frames=None, betas=None):
             idx = frames[start:start + BATCH]
             b = None if betas is None else torch.as_tensor(betas, dtype=torch.float32).expand(len(idx), -1)
             yield idx, body.forward(torch.from_numpy(poses[idx]), None, b), trans[idx]
-
-
-def _atomic_write(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def _savez(path, arrays) -> None:
@@ -89,7 +77,8 @@ def save_arah_sequence(motion: Motion, body: BodyModel, folder, betas=None) -> l
                 Jtr_posed=(out.joints[k].numpy() + trans[k]).astype(np.float32),
                 bone_transforms=out.transforms[k].numpy().astype(np.float32),
             )
-            _atomic_write(path, lambda tmp, a=arrays: _savez(tmp, a))
+            with atomic_output(path) as tmp:
+                _savez(tmp, arrays)
             written.append(path)
     return written
 
@@ -125,6 +114,7 @@ def save_meshes(motion: Motion, body: BodyModel, out, frame: int | None = None) 
         for k, t in enumerate(idx):
             mesh = trimesh.Trimesh(posed.vertices[k].numpy() + trans[k], faces, process=False)
             path = targets[int(t)]
-            _atomic_write(path, lambda tmp, m=mesh, p=path: m.export(tmp, file_type=p.suffix[1:].lower()))
+            with atomic_output(path) as tmp:
+                mesh.export(tmp, file_type=path.suffix[1:].lower())
             written.append(path)
     return written

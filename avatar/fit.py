@@ -17,13 +17,13 @@ Not done yet: 3DGS's densification and pruning (the Gaussian count stays fixed).
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from bridge.formats import atomic_output
 
 from .body import BodyModel
 from .data import MultiViewDataset
@@ -52,17 +52,6 @@ def render(model: GaussianAvatarModel, dataset: MultiViewDataset, cam: int, fram
         torch.from_numpy(c.K).float()[None], c.size[0], c.size[1], backgrounds=bg,
         covars=posed["covars"])
     return img[0], alpha[0, ..., 0], posed
-
-
-def _save(path: Path, state: dict) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(state, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 2000,
@@ -146,8 +135,9 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
         if log is not None:
             log(it, {k: x.item() for k, x in losses.items()}, p)
         if (it + 1) % checkpoint_every == 0 or it + 1 == iterations:
-            _save(out, {"model": model.state_dict(), "optimizer": opt.state_dict(), "iteration": it + 1,
-                        "curve": curve, "config": config(), "seconds": time.perf_counter() - t0})
+            with atomic_output(out) as tmp:  # an interrupted save leaves the last checkpoint intact
+                torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "iteration": it + 1,
+                            "curve": curve, "config": config(), "seconds": time.perf_counter() - t0}, tmp)
     return model
 
 
@@ -246,23 +236,13 @@ def export_ply(model: GaussianAvatarModel, path, frame: int | None = None) -> No
     header = "ply\nformat binary_little_endian 1.0\nelement vertex %d\n" % len(xyz)
     header += "".join(f"property float {n}\n" for n in names) + "end_header\n"
 
-    def write(tmp):
-        with open(tmp, "wb") as f:
-            f.write(header.encode("ascii"))
-            f.write(data.tobytes())
-
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    with atomic_output(path) as tmp, open(tmp, "wb") as f:
+        f.write(header.encode("ascii"))
+        f.write(data.tobytes())
 
 
 def mean_psnr(model, dataset, cams, frames, frame_latent: int | None = -1) -> float:
+    """Mean PSNR over dataset cameras × frames (indices into the dataset's lists)."""
     with torch.no_grad():
         values = []
         for c in cams:
