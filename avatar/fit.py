@@ -11,7 +11,7 @@ canonical centres every KNN_EVERY iterations (scipy cKDTree, ~0.1 s for 20k poin
 Checkpoints are written atomically every `checkpoint_every` iterations and at the end;
 `resume` continues from one.
 
-Not done yet: 3DGS's densification and pruning (the Gaussian count stays fixed).
+Densification and pruning follow 3DGS (`model.densify`); their statistics restart on resume.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ from .body import BodyModel
 from .data import MultiViewDataset
 from .losses import as_isometric_as_possible, cov6, knn, mask_l1, psnr, rgb_l1, skinning_mse
 from .model.avatar import GaussianAvatarModel
+from .model.densify import DensityControl
 from .model.skinning import surface_samples
 
 KNN_EVERY = 100
@@ -36,8 +37,9 @@ WEIGHTS = {"rgb": 1.0, "mask": 0.1, "isopos": 1.0, "isocov": 100.0}
 
 
 def render(model: GaussianAvatarModel, dataset: MultiViewDataset, cam: int, frame: int,
-           non_rigid: bool = True, frame_latent: int | None = -1):
-    """(image (H, W, 3), alpha (H, W), posed dict) of the avatar at a dataset camera and frame."""
+           non_rigid: bool = True, frame_latent: int | None = -1, with_meta: bool = False):
+    """(image (H, W, 3), alpha (H, W), posed dict[, rasterizer meta]) of the avatar at a
+    dataset camera and frame."""
     import splat_cpu
 
     c = dataset.cameras[cam]
@@ -51,13 +53,15 @@ def render(model: GaussianAvatarModel, dataset: MultiViewDataset, cam: int, fram
         posed["means"], None, None, posed["opacities"], posed["colors"], V[None],
         torch.from_numpy(c.K).float()[None], c.size[0], c.size[1], backgrounds=bg,
         covars=posed["covars"])
+    if with_meta:
+        return img[0], alpha[0, ..., 0], posed, meta
     return img[0], alpha[0, ..., 0], posed
 
 
 def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 2000,
         num_gaussians: int = 20_000, lr: float = 1e-3, seed: int = 0, resume: bool = False,
         checkpoint_every: int = 500, progress: bool = True, log=None,
-        body_source: str = "default") -> GaussianAvatarModel:
+        body_source: str = "default", densify: bool = True) -> GaussianAvatarModel:
     """Fit and save to `out` (a .pt file holding the model state, its configuration, the body
     it was fitted on (`body_source`: "default" or an SMPL file's path), the training poses and
     the training curve). Returns the model."""
@@ -70,8 +74,14 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     betas = dataset.betas[0] if body.num_betas and dataset.betas.shape[1] else None
-    model = GaussianAvatarModel(body, num_gaussians, len(dataset.frames), seed,
+    state = None
+    if resume and out.exists():
+        state = torch.load(out, weights_only=True)
+    n_now = num_gaussians if state is None else state["model"]["xyz"].shape[0]
+    model = GaussianAvatarModel(body, n_now, len(dataset.frames), seed,
                                 betas=None if betas is None else betas[: body.num_betas])
+    if state is not None:
+        model.load_state_dict(state["model"])
     groups = [
         {"params": [model.xyz], "lr": 1.6e-4},
         {"params": [model.log_scales], "lr": 5e-3},
@@ -83,12 +93,11 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
     ]
     opt = torch.optim.Adam(groups, eps=1e-15)
     start, curve = 0, []
-    if resume and out.exists():
-        state = torch.load(out, weights_only=True)
-        model.load_state_dict(state["model"])
+    if state is not None:
         opt.load_state_dict(state["optimizer"])
         start, curve = state["iteration"], state["curve"]
         rng = np.random.default_rng(seed + start)
+    density = DensityControl(model, iterations, max_gaussians=3 * num_gaussians) if densify else None
     v = model.body.shape(None if model.betas is None else model.betas[None])[0][0].double().numpy()
     warmup = iterations // 3
     skin_switch = max(iterations // 10, 1)
@@ -112,7 +121,8 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
         target, mask = cache[(cam, frame)]
         if it % KNN_EVERY == 0 and it > start:
             neighbours = knn(model.xyz, 5)
-        img, alpha, posed = render(model, dataset, cam, frame, non_rigid=it >= warmup)
+        img, alpha, posed, meta = render(model, dataset, cam, frame, non_rigid=it >= warmup, with_meta=True)
+        meta["means2d"].retain_grad()
         pts, w_target = surface_samples(v, model.body.faces.numpy(), model.body.weights.numpy(), 1024, rng)
         losses = {
             "rgb": rgb_l1(img, target),
@@ -126,9 +136,13 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
         loss = sum(weights[k] * v_ for k, v_ in losses.items())
         opt.zero_grad()
         loss.backward()
+        if density is not None:
+            density.observe(meta["means2d"], meta["radii"], dataset.cameras[cam].size[0])
         opt.step()
         with torch.no_grad():
             model.quats.data /= model.quats.data.norm(dim=-1, keepdim=True)
+        if density is not None and density.step(it, opt):
+            neighbours = knn(model.xyz, 5)
         p = psnr(img.detach(), target)
         curve.append((it, loss.item(), p))
         bar.set_postfix(loss=f"{loss.item():.4f}", psnr=f"{p:.1f}")
@@ -170,7 +184,8 @@ def load_avatar(path, body: BodyModel | None = None) -> GaussianAvatarModel:
     cfg = state["config"]
     if body is None:
         body = BodyModel.default() if cfg.get("body", "default") == "default" else BodyModel.from_smpl(cfg["body"])
-    model = GaussianAvatarModel(body, cfg["num_gaussians"], cfg["num_frames"], cfg["seed"], betas=cfg["betas"])
+    model = GaussianAvatarModel(body, state["model"]["xyz"].shape[0], cfg["num_frames"], cfg["seed"],
+                                betas=cfg["betas"])
     model.load_state_dict(state["model"])
     model.training_poses = np.asarray(cfg.get("poses", np.zeros((1, 24, 3))))
     model.training_trans = np.asarray(cfg.get("trans", np.zeros((1, 3))))

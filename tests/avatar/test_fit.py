@@ -62,11 +62,13 @@ def test_tiny_fit_learns_checkpoints_and_resumes(tmp_path, data, body):
         a = render(model, ds, 0, 1)[0]
         b = render(load_avatar(out), ds, 0, 1)[0]
     assert torch.equal(a, b)
+    n = model.num_gaussians
+    assert n != 3000  # densification cloned, split and pruned Gaussians
     ply = tmp_path / "avatar.ply"
     export_ply(model, ply, frame=1)
     head = ply.read_bytes()[:1000].split(b"end_header\n")[0].decode()
-    assert "element vertex 3000" in head and "property float rot_3" in head and "f_dc_2" in head
-    assert ply.stat().st_size == len(head) + len("end_header\n") + 3000 * 17 * 4
+    assert f"element vertex {n}" in head and "property float rot_3" in head and "f_dc_2" in head
+    assert ply.stat().st_size == len(head) + len("end_header\n") + n * 17 * 4
 
 
 def test_fit_eval_export_verbs(tmp_path, data, capsys):
@@ -88,3 +90,26 @@ def test_fit_eval_export_verbs(tmp_path, data, capsys):
     assert "neither ZJU-MoCap" in capsys.readouterr().err
     assert main(["render", str(root / "params" / "0.npy"), "--avatar", str(tmp_path / "none.pt"),
                  "--out", str(tmp_path / "x.mp4")]) == 2
+
+
+def test_density_control_keeps_optimizer_in_step(body):
+    from avatar.model.densify import DensityControl
+
+    model = GaussianAvatarModel(body, 500, 1)
+    opt = torch.optim.Adam([model.xyz, model.log_scales, model.quats, model.opacity_logits, model.features])
+    (model.xyz.sum() + model.log_scales.sum() + model.quats.sum() + model.opacity_logits.sum()
+     + model.features.sum()).backward()
+    opt.step()
+    dc = DensityControl(model, iterations=100)
+    dc.grad_sum[:50] = 1.0  # 50 Gaussians with a large screen-space gradient
+    dc.count[:] = 1
+    with torch.no_grad():
+        model.opacity_logits[450:] = -10.0  # 50 nearly transparent ones
+        model.log_scales[:25] += 3.0  # 25 of the growing ones are large: split, not cloned
+    dc.step(10, opt)
+    # 25 clones added, 25 large ones replaced by 2 each, 50 pruned
+    assert model.num_gaussians == 500 + 25 + 25 - 50
+    for group in opt.param_groups:
+        for p in group["params"]:
+            st = opt.state[p]
+            assert st["exp_avg"].shape == p.shape and st["exp_avg_sq"].shape == p.shape
