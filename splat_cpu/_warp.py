@@ -1,4 +1,4 @@
-"""Warp set-up shared by the kernel modules: device, compiler flags, the polynomial exp."""
+"""Warp set-up shared by the kernel modules: device, compiler flags, the exp, threads."""
 
 from __future__ import annotations
 
@@ -14,11 +14,12 @@ if wp.config.log_level == wp.LOG_INFO:
 
 DEVICE = "cpu"
 
-# clang targets 256-bit vectors by default; the tile kernels' 16-lane rows fill a 512-bit
-# register where the CPU has AVX-512 (measured: 46 -> 36 ms on one kernel). Elsewhere the flag
-# is harmless. fast_math lets the per-row reductions vectorise.
+# warp's CPU flags plus, measured on the body-shell scene: 512-bit vectors (clang prefers 256;
+# the tile kernels' 16-lane rows fill one AVX-512 register: compositing 48 -> 40 ms forward,
+# 50 -> 41 ms backward), FMA contraction (forward kernel 42 -> 36 ms), fast-math and
+# approximate reciprocals (backward ~ -10 %). Warp's own "fast_math" option is CUDA-only.
+# Without AVX-512 the vector-width flag is harmless.
 MODULE_OPTIONS = {
-    "fast_math": True,
     "enable_backward": False,
     "cpu_compiler_flags": "-march=native -mprefer-vector-width=512 -ffast-math -ffp-contract=fast -mrecip=all "
     "-Wno-nan-infinity-disabled -mllvm=-inline-threshold=9000 "
