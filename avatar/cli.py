@@ -114,7 +114,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev = verbs.add_parser(
         "eval", help="PSNR and SSIM of a fitted avatar on dataset views (JSON)",
         description="Render a fitted avatar at dataset cameras and frames and print PSNR and SSIM "
-                    "(full image and inside the mask) as JSON; --save writes side-by-side images.")
+                    "(full image and inside the mask) as JSON; --save writes target | render images. "
+                    "Frames not seen in training use the last training frame's latent.")
     ev.add_argument("avatar", metavar="AVATAR")
     ev.add_argument("data", metavar="DATA")
     ev.add_argument("--cams", metavar="LIST", help="cameras (default all)")
@@ -333,7 +334,7 @@ def _eval(args) -> int:
                 img, _, _ = render(model, ds, c, f, frame_latent=None)
                 target, mask = ds.load(c, f)
                 t, m = torch.from_numpy(target), torch.from_numpy(mask)
-                results.append((psnr(img, t), psnr(img, t, m), float(ssim(img, t))))
+                results.append((psnr(img, t), psnr(img, t, m), float(ssim(img, t)), float(ssim(img, t, m))))
                 if args.save:
                     import cv2
 
@@ -342,7 +343,8 @@ def _eval(args) -> int:
                                 cv2.cvtColor((pair * 255 + 0.5).astype(np.uint8), cv2.COLOR_RGB2BGR))
     r = np.array(results)
     print(json.dumps({"views": len(results), "psnr": round(float(r[:, 0].mean()), 3),
-                      "psnr_masked": round(float(r[:, 1].mean()), 3), "ssim": round(float(r[:, 2].mean()), 4)}))
+                      "psnr_masked": round(float(r[:, 1].mean()), 3), "ssim": round(float(r[:, 2].mean()), 4),
+                      "ssim_masked": round(float(r[:, 3].mean()), 4)}))
     return 0
 
 

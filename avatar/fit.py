@@ -61,10 +61,13 @@ def render(model: GaussianAvatarModel, dataset: MultiViewDataset, cam: int, fram
 def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 2000,
         num_gaussians: int = 20_000, lr: float = 1e-3, seed: int = 0, resume: bool = False,
         checkpoint_every: int = 500, progress: bool = True, log=None,
-        body_source: str = "default", densify: bool = True) -> GaussianAvatarModel:
+        body_source: str = "default", densify: bool = True,
+        timings: dict | None = None) -> GaussianAvatarModel:
     """Fit and save to `out` (a .pt file holding the model state, its configuration, the body
     it was fitted on (`body_source`: "default" or an SMPL file's path), the training poses and
-    the training curve). Returns the model."""
+    the training curve). Returns the model. `timings`, if given, accumulates seconds spent on
+    data, networks (posing, colour, losses: forward and backward), rasterizing (forward and
+    backward), the optimiser step, neighbours and densification."""
     from tqdm import tqdm
 
     out = Path(out)
@@ -113,14 +116,24 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
     bar = tqdm(range(start, iterations), initial=start, total=iterations, desc="fit", unit="it",
                disable=not progress)
     t0 = time.perf_counter()
+    clock = {} if timings is None else timings
+
+    def tick(key, t_prev):
+        now = time.perf_counter()
+        clock[key] = clock.get(key, 0.0) + now - t_prev
+        return now
+
     for it in bar:
+        t = time.perf_counter()
         cam, frame = pairs[rng.integers(len(pairs))]
         if (cam, frame) not in cache:
             image, mask = dataset.load(cam, frame)
             cache[(cam, frame)] = (torch.from_numpy(image), torch.from_numpy(mask))
         target, mask = cache[(cam, frame)]
+        t = tick("data", t)
         if it % KNN_EVERY == 0 and it > start:
             neighbours = knn(model.xyz, 5)
+        t = tick("neighbours", t)
         img, alpha, posed, meta = render(model, dataset, cam, frame, non_rigid=it >= warmup, with_meta=True)
         meta["means2d"].retain_grad()
         pts, w_target = surface_samples(v, model.body.faces.numpy(), model.body.weights.numpy(), 1024, rng)
@@ -134,15 +147,19 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
         }
         weights = dict(WEIGHTS, skinning=10.0 if it < skin_switch else 0.1)
         loss = sum(weights[k] * v_ for k, v_ in losses.items())
+        t = tick("forward", t)
         opt.zero_grad()
         loss.backward()
+        t = tick("backward", t)
         if density is not None:
             density.observe(meta["means2d"], meta["radii"], dataset.cameras[cam].size[0])
         opt.step()
         with torch.no_grad():
             model.quats.data /= model.quats.data.norm(dim=-1, keepdim=True)
+        t = tick("step", t)
         if density is not None and density.step(it, opt):
             neighbours = knn(model.xyz, 5)
+        t = tick("densify", t)
         p = psnr(img.detach(), target)
         curve.append((it, loss.item(), p))
         bar.set_postfix(loss=f"{loss.item():.4f}", psnr=f"{p:.1f}")

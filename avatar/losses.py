@@ -59,9 +59,10 @@ def _window(size: int = 11, sigma: float = 1.5) -> torch.Tensor:
     return (g[:, None] * g[None])[None, None]
 
 
-def ssim(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+def ssim(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
     """Mean SSIM of two images (H, W, C) in [0, 1] (Wang et al. 2004; Gaussian window 11,
-    σ 1.5, C1 = 0.01², C2 = 0.03², zero padding as 3DGS computes it)."""
+    σ 1.5, C1 = 0.01², C2 = 0.03², zero padding as 3DGS computes it); over `mask`'s pixels
+    (H, W) if given."""
     C = a.shape[-1]
     x, y = a.permute(2, 0, 1)[None], b.permute(2, 0, 1)[None]
     w = _window().to(a.dtype).expand(C, 1, 11, 11)
@@ -73,6 +74,8 @@ def ssim(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     sxx, syy, sxy = blur(x * x) - mx ** 2, blur(y * y) - my ** 2, blur(x * y) - mx * my
     c1, c2 = 0.01 ** 2, 0.03 ** 2
     s = ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx ** 2 + my ** 2 + c1) * (sxx + syy + c2))
+    if mask is not None:
+        return s[0].mean(0)[mask].mean()
     return s.mean()
 
 
