@@ -62,7 +62,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
         num_gaussians: int = 20_000, lr: float = 1e-3, seed: int = 0, resume: bool = False,
         checkpoint_every: int = 500, progress: bool = True, log=None,
         body_source: str = "default", densify: bool = True,
-        timings: dict | None = None) -> GaussianAvatarModel:
+        timings: dict | None = None, encoding: str = "frequency") -> GaussianAvatarModel:
     """Fit and save to `out` (a .pt file holding the model state, its configuration, the body
     it was fitted on (`body_source`: "default" or an SMPL file's path), the training poses and
     the training curve). Returns the model. `timings`, if given, accumulates seconds spent on
@@ -82,7 +82,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
         state = torch.load(out, weights_only=True)
     n_now = num_gaussians if state is None else state["model"]["xyz"].shape[0]
     model = GaussianAvatarModel(body, n_now, len(dataset.frames), seed,
-                                betas=None if betas is None else betas[: body.num_betas])
+                                betas=None if betas is None else betas[: body.num_betas], encoding=encoding)
     if state is not None:
         model.load_state_dict(state["model"])
     groups = [
@@ -92,7 +92,8 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
         {"params": [model.opacity_logits], "lr": 5e-2},
         {"params": [model.features], "lr": 2.5e-3},
         {"params": list(model.skinning.parameters()) + list(model.non_rigid.parameters())
-         + list(model.color.parameters()) + list(model.latents.parameters()), "lr": lr},
+         + list(model.color.parameters()) + list(model.latents.parameters())
+         + (list(model.hashgrid.parameters()) if model.hashgrid is not None else []), "lr": lr},
     ]
     opt = torch.optim.Adam(groups, eps=1e-15)
     start, curve = 0, []
@@ -111,7 +112,8 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
     def config():
         return {"num_gaussians": num_gaussians, "num_frames": len(dataset.frames), "seed": seed,
                 "betas": None if model.betas is None else model.betas.tolist(), "body": body_source,
-                "poses": dataset.poses.tolist(), "trans": dataset.trans.tolist(), "iterations": iterations}
+                "poses": dataset.poses.tolist(), "trans": dataset.trans.tolist(), "iterations": iterations,
+                "encoding": encoding}
 
     bar = tqdm(range(start, iterations), initial=start, total=iterations, desc="fit", unit="it",
                disable=not progress)
@@ -202,7 +204,7 @@ def load_avatar(path, body: BodyModel | None = None) -> GaussianAvatarModel:
     if body is None:
         body = BodyModel.default() if cfg.get("body", "default") == "default" else BodyModel.from_smpl(cfg["body"])
     model = GaussianAvatarModel(body, state["model"]["xyz"].shape[0], cfg["num_frames"], cfg["seed"],
-                                betas=cfg["betas"])
+                                betas=cfg["betas"], encoding=cfg.get("encoding", "frequency"))
     model.load_state_dict(state["model"])
     model.training_poses = np.asarray(cfg.get("poses", np.zeros((1, 24, 3))))
     model.training_trans = np.asarray(cfg.get("trans", np.zeros((1, 3))))

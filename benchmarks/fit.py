@@ -60,24 +60,32 @@ def rasterizer_ms(model, ds, repeat=10):
     return round(1e3 * best, 1)
 
 
+def synthetic_split(tmp, body):
+    """The protocol's data in `tmp`: (train, held-out views, held-out poses) datasets."""
+    from avatar.data import load_zju
+    from avatar.demo import procedural_walk
+    from avatar.synth import write_synthetic
+
+    root = Path(tmp) / "subject"
+    write_synthetic(root, procedural_walk(seconds=40 / 15, fps=15.0), cameras=6, size=256, frames=40,
+                    progress=False)
+    pelvis = body.rest_joints[0].numpy()
+    return (load_zju(root, pelvis=pelvis, cameras=[0, 1, 3, 4], frames=list(range(30))),
+            load_zju(root, pelvis=pelvis, cameras=[2, 5], frames=list(range(0, 30, 3))),
+            load_zju(root, pelvis=pelvis, cameras=[0, 1, 3, 4], frames=list(range(30, 40))))
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--iters", type=int, default=3000)
     ap.add_argument("--gaussians", type=int, default=20_000)
     args = ap.parse_args()
     from avatar.body import BodyModel
-    from avatar.data import load_zju
-    from avatar.demo import procedural_walk
     from avatar.fit import fit
-    from avatar.synth import write_synthetic
 
     body = BodyModel.default()
     with tempfile.TemporaryDirectory() as tmp:
-        root = Path(tmp) / "subject"
-        write_synthetic(root, procedural_walk(seconds=40 / 15, fps=15.0), cameras=6, size=256, frames=40,
-                        progress=False)
-        pelvis = body.rest_joints[0].numpy()
-        train = load_zju(root, pelvis=pelvis, cameras=[0, 1, 3, 4], frames=list(range(30)))
+        train, views, poses = synthetic_split(tmp, body)
         t = time.perf_counter()
         timings = {}
         model = fit(train, body, Path(tmp) / "avatar.pt", iterations=args.iters, num_gaussians=args.gaussians,
@@ -89,10 +97,8 @@ def main():
                           "it_per_s": round(args.iters / wall, 2),
                           **{f"{k}_ms_per_it": round(1e3 * v / args.iters, 1) for k, v in timings.items()},
                           "rasterizer_fwd_bwd_ms_final_avatar": raster_ms}), flush=True)
-        views = load_zju(root, pelvis=pelvis, cameras=[2, 5], frames=list(range(0, 30, 3)))
         print(json.dumps({"bench": "fit_eval", "held_out": "views (cameras 3, 6; training frames)",
                           **evaluate(model, views, [0, 1], range(10), lambda f: f * 3)}), flush=True)
-        poses = load_zju(root, pelvis=pelvis, cameras=[0, 1, 3, 4], frames=list(range(30, 40)))
         print(json.dumps({"bench": "fit_eval", "held_out": "poses (frames 30-39; training cameras)",
                           **evaluate(model, poses, range(4), range(10), lambda f: None)}), flush=True)
 

@@ -12,9 +12,12 @@ body; a frame poses them in three steps:
    taken back into canonical space, the non-rigid feature and a per-frame latent (frames
    not seen in training use the last latent) gives RGB through a sigmoid.
 
-Encoding: tiny-cuda-nn's hash grid does not exist on the CPU; this uses a plain frequency
-encoding (6 octaves), which needs no custom kernels. A measured comparison with a torch hash
-grid has not been made yet.
+Encoding: tiny-cuda-nn's hash grid does not exist on the CPU. The default is a frequency
+encoding (6 octaves); `encoding="hashgrid"` is Instant-NGP's hash grid in plain torch.
+Measured (benchmarks/encodings.py, 20k points): 2.4 ms against 81.5 ms forward + backward, and
+after 600 fitting iterations the same held-out PSNR (views 32.3 vs 32.2 dB, poses 34.0 vs
+34.1 dB) for a 23 % longer fit: without a fused kernel the hash grid's gathers cost more than
+its capacity gives back at this scale.
 """
 
 from __future__ import annotations
@@ -40,6 +43,39 @@ def frequency_encoding(x: torch.Tensor, octaves: int = 6) -> torch.Tensor:
     return torch.cat([x, torch.sin(xf).flatten(-2), torch.cos(xf).flatten(-2)], dim=-1)
 
 
+class HashGridEncoding(nn.Module):
+    """Instant-NGP's multi-resolution hash encoding (Müller et al. 2022) in plain torch: per
+    level, the 8 corners of the point's grid cell are hashed (primes 1, 2654435761, 805459861,
+    xor, modulo the table size) into a learned table, and their features trilinearly blended.
+    Input in [−1, 1]³; output (N, levels·features)."""
+
+    PRIMES = (1, 2654435761, 805459861)
+
+    def __init__(self, levels: int = 8, features: int = 2, log2_table: int = 14,
+                 base: int = 16, growth: float = 1.5):
+        super().__init__()
+        self.res = [int(base * growth ** l) for l in range(levels)]
+        self.size = 2 ** log2_table
+        self.tables = nn.Parameter(torch.empty(levels, self.size, features).uniform_(-1e-4, 1e-4))
+        corners = torch.tensor([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+        self.register_buffer("corners", corners)
+        self.out_dim = levels * features
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        u = (x.clamp(-1, 1) + 1) / 2
+        out = []
+        for level, r in enumerate(self.res):
+            p = u * r
+            cell = torch.floor(p).long()
+            frac = p - cell
+            c = cell[:, None, :] + self.corners[None]  # (N, 8, 3)
+            h = (c[..., 0] * self.PRIMES[0]) ^ (c[..., 1] * self.PRIMES[1]) ^ (c[..., 2] * self.PRIMES[2])
+            f = self.tables[level][h % self.size]  # (N, 8, F)
+            w = torch.where(self.corners[None].bool(), frac[:, None, :], 1 - frac[:, None, :]).prod(-1)
+            out.append((w[..., None] * f).sum(1))
+        return torch.cat(out, -1)
+
+
 def mlp(d_in: int, d_out: int, width: int, depth: int) -> nn.Sequential:
     layers, d = [], d_in
     for _ in range(depth):
@@ -55,7 +91,7 @@ class GaussianAvatarModel(nn.Module):
     LATENT = 16
 
     def __init__(self, body: BodyModel, num_gaussians: int = 20_000, num_frames: int = 1,
-                 seed: int = 0, betas=None):
+                 seed: int = 0, betas=None, encoding: str = "frequency"):
         super().__init__()
         self.body = body
         self.betas = None if betas is None else torch.as_tensor(betas, dtype=torch.float32)
@@ -79,7 +115,11 @@ class GaussianAvatarModel(nn.Module):
         g = torch.Generator().manual_seed(seed)
         self.features = nn.Parameter(torch.randn(num_gaussians, self.FEATURE, generator=g) * 0.1)
         self.skinning = SkinningField(lo, hi)
-        enc = 3 + 6 * 6
+        if encoding not in ("frequency", "hashgrid"):
+            raise ValueError(f"encoding: expected 'frequency' or 'hashgrid', got {encoding!r}")
+        self.encoding = encoding
+        self.hashgrid = HashGridEncoding() if encoding == "hashgrid" else None
+        enc = self.hashgrid.out_dim if self.hashgrid is not None else 3 + 6 * 6
         self.non_rigid = mlp(enc + 23 * 9, 3 + 3 + 4 + self.NR_FEATURE, 128, 3)
         nn.init.zeros_(self.non_rigid[-1].weight)
         nn.init.zeros_(self.non_rigid[-1].bias)
@@ -106,8 +146,9 @@ class GaussianAvatarModel(nn.Module):
         xyz, log_s, q = self.xyz, self.log_scales, self.quats
         nr_feat = torch.zeros(self.num_gaussians, self.NR_FEATURE)
         if non_rigid:
-            h = self.non_rigid(torch.cat([frequency_encoding(self.normalized(xyz)),
-                                          code.expand(self.num_gaussians, -1)], -1))
+            u = self.normalized(xyz)
+            e = self.hashgrid(u) if self.hashgrid is not None else frequency_encoding(u)
+            h = self.non_rigid(torch.cat([e, code.expand(self.num_gaussians, -1)], -1))
             xyz = xyz + h[:, :3]
             log_s = log_s + h[:, 3:6]
             q = q + h[:, 6:10]

@@ -70,3 +70,19 @@ def test_skinning_field_learns_body_weights():
         loss.backward()
         opt.step()
     assert loss.item() < 0.5 * first
+
+
+def test_hash_grid_encoding_is_smooth_and_trainable():
+    from avatar.model.avatar import HashGridEncoding
+
+    torch.manual_seed(0)
+    enc = HashGridEncoding(levels=4, features=2, log2_table=10)
+    with torch.no_grad():
+        enc.tables.normal_()
+    x = torch.rand(100, 3) * 1.8 - 0.9
+    y = enc(x)
+    assert y.shape == (100, 8)
+    near = enc(x + 1e-4)
+    assert (near - y).abs().max() < 0.05  # trilinear: continuous
+    y.square().sum().backward()
+    assert enc.tables.grad.abs().sum() > 0
