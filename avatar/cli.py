@@ -108,6 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--gaussians", type=int, default=20_000, help="number of Gaussians (default 20000)")
     fit.add_argument("--train-cams", metavar="LIST", help="cameras to fit on, e.g. 1,7,13,19 (default all)")
     fit.add_argument("--frames", metavar="A:B:C", help="frames to fit on, a Python slice (default all)")
+    fit.add_argument("--dssim", type=float, default=0.0, help="weight of a D-SSIM loss term (default 0)")
     fit.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
     fit.set_defaults(run=_fit)
 
@@ -303,7 +304,7 @@ def _fit(args) -> int:
         raise MotionFormatError("--iters, --gaussians and --size must be at least 1, 100 and 16")
     body = BodyModel.default() if args.body == "default" else BodyModel.from_smpl(args.body)
     ds = _dataset(args.data, _cam_list(args.train_cams), args.frames, args.size, body)
-    fit(ds, body, args.out, iterations=args.iters, num_gaussians=args.gaussians, resume=args.resume,
+    fit(ds, body, args.out, iterations=args.iters, num_gaussians=args.gaussians, resume=args.resume, dssim=args.dssim,
         body_source=args.body if args.body == "default" else str(Path(args.body).resolve()))
     from avatar.fit import load_avatar
 

@@ -4,10 +4,12 @@ One random (camera, frame) image per iteration: pose the avatar with the frame's
 parameters, rasterize it with splat_cpu at the camera, and step Adam on
     L = rgb·L1 + mask·|alpha − mask| + skinning·MSE(w, body weights) + isopos·AIAP(xyz)
         + isocov·AIAP(cov)
-with 3DGS-Avatar's weights (rgb 1, mask 0.1, isopos 1, isocov 100, skinning 10 for the
-first tenth of the budget — 1k of its 15k iterations — then 0.1). The non-rigid deformer is
-switched on after the first third. Neighbours for the isometry losses are recomputed from the
-canonical centres every KNN_EVERY iterations (scipy cKDTree, ~0.1 s for 20k points).
+with 3DGS-Avatar's weights (rgb 1, mask 0.1, isopos 1, isocov 100; skinning 10, then 0.1
+after the first tenth of the budget, where 3DGS-Avatar switches after 1k iterations), plus
+an optional dssim·(1 − SSIM) (weight 0 by default). The non-rigid deformer is switched on
+after the first third. Neighbours for the isometry losses are recomputed from the canonical
+centres every KNN_EVERY iterations (scipy cKDTree: about 10 ms for 15-20k points, 0.1 ms per
+iteration amortised).
 Checkpoints are written atomically every `checkpoint_every` iterations and at the end;
 `resume` continues from one.
 
@@ -27,7 +29,7 @@ from bridge.formats import atomic_output
 
 from .body import BodyModel
 from .data import MultiViewDataset
-from .losses import as_isometric_as_possible, cov6, knn, mask_l1, psnr, rgb_l1, skinning_mse
+from .losses import as_isometric_as_possible, cov6, knn, mask_l1, psnr, rgb_l1, skinning_mse, ssim
 from .model.avatar import GaussianAvatarModel
 from .model.densify import DensityControl
 from .model.skinning import surface_samples
@@ -62,7 +64,8 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
         num_gaussians: int = 20_000, lr: float = 1e-3, seed: int = 0, resume: bool = False,
         checkpoint_every: int = 500, progress: bool = True, log=None,
         body_source: str = "default", densify: bool = True,
-        timings: dict | None = None, encoding: str = "frequency") -> GaussianAvatarModel:
+        timings: dict | None = None, encoding: str = "frequency",
+        dssim: float = 0.0) -> GaussianAvatarModel:
     """Fit and save to `out` (a .pt file holding the model state, its configuration, the body
     it was fitted on (`body_source`: "default" or an SMPL file's path), the training poses and
     the training curve). Returns the model. `timings`, if given, accumulates seconds spent on
@@ -147,7 +150,9 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
             "isocov": as_isometric_as_possible(cov6(posed["cov_canonical"]), cov6(posed["cov_deformed"]),
                                                neighbours),
         }
-        weights = dict(WEIGHTS, skinning=10.0 if it < skin_switch else 0.1)
+        if dssim > 0:
+            losses["dssim"] = 1.0 - ssim(img, target)
+        weights = dict(WEIGHTS, skinning=10.0 if it < skin_switch else 0.1, dssim=dssim)
         loss = sum(weights[k] * v_ for k, v_ in losses.items())
         t = tick("forward", t)
         opt.zero_grad()

@@ -74,7 +74,8 @@ def test_tiny_fit_learns_checkpoints_and_resumes(tmp_path, data, body):
 def test_fit_eval_export_verbs(tmp_path, data, capsys):
     root, _ = data
     out = tmp_path / "a.pt"
-    args = ["fit", str(root), "--out", str(out), "--iters", "5", "--size", "32", "--gaussians", "1000"]
+    args = ["fit", str(root), "--out", str(out), "--iters", "5", "--size", "32", "--gaussians", "1000",
+            "--dssim", "0.2"]
     assert main(args + ["--train-cams", "1"]) == 0
     assert (tmp_path / "a.pt.curve.png").exists()
     capsys.readouterr()
