@@ -116,7 +116,7 @@ def build_parser() -> argparse.ArgumentParser:
         "eval", help="PSNR and SSIM of a fitted avatar on dataset views (JSON)",
         description="Render a fitted avatar at dataset cameras and frames and print PSNR and SSIM "
                     "(full image and inside the mask) as JSON; --save writes target | render images. "
-                    "Frames not seen in training use the last training frame's latent.")
+                    "Every frame is rendered with the last training frame's latent, as for unseen poses.")
     ev.add_argument("avatar", metavar="AVATAR")
     ev.add_argument("data", metavar="DATA")
     ev.add_argument("--cams", metavar="LIST", help="cameras (default all)")
