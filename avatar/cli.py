@@ -278,20 +278,14 @@ def _dataset(path, cams, frames_text, size, body):
     frames = None
     if frames_text:
         try:
-            parts = [int(p) if p else None for p in frames_text.split(":")]
-            sl = slice(*parts)
+            frames = slice(*[int(p) if p else None for p in frames_text.split(":")])
         except (ValueError, TypeError):
             raise MotionFormatError(f"--frames: expected a slice like 0:300:5, got {frames_text!r}") from None
-    ds_all = load_dataset(path, pelvis=body.rest_joints[0].numpy(), size=size)
-    if frames_text:
-        frames = list(range(len(ds_all.frames)))[sl] if ds_all.layout == "zju" else ds_all.frames[sl]
-    if cams and ds_all.layout == "zju":
+    if cams and (Path(path) / "annots.npy").exists():
         try:
             cams = [int(c) - 1 for c in cams]  # ZJU cameras are numbered from 1 (Camera_B1)
         except ValueError:
             raise MotionFormatError(f"--cams: ZJU-MoCap cameras are numbers, got {cams}") from None
-    if cams is None and frames is None:
-        return ds_all
     return load_dataset(path, pelvis=body.rest_joints[0].numpy(), size=size, cameras=cams, frames=frames)
 
 
@@ -304,11 +298,8 @@ def _fit(args) -> int:
         raise MotionFormatError("--iters, --gaussians and --size must be at least 1, 100 and 16")
     body = BodyModel.default() if args.body == "default" else BodyModel.from_smpl(args.body)
     ds = _dataset(args.data, _cam_list(args.train_cams), args.frames, args.size, body)
-    fit(ds, body, args.out, iterations=args.iters, num_gaussians=args.gaussians, resume=args.resume, dssim=args.dssim,
-        body_source=args.body if args.body == "default" else str(Path(args.body).resolve()))
-    from avatar.fit import load_avatar
-
-    model = load_avatar(args.out)
+    model = fit(ds, body, args.out, iterations=args.iters, num_gaussians=args.gaussians, resume=args.resume,
+                dssim=args.dssim, body_source=args.body if args.body == "default" else str(Path(args.body).resolve()))
     curve = Path(str(args.out) + ".curve.png")
     save_curve_png(model.curve, curve)
     last = model.curve[-1] if model.curve else (0, float("nan"), float("nan"))

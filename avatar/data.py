@@ -102,8 +102,11 @@ def _image_size(path):
 
 
 def _select(items, wanted, what, path):
+    """`wanted`: None (all), a slice of the items, or a list of them."""
     if wanted is None:
         return list(items)
+    if isinstance(wanted, slice):
+        return list(items)[wanted]
     missing = [w for w in wanted if w not in items]
     if missing:
         raise DatasetError(f"{path}: {what} {missing} not in the dataset (it has {list(items)})")
@@ -112,8 +115,8 @@ def _select(items, wanted, what, path):
 
 def load_zju(root, *, pelvis, cameras=None, frames=None, size=None, background=(0.0, 0.0, 0.0)):
     """ZJU-MoCap's raw layout. `pelvis`: rest pelvis (3,) of the body that will be posed;
-    cameras: 0-based indices; frames: indices into annots' `ims`; size: output width (the
-    height follows the aspect)."""
+    cameras: 0-based indices; frames: indices into annots' `ims` (a list or a slice); size:
+    output width (the height follows the aspect)."""
     root = Path(root)
     annots_path = root / "annots.npy"
     if not annots_path.exists():
@@ -132,6 +135,8 @@ def load_zju(root, *, pelvis, cameras=None, frames=None, size=None, background=(
             raise DatasetError(f"{annots_path}: ims[{i}] lists {len(entry['ims'])} images for {n_cams} cameras")
     cam_ids = _select(range(n_cams), cameras, "cameras", root)
     frame_ids = _select(range(len(ims)), frames, "frames", root)
+    if not frame_ids:
+        raise DatasetError(f"{root}: the frame selection {frames} is empty (the dataset has {len(ims)})")
     first = root / ims[frame_ids[0]]["ims"][cam_ids[0]]
     if not first.exists():
         raise DatasetError(f"{first}: image listed in annots.npy is missing")
@@ -172,7 +177,7 @@ def load_zju(root, *, pelvis, cameras=None, frames=None, size=None, background=(
 
 def load_arah(root, *, cameras=None, frames=None, size=None, background=(0.0, 0.0, 0.0)):
     """The 3DGS-Avatar/ARAH preprocessed layout. cameras: names from cam_params.json; frames:
-    the numbers in models/%06d.npz."""
+    the numbers in models/%06d.npz (a list, or a slice of the sorted ones)."""
     root = Path(root)
     params_path = root / "cam_params.json"
     if not params_path.exists():
@@ -187,6 +192,8 @@ def load_arah(root, *, cameras=None, frames=None, size=None, background=(0.0, 0.
         raise DatasetError(f"{root / 'models'}: no per-frame SMPL files")
     available = [int(m.stem) for m in models]
     frame_ids = _select(available, frames, "frames", root)
+    if not frame_ids:
+        raise DatasetError(f"{root}: the frame selection {frames} is empty")
     first = root / cam_names[0] / f"{frame_ids[0]:06d}.jpg"
     if not first.exists():
         raise DatasetError(f"{first}: missing")

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from .body import SEGMENT_NAMES, BodyModel
-from .surface import sample_surface, vertex_normals
+from .surface import face_areas, sample_surface, vertex_normals
 
 # sRGB-ish base colours: a neutral mannequin in a blue shirt and dark trousers
 PALETTE = {
@@ -86,10 +86,9 @@ def build_default_avatar(body: BodyModel | None = None, num_gaussians: int = 40_
         raise ValueError("build_default_avatar: the body has no segment labels (use the default body)")
     v = body.v_template.double().numpy()
     f = body.faces.numpy()
-    tri = v[f]  # (F, 3, 3)
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    area = face_areas(v, f)
     vert_n = vertex_normals(v, f)
-    faces, bary = sample_surface(v, f, num_gaussians, np.random.default_rng(seed))
+    faces, bary = sample_surface(v, f, num_gaussians, np.random.default_rng(seed), area)
     idx = f[faces]
     means = np.einsum("nk,nkc->nc", bary, v[idx])
     normals = np.einsum("nk,nkc->nc", bary, vert_n[idx])

@@ -33,6 +33,7 @@ from .losses import as_isometric_as_possible, cov6, knn, mask_l1, psnr, rgb_l1, 
 from .model.avatar import GaussianAvatarModel
 from .model.densify import DensityControl
 from .model.skinning import surface_samples
+from .surface import face_areas
 
 KNN_EVERY = 100
 WEIGHTS = {"rgb": 1.0, "mask": 0.1, "isopos": 1.0, "isocov": 100.0}
@@ -106,6 +107,8 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
         rng = np.random.default_rng(seed + start)
     density = DensityControl(model, iterations, max_gaussians=3 * num_gaussians) if densify else None
     v = model.body.shape(None if model.betas is None else model.betas[None])[0][0].double().numpy()
+    faces, body_weights = model.body.faces.numpy(), model.body.weights.numpy()
+    areas = face_areas(v, faces)  # the skinning loss samples this surface every iteration
     warmup = iterations // 3
     skin_switch = max(iterations // 10, 1)
     neighbours = knn(model.xyz, 5)
@@ -141,7 +144,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
         t = tick("neighbours", t)
         img, alpha, posed, meta = render(model, dataset, cam, frame, non_rigid=it >= warmup, with_meta=True)
         meta["means2d"].retain_grad()
-        pts, w_target = surface_samples(v, model.body.faces.numpy(), model.body.weights.numpy(), 1024, rng)
+        pts, w_target = surface_samples(v, faces, body_weights, 1024, rng, areas)
         losses = {
             "rgb": rgb_l1(img, target),
             "mask": mask_l1(alpha, mask),
@@ -176,6 +179,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
             with atomic_output(out) as tmp:  # an interrupted save leaves the last checkpoint intact
                 torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "iteration": it + 1,
                             "curve": curve, "config": config(), "seconds": time.perf_counter() - t0}, tmp)
+    model.curve = curve
     return model
 
 

@@ -5,12 +5,17 @@ from __future__ import annotations
 import numpy as np
 
 
-def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, rng):
+def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    tri = vertices[faces]
+    return 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+
+
+def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, rng, areas=None):
     """n points uniform on the surface: (face index (n,), barycentric weights (n, 3)) such that
     point = Σₖ bary[:, k] · vertices[faces[face, k]]. Area-weighted face choice, then
-    sqrt-warped barycentrics (uniform within each triangle)."""
-    tri = vertices[faces]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    sqrt-warped barycentrics (uniform within each triangle). Pass `areas` (face_areas) when
+    sampling the same mesh repeatedly."""
+    area = face_areas(vertices, faces) if areas is None else areas
     face = rng.choice(len(faces), size=n, p=area / area.sum())
     r1, r2 = rng.random(n), rng.random(n)
     s = np.sqrt(r1)

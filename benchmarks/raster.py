@@ -29,6 +29,7 @@ import time
 import torch
 import warp as wp
 
+from splat_cpu.raster import reach_rows, row_hits, tile_origin
 from timing import best
 
 CONFIGS = [(n, s) for n in (10_000, 100_000, 1_000_000) for s in (256, 512, 1024)]
@@ -59,11 +60,10 @@ def count_work(
     tile_offsets: wp.array(dtype=wp.int32), flatten_ids: wp.array(dtype=wp.int32),
     means2d: wp.array(dtype=wp.vec2), conics: wp.array(dtype=wp.vec3),
     opacities: wp.array(dtype=float), thresholds: wp.array(dtype=float), tiles_x: int,
-    lanes: wp.array(dtype=wp.int64), blends: wp.array(dtype=wp.int64),
+    n_tiles: int, lanes: wp.array(dtype=wp.int64), blends: wp.array(dtype=wp.int64),
 ):
     t = wp.tid()
-    x0 = float((t % tiles_x) * 16)
-    y0 = float((t // tiles_x) * 16)
+    _cam, x0, y0 = tile_origin(t, n_tiles, tiles_x)
     n_lanes = wp.int64(0)
     n_blends = wp.int64(0)
     for k in range(tile_offsets[t], tile_offsets[t + 1]):
@@ -71,12 +71,10 @@ def count_work(
         m = means2d[g]
         q = conics[g]
         thr = thresholds[g]
-        hy = wp.sqrt(thr * q[0] / (q[0] * q[2] - q[1] * q[1]))
-        r0 = wp.max(int(wp.ceil(m[1] - hy - y0 - 0.5)), 0)
-        r1 = wp.min(int(wp.floor(m[1] + hy - y0 - 0.5)), 15)
+        r0, r1 = reach_rows(m, q, thr, y0)
         for r in range(r0, r1 + 1):
             dy = y0 + float(r) + 0.5 - m[1]
-            if dy * dy * (q[1] * q[1] - q[0] * q[2]) + q[0] * thr >= 0.0:
+            if row_hits(m[0], q, thr, 1.0 / q[0], dy, x0):  # the tile kernels' own culling
                 n_lanes += wp.int64(16)
                 for i in range(16):
                     dx = x0 + float(i) + 0.5 - m[0]
@@ -154,7 +152,7 @@ def run_one(kind, n, size, repeat, baselines, threads):
               wp.from_torch(meta["means2d"][0].detach().contiguous(), dtype=wp.vec2),
               wp.from_torch(meta["conics"][0].detach().contiguous(), dtype=wp.vec3),
               wp.from_torch(scene[3])]
-    wp.launch(count_work, n_tiles, inputs=[*arrays, wp.from_torch(thr), meta["tile_width"]],
+    wp.launch(count_work, n_tiles, inputs=[*arrays, wp.from_torch(thr), meta["tile_width"], n_tiles],
               outputs=[wp.from_torch(lanes), wp.from_torch(blends)], device="cpu")
     lanes, blends = int(lanes.sum()), int(blends.sum())
     rec = {

@@ -64,8 +64,10 @@ def covariance(i: int, use_quats: int, quats: wp.array(dtype=wp.vec4),
 
 
 @wp.func
-def view_rotation(V: wp.mat44):
-    return wp.mat33(V[0, 0], V[0, 1], V[0, 2], V[1, 0], V[1, 1], V[1, 2], V[2, 0], V[2, 1], V[2, 2])
+def to_camera(V: wp.mat44, p: wp.vec3):
+    """The view's rotation Rv, and p in camera space: Rv p + tv."""
+    Rv = wp.mat33(V[0, 0], V[0, 1], V[0, 2], V[1, 0], V[1, 1], V[1, 2], V[2, 0], V[2, 1], V[2, 2])
+    return Rv, Rv * p + wp.vec3(V[0, 3], V[1, 3], V[2, 3])
 
 
 @wp.func
@@ -118,8 +120,7 @@ def project_forward(
     for cam in range(n_cams):
         V = viewmats[cam]
         K = Ks[cam]
-        Rv = view_rotation(V)
-        mc = Rv * means[i] + wp.vec3(V[0, 3], V[1, 3], V[2, 3])
+        Rv, mc = to_camera(V, means[i])
         # behind the camera the maths would divide by ~0: such Gaussians are dropped anyway
         z = wp.max(mc[2], near)
         J = jacobian(mc, z, K, fov_limits(K, width, height))
@@ -179,8 +180,7 @@ def project_backward(
             K = Ks[cam]
             fx = K[0, 0]
             fy = K[1, 1]
-            Rv = view_rotation(V)
-            mc = Rv * means[i] + wp.vec3(V[0, 3], V[1, 3], V[2, 3])
+            Rv, mc = to_camera(V, means[i])
             z = mc[2]
             lim = fov_limits(K, width, height)
             J = jacobian(mc, z, K, lim)

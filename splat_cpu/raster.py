@@ -47,6 +47,21 @@ def row_hits(mx: float, q: wp.vec3, thr: float, inv_a: float, dy: float, x0: flo
 
 
 @wp.func
+def tile_origin(t: int, n_tiles: int, tiles_x: int):
+    """Camera and top-left pixel (x0, y0) of tile t (tiles of all cameras numbered in turn)."""
+    local = t % n_tiles
+    return t // n_tiles, float((local % tiles_x) * TILE), float((local // tiles_x) * TILE)
+
+
+@wp.func
+def reach_rows(m: wp.vec2, q: wp.vec3, thr: float, y0: float):
+    """First and last rows (0-15) of the tile at y0 whose pixel centres the ellipse spans."""
+    hy = wp.sqrt(thr * q[0] / (q[0] * q[2] - q[1] * q[1]))
+    return (wp.max(int(wp.ceil(m[1] - hy - y0 - 0.5)), 0),
+            wp.min(int(wp.floor(m[1] + hy - y0 - 0.5)), 15))
+
+
+@wp.func
 def blend_alpha(q: wp.vec3, o: float, dx: float, dy: float):
     """α of one blend, 0 where the blend is skipped (σ < 0 or α < 1/255); also returns e^(−σ)."""
     sigma = 0.5 * (q[0] * dx * dx + q[2] * dy * dy) + q[1] * dx * dy
@@ -78,11 +93,7 @@ def raster_forward(
     out_last: wp.array3d(dtype=wp.int32),
 ):
     t = wp.tid() + tile0
-    cam = t // n_tiles
-    tx = (t % n_tiles) % tiles_x
-    ty = (t % n_tiles) // tiles_x
-    x0 = float(tx * TILE)
-    y0 = float(ty * TILE)
+    cam, x0, y0 = tile_origin(t, n_tiles, tiles_x)
     start = tile_offsets[t]
     end = tile_offsets[t + 1]
 
@@ -118,9 +129,7 @@ def raster_forward(
         o = opacities[g]
         col = colors[g]
         thr = thresholds[g]
-        hy = wp.sqrt(thr * q[0] / (q[0] * q[2] - q[1] * q[1]))
-        r0 = wp.max(int(wp.ceil(m[1] - hy - y0 - 0.5)), 0)
-        r1 = wp.min(int(wp.floor(m[1] + hy - y0 - 0.5)), 15)
+        r0, r1 = reach_rows(m, q, thr, y0)
         kf = float(k - start)
         inv_a = 1.0 / q[0]
         for r in range(r0, r1 + 1):
@@ -194,11 +203,7 @@ def raster_backward(
     whole sums instead lost 1e-2.
     """
     t = wp.tid() + tile0
-    cam = t // n_tiles
-    tx = (t % n_tiles) % tiles_x
-    ty = (t % n_tiles) // tiles_x
-    x0 = float(tx * TILE)
-    y0 = float(ty * TILE)
+    cam, x0, y0 = tile_origin(t, n_tiles, tiles_x)
     start = tile_offsets[t]
 
     T = tile_mat(0.0)
@@ -235,9 +240,7 @@ def raster_backward(
         o = opacities[g]
         col = colors[g]
         thr = thresholds[g]
-        hy = wp.sqrt(thr * q[0] / (q[0] * q[2] - q[1] * q[1]))
-        r0 = wp.max(int(wp.ceil(m[1] - hy - y0 - 0.5)), 0)
-        r1 = wp.min(int(wp.floor(m[1] + hy - y0 - 0.5)), 15)
+        r0, r1 = reach_rows(m, q, thr, y0)
         kf = float(k - start)
         inv_a = 1.0 / q[0]
         # per-lane partial sums, reduced once per Gaussian: keeps the lane loop elementwise

@@ -69,10 +69,12 @@ class SkinningField(nn.Module):
         return hierarchical_softmax(self.mlp(u))
 
 
-def surface_samples(vertices: np.ndarray, faces: np.ndarray, weights: np.ndarray, n: int, rng):
+def surface_samples(vertices: np.ndarray, faces: np.ndarray, weights: np.ndarray, n: int, rng,
+                    areas=None):
     """n points drawn uniformly on the mesh and their barycentric blends of the vertex weights:
-    the targets of the skinning loss. Returns (points (n, 3), weights (n, 24)) float32 torch."""
-    face, bary = sample_surface(vertices, faces, n, rng)
+    the targets of the skinning loss. Returns (points (n, 3), weights (n, 24)) float32 torch.
+    `areas`: the mesh's face areas, when sampling it every iteration."""
+    face, bary = sample_surface(vertices, faces, n, rng, areas)
     idx = faces[face]
     points = np.einsum("nk,nkc->nc", bary, vertices[idx])
     w = np.einsum("nk,nkj->nj", bary, weights[idx])
