@@ -18,14 +18,17 @@ The analytic pass (:func:`joints_to_smpl`) computes each joint's global rotation
    axis, which has two closed-form twist roots per frame, one bending forwards and one
    backwards. A Viterbi pass over frames picks the sequence that bends forwards where the
    limb is clearly bent, stays continuous, and does not buy a large twist with a slight bend.
-   As the limb straightens the twist becomes unobservable and holds its last observed value.
-   The lower joint then turns about that hinge, with a residual swing so its bone direction
-   is matched exactly.
+   As the limb straightens the twist becomes unobservable; the twist sequence is then smoothed
+   (:func:`_smooth_twist`) so that a change of bend plane across a straight pose is spread
+   over the neighbouring frames instead of landing in one. The lower joint then turns about
+   that hinge, with a residual swing so its bone direction is matched exactly.
 4. The remaining single-child joints (spine1, spine2, neck, collars, ankles, wrists when
    hands are given) are swing-only: the smallest rotation taking the bone's direction under
    the parent's rotation onto the observed one. Their twist about the bone cannot be
    observed from positions and is kept at zero, as are the rotations of joints with no
-   observed child (head, feet, wrists of 22-joint inputs, hands).
+   observed child (head, feet, wrists of 22-joint inputs, hands). The smallest rotation turns
+   fast when a bone nears the opposite of its rest direction (a foot pointing up the shin),
+   so such extreme poses can show jumps there.
 
 An optional torch refinement (``refine=True``) then minimises the FK position error plus a
 velocity-smoothness term, starting from the analytic solution.
@@ -55,6 +58,9 @@ _LIMBS = ((1, 4, 7, (1.0, 0, 0)), (2, 5, 8, (1.0, 0, 0)),
 _SWINGS = ((3, 6), (6, 9), (12, 15), (13, 16), (14, 17), (7, 10), (8, 11))
 _HAND_SWINGS = ((20, 22), (21, 23))
 _STRAIGHT = np.sin(np.radians(20.0))
+# Weight of the squared twist step (per frame at 20 fps) against the squared residual swing.
+# On MDM's sample 0.1-1 all give the fewest jumps (benchmarks/motion.py); 0.01 or 3 give 2x more.
+_TWIST_SMOOTH = 0.3
 
 
 def _unit(v):
@@ -96,6 +102,41 @@ def _choose_roots(roots, backwards, rho, w, penalty=2.0, twist_prior=0.1):
     for t in range(T - 1, 0, -1):
         states[t - 1] = back[t, states[t]]
     return states
+
+
+def _smooth_twist(observed, w, rho, lam):
+    """Twist angles (T,) of a hinge limb from its per-frame roots ``observed``.
+
+    Minimises sum_t rho_t^2 (phi_t - o_t)^2 + lam * sum_t (phi_t - phi_{t-1})^2 + eps phi_t^2:
+    a twist error of delta leaves the lower bone rho * delta off the hinge plane (taken up by
+    the lower joint's residual swing), so the first term is that swing and the second the
+    twist's speed. Where the limb passes through straight (rho -> 0) the twist is free and the
+    change of bend plane is spread over the neighbouring frames instead of landing in one.
+    ``o_t`` is the root unwrapped against a running estimate that only follows frames whose
+    bend shows the plane (weight ``w``); nothing observed at all gives zero twist.
+    """
+    T = len(observed)
+    o = np.empty(T)
+    held = 0.0
+    for t in range(T):
+        o[t] = held + _wrap(observed[t] - held)
+        held = held + w[t] * (o[t] - held)
+    c = rho**2 + 1e-6
+    # Tridiagonal normal equations, solved by the Thomas algorithm.
+    diag = c + lam * np.r_[0.0, np.ones(T - 1)] + lam * np.r_[np.ones(T - 1), 0.0]
+    rhs = c * o
+    off = -lam
+    cp, dp = np.empty(T), np.empty(T)
+    cp[0], dp[0] = off / diag[0], rhs[0] / diag[0]
+    for t in range(1, T):
+        m = diag[t] - off * cp[t - 1]
+        cp[t] = off / m
+        dp[t] = (rhs[t] - off * dp[t - 1]) / m
+    phi = np.empty(T)
+    phi[-1] = dp[-1]
+    for t in range(T - 2, -1, -1):
+        phi[t] = dp[t] - cp[t] * phi[t + 1]
+    return phi
 
 
 def _wrap(x):
@@ -148,7 +189,7 @@ def estimate_rest_skeleton(joints) -> np.ndarray:
     return rest
 
 
-def _global_rotations(P, rest):
+def _global_rotations(P, rest, fps=20.0):
     T, J = P.shape[:2]
     off = bone_offsets(rest)
     G = np.zeros((T, NUM_JOINTS, 3, 3))
@@ -188,11 +229,7 @@ def _global_rotations(P, rest):
         w = np.clip(rho_eff / _STRAIGHT, 0.0, 1.0)
         w = w * w * (3 - 2 * w)
         observed = roots[np.arange(T), _choose_roots(roots, flex < 0, rho_eff, w)]
-        phi = np.empty(T)
-        held = 0.0
-        for t in range(T):
-            held = held + w[t] * _wrap(observed[t] - held)
-            phi[t] = held
+        phi = _smooth_twist(observed, w, rho_eff, _TWIST_SMOOTH * (fps / 20.0) ** 2)
         hinge = np.cos(phi)[:, None] * a0 + np.sin(phi)[:, None] * b0
         G[:, a] = _axis_rotation(d, phi) @ G0
         # The lower joint turns about the hinge, then a residual swing (identity when the hinge
@@ -257,7 +294,7 @@ def joints_to_smpl(joints, *, fps: float, rest_joints=None, refine: bool = False
         raise ValueError("joints_to_smpl: joints: expected at least one frame, found 0")
     rest = estimate_rest_skeleton(P) if rest_joints is None else \
         check_array(rest_joints, "rest_joints", (NUM_JOINTS, 3), source="joints_to_smpl").astype(np.float64)
-    G = _global_rotations(P, rest)
+    G = _global_rotations(P, rest, fps)
     R_local = G.copy()
     R_local[:, 1:] = np.swapaxes(G[:, list(PARENTS[1:])], -1, -2) @ G[:, 1:]
     trans = P[:, 0] - rest[0]

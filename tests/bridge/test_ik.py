@@ -49,15 +49,29 @@ def test_estimated_skeleton_uses_median_bone_lengths():
     assert np.abs(m.joints()[:, :22] - scaled[:, :22]).max() < 1e-6
 
 
-@pytest.mark.xfail(strict=True, reason="known limitation: with large hip/shoulder twists the hinge-root "
-                   "choice can still switch branch at a mild bend (55 deg jump here); see bridge/ik.py")
-def test_no_flips_on_smooth_motion():
-    poses, trans, joints = random_motion_joints(T=120, seed=5, scale=0.8)
-    m = joints_to_smpl(joints[:, :22], fps=30)
-    R = axis_angle_to_matrix(m.poses)
+def rotation_jumps_deg(poses):
+    R = axis_angle_to_matrix(poses)
     rel = np.einsum("tjki,tjkl->tjil", R[:-1], R[1:])
-    jump = np.degrees(np.arccos(np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1) / 2, -1, 1)))
-    assert jump.max() < 30
+    return np.degrees(np.arccos(np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1) / 2, -1, 1)))
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_no_flips_in_hinge_limbs(seed):
+    # Large random hip and shoulder twists with knees and elbows straightening and bending
+    # again: the true motion turns by < 10 degrees a frame; the twist must not flip.
+    _, _, joints = random_motion_joints(T=120, seed=seed, scale=0.8)
+    m = joints_to_smpl(joints[:, :22], fps=30)
+    hinges = [1, 2, 4, 5, 16, 17, 18, 19]
+    assert rotation_jumps_deg(m.poses[:, hinges]).max() < 25
+
+
+@pytest.mark.xfail(strict=True, reason="known limitation: swing-only joints (ankles, neck) take the "
+                   "smallest rotation onto their bone, which turns fast as the bone nears the opposite "
+                   "of its rest direction; see bridge/ik.py")
+def test_no_flips_in_swing_joints_at_extreme_poses():
+    _, _, joints = random_motion_joints(T=120, seed=0, scale=1.0)
+    m = joints_to_smpl(joints[:, :22], fps=30)
+    assert rotation_jumps_deg(m.poses[:, [7, 8, 12]]).max() < 30
 
 
 def test_refinement_does_not_increase_error():
