@@ -11,15 +11,17 @@ format             content
                    that script adds the root translation to the mesh twice; the file's
                    ``root_translation`` itself is the SMPL translation either way.
 ``rot6d``          raw MDM output [B, 25, 6, T] or [25, 6, T]: 24 6D rotations + [x, y, z, 0, 0, 0]
-``humanml3d``      HumanML3D features [T, 263] (see :mod:`bridge.humanml3d`)
-``joints``         joint positions [T, 22 or 24, 3] (MLD, MotionDiffuse, HumanML3D ``new_joints``)
+``humanml3d``      HumanML3D features [T, 263], or KIT-ML's [T, 251] (see :mod:`bridge.humanml3d`)
+``joints``         joint positions [T, 22 or 24, 3] (MLD, MotionDiffuse, HumanML3D ``new_joints``),
+                   or KIT-ML's [T, 21, 3] in millimetres
 ``amass``          AMASS ``.npz``: ``poses`` (T, 156 / 165 / 72 / 66), ``trans``, Z up
 ``aistpp``         AIST++ ``.pkl``: ``smpl_poses`` (T, 72), ``smpl_trans``, ``smpl_scaling``
 ``bvh``            BVH with SMPL joint names (as :func:`save_motion` writes)
 =================  ===================================================================
 
-Joint positions go through :func:`bridge.ik.joints_to_smpl`. Pickled inputs are read with
-:mod:`bridge.safe_pickle`. Every error names the file and key, the expected and found shape.
+Joint positions go through :func:`bridge.ik.joints_to_smpl`; KIT-ML's 21 joints (in
+``mdm_results``, ``humanml3d`` and ``joints``) are first mapped onto SMPL's by :mod:`bridge.kit`.
+Pickled inputs are read with :mod:`bridge.safe_pickle`. Every error names the file and key, the expected and found shape.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ import numpy as np
 
 from bridge.motion import Motion, MotionFormatError, check_array
 from bridge.rotations import axis_angle_to_matrix, matrix_to_axis_angle, rot6d_to_axis_angle
+from bridge.kit import KIT_FPS, KIT_JOINTS, kit_to_smpl_joints
 from bridge.safe_pickle import UnsafePickleError, load_npy, load_pickle
 from bridge.skeleton import NUM_JOINTS
 
@@ -42,6 +45,7 @@ __all__ = ["load_motion", "save_motion", "describe", "FORMATS", "change_frame", 
 
 FORMATS = ("mdm_results", "mdm_smpl", "rot6d", "humanml3d", "joints", "amass", "aistpp", "bvh")
 WRITERS = {".npz": "amass", ".pkl": "aistpp", ".bvh": "bvh"}
+_JOINT_COUNTS = (KIT_JOINTS, 22, NUM_JOINTS)  # position formats: KIT-ML, HumanML3D, SMPL
 
 # AMASS and SMPL-H tools are Z up; ours is Y up. A proper rotation (not HumanML3D's axis swap,
 # which mirrors): (x, y, z)_zup -> (x, z, -y)_yup.
@@ -118,8 +122,8 @@ def _detect(path: Path, raw) -> str:
         return "rot6d"
     if len(shape) == 3 and shape[2] == 3:
         return "joints"
-    raise MotionFormatError(f"{path}: an array of shape {shape} is no known motion format (expected [T, 263] "
-                            "features, [T, 22|24, 3] joints or [B, 25, 6, T] 6D rotations)")
+    raise MotionFormatError(f"{path}: an array of shape {shape} is no known motion format (expected [T, 263|251] "
+                            "features, [T, 21|22|24, 3] joints or [B, 25, 6, T] 6D rotations)")
 
 
 # --------------------------------------------------------------------------------------------
@@ -145,10 +149,15 @@ def _pick(path, raw, sample, repetition):
 
 
 def _solve(joints, input_fps, refine, source, rest_joints=None):
-    """SMPL poses for position-only formats (HumanML3D's 20 fps unless told otherwise)."""
+    """SMPL poses for position-only formats: SMPL-order joints in metres at HumanML3D's
+    20 fps, or KIT-ML's 21 joints in millimetres at 12.5 fps, unless ``input_fps`` says
+    otherwise."""
     from bridge.ik import joints_to_smpl
 
-    m = joints_to_smpl(joints, fps=float(input_fps or 20.0), rest_joints=rest_joints, refine=refine)
+    fps = 20.0
+    if joints.shape[1] == KIT_JOINTS:
+        joints, fps = kit_to_smpl_joints(joints), KIT_FPS
+    m = joints_to_smpl(joints, fps=float(input_fps or fps), rest_joints=rest_joints, refine=refine)
     m.source_format = source
     return m
 
@@ -161,11 +170,9 @@ def _read_mdm_results(path, raw, sample, repetition, person=0, input_fps=None, r
     index = _pick(path, raw, sample, repetition)
     motion = check_array(raw[key], key, (None, None, 3, None), source=str(path))
     J = motion.shape[1]
-    if J == 21:
-        raise MotionFormatError(f"{path}: motion: KIT-ML skeletons (21 joints) are not supported yet; "
-                                "expected 22 (HumanML3D) or 24 (HumanAct12/UESTC) joints")
-    if J not in (22, NUM_JOINTS):
-        raise MotionFormatError(f"{path}: motion: expected 22 or 24 joints, found {J}")
+    if J not in _JOINT_COUNTS:
+        raise MotionFormatError(f"{path}: motion: expected 21 (KIT-ML), 22 (HumanML3D) or 24 (HumanAct12/UESTC) "
+                                f"joints, found {J}")
     T = motion.shape[3]
     length = T
     if "lengths" in raw:
@@ -212,8 +219,6 @@ def _read_humanml3d(path, raw, sample, repetition, input_fps=None, mean=None, st
     from bridge.humanml3d import features_to_joints
 
     feats = check_array(raw, "array", (None, None), source=str(path))
-    if feats.shape[1] == 251:
-        raise MotionFormatError(f"{path}: KIT-ML features (251) are not supported yet; expected HumanML3D's 263")
     if mean is not None and not hasattr(mean, "shape"):
         mean = np.load(mean)
     if std is not None and not hasattr(std, "shape"):
@@ -224,8 +229,8 @@ def _read_humanml3d(path, raw, sample, repetition, input_fps=None, mean=None, st
 
 def _read_joints(path, raw, sample, repetition, input_fps=None, refine=False, rest_joints=None):
     joints = check_array(raw, "array", (None, None, 3), source=str(path))
-    if joints.shape[1] not in (22, NUM_JOINTS):
-        raise MotionFormatError(f"{path}: array: expected [T, 22, 3] or [T, 24, 3] joints, found {joints.shape}")
+    if joints.shape[1] not in _JOINT_COUNTS:
+        raise MotionFormatError(f"{path}: array: expected [T, 21|22|24, 3] joints, found {joints.shape}")
     return _solve(joints, input_fps, refine, "joints", rest_joints)
 
 
@@ -326,7 +331,8 @@ def describe(path) -> dict:
         motion = raw["motion"]
         n = motion.shape[0]
         info.update(samples=int(raw.get("num_samples", n)), repetitions=int(raw.get("num_repetitions", 1)),
-                    joints=int(motion.shape[1]), max_frames=int(motion.shape[3]), fps=20.0)
+                    joints=int(motion.shape[1]), max_frames=int(motion.shape[3]),
+                    fps=KIT_FPS if motion.shape[1] == KIT_JOINTS else 20.0)
         if "text" in raw:
             info["prompts"] = [str(t) for t in raw["text"][: info["samples"]]]
         if "lengths" in raw:

@@ -83,6 +83,54 @@ def test_joint_arrays(tmp_path):
     assert np.abs(m.joints()[:, :22] - joints[:, :22]).max() < 1e-5
 
 
+def smpl_to_kit_mm(joints):
+    """KIT-ML's 21 joints (T, 21, 3) in millimetres from SMPL joints (T, 24, 3) in metres:
+    the inverse of bridge.kit's map, toe tips 5 cm ahead of the ball of each foot."""
+    smpl_of_kit = [0, 3, 9, 12, 15, 17, 19, 21, 16, 18, 20, 2, 5, 8, 11, 11, 1, 4, 7, 10, 10]
+    K = joints[:, smpl_of_kit].copy()
+    for toe, ball, ankle in ((15, 11, 8), (20, 10, 7)):
+        ahead = joints[:, ball] - joints[:, ankle]
+        K[:, toe] += 0.05 * ahead / np.linalg.norm(ahead, axis=-1, keepdims=True)
+    return 1000.0 * K
+
+
+def test_kit_ml_results_millimetres_and_sides(tmp_path):
+    _, _, joints = random_motion_joints(T=30, seed=6)
+    kit = smpl_to_kit_mm(joints)
+    N = 2
+    motion = np.zeros((N, 21, 3, 40), np.float32)
+    motion[:, :, :, :30] = kit.transpose(1, 2, 0)
+    p = tmp_path / "results.npy"
+    np.save(p, {"motion": motion, "text": ["a", "b"], "lengths": np.array([30, 30]), "num_samples": 2,
+                "num_repetitions": 1})
+    assert formats.describe(p)["fps"] == 12.5
+    m = load_motion(p, sample=1)
+    assert m.fps == 12.5 and m.num_frames == 30
+    # The joints KIT observes come back in metres on the same sides: SMPL's left hip, knee,
+    # ankle, shoulder, elbow and wrist on KIT's 16, 17, 18, 8, 9, 10.
+    Q = m.joints()
+    observed = [0, 1, 2, 4, 5, 7, 8, 10, 11, 12, 15, 16, 17, 18, 19, 20, 21]
+    err = np.linalg.norm(Q[:, observed] - joints[:, observed], axis=-1)
+    assert err[:, :9].max() < 1e-6  # pelvis and legs: exact (a rigid pelvis triangle)
+    assert err.mean() < 0.01 and err.max() < 0.05  # upper body: collars are not observed
+    # KIT's own joint arrays (HumanML3D new_joints for KIT) read the same way
+    np.save(tmp_path / "kit_joints.npy", kit.astype(np.float32))
+    m2 = load_motion(tmp_path / "kit_joints.npy")
+    assert m2.fps == 12.5
+    np.testing.assert_allclose(m2.joints()[:, observed], Q[:, observed], atol=1e-4)
+
+
+def test_kit_ml_t_pose_faces_forward():
+    from bridge.kit import kit_to_smpl_joints
+    from bridge.ik import joints_to_smpl
+
+    kit = smpl_to_kit_mm(NEUTRAL_REST_JOINTS[None])
+    m = joints_to_smpl(kit_to_smpl_joints(kit), fps=12.5)
+    # a side swap would turn the pelvis half a turn or mirror the legs
+    assert np.degrees(np.linalg.norm(m.poses[0, 0])) < 5
+    assert np.degrees(np.linalg.norm(m.poses[0, [1, 2, 4, 5, 16, 17, 18, 19]], axis=-1)).max() < 5
+
+
 def test_humanml3d_feature_file(tmp_path):
     from test_humanml3d import encode, make_motion
 
