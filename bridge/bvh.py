@@ -3,7 +3,9 @@
 Units are metres (import into Blender at scale 1). The root carries 6 channels, the others 3,
 all rotations as ``Zrotation Yrotation Xrotation``, i.e. local R = Rz(a) Ry(b) Rx(c) in
 degrees. The root's OFFSET is the rest pelvis and its position channels are the pelvis' world
-position (``trans + rest_joints[0]``), which is how Blender's importer reads them.
+position (``trans + rest_joints[0]``), which is how Blender's importer reads them: Blender 4.2's
+importer reproduces :meth:`Motion.joints` to 2e-6 m (``tests/bridge/test_bvh_blender.py``, run
+when the ``bpy`` wheel is installed).
 """
 
 from __future__ import annotations
@@ -61,7 +63,8 @@ def write_bvh(motion: Motion, path) -> None:
         if not _CHILDREN[j]:
             lines.append(f"{pad}  End Site")
             lines.append(f"{pad}  {{")
-            lines.append(f"{pad}    OFFSET 0.000000 0.050000 0.000000" if j == 15 else f"{pad}    OFFSET 0.000000 0.000000 0.000000")
+            tip = 0.5 * off[j]  # half the bone again along its direction: a bone tail for Blender
+            lines.append(f"{pad}    OFFSET {tip[0]:.6f} {tip[1]:.6f} {tip[2]:.6f}")
             lines.append(f"{pad}  }}")
         lines.append(f"{pad}}}")
 
