@@ -38,8 +38,15 @@ def init() -> None:
 
 @wp.func_native("union { int i; float f; } u; u.i = (127 - k) << 23; return u.f;")
 def pow2_neg(k: int) -> float:
-    """2^(−k) for 0 ≤ k ≤ 126, built from its exponent bits: warp has no bit cast, and this
-    one-line C snippet is the only native code in splat_cpu."""
+    """2^(−k) for 0 ≤ k ≤ 126, built from its exponent bits: warp has no bit cast. This and
+    `next_task` are the only native code in splat_cpu, one line each."""
+    ...
+
+
+@wp.func_native("return __atomic_fetch_add(counter.data, 1, __ATOMIC_RELAXED);")
+def next_task(counter: wp.array(dtype=wp.int32)) -> int:
+    """Take the next task number from a counter shared by concurrent launches (warp's own
+    atomic_add is a plain add on the CPU, where a launch is one thread)."""
     ...
 
 
@@ -73,6 +80,13 @@ def exp_neg(s: float):
 # benchmarks/RESULTS.md. SPLAT_CPU_THREADS overrides the count.
 NUM_THREADS = max(1, min(int(os.environ.get("SPLAT_CPU_THREADS", os.cpu_count() or 1)), 16))
 _pool: ThreadPoolExecutor | None = None
+
+
+def on_all_threads(fn, n_items: int) -> list:
+    """Run fn(slot) on up to NUM_THREADS threads (at most one per item); returns the slots.
+    For kernels that take their tasks from a shared counter (`next_task`): the threads stay
+    busy until the work runs out, however unevenly it is spread."""
+    return parallel(lambda slot, _lo, _hi: fn(slot), n_items, min_items=2)
 
 
 def parallel(fn, n_items: int, weights=None, min_items: int = 256) -> list:

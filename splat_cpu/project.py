@@ -282,10 +282,11 @@ def project_vjp(means, quats, scales, covars, viewmats, Ks, width, height, eps2d
     """Backward projection: returns (v_means, v_quats, v_scales) or (v_means, v_covars)."""
     N, C = means.shape[0], viewmats.shape[0]
     geo = _arrays(means, quats, scales, covars)
-    v_means = torch.zeros(N, 3)
-    v_quats = torch.zeros(N, 4) if covars is None else torch.zeros(0, 4)
-    v_scales = torch.zeros(N, 3) if covars is None else torch.zeros(0, 3)
-    v_covars = torch.zeros(0, 3, 3) if covars is None else torch.zeros(N, 3, 3)
+    # every Gaussian's task writes its own rows
+    v_means = torch.empty(N, 3)
+    v_quats = torch.empty(N if covars is None else 0, 4)
+    v_scales = torch.empty(N if covars is None else 0, 3)
+    v_covars = torch.empty(0 if covars is None else N, 3, 3)
     ins = [*geo, wp.from_torch(viewmats, dtype=wp.mat44), wp.from_torch(Ks, dtype=wp.mat33), C,
            width, height, eps2d, near]
     tail = [wp.from_torch(conics, dtype=wp.vec3), wp.from_torch(radii, dtype=wp.vec2i),

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from ._warp import DEVICE, MODULE_OPTIONS, exp_neg
+from ._warp import DEVICE, MODULE_OPTIONS, exp_neg, next_task
 from .tiles import TILE
 
 wp.set_module_options({**MODULE_OPTIONS, "max_unroll": 1})
@@ -62,6 +62,16 @@ def reach_rows(m: wp.vec2, q: wp.vec3, thr: float, y0: float):
 
 
 @wp.func
+def channel_group(values: wp.array2d(dtype=float), g: int, ch0: int, nch: int):
+    """Channels ch0 .. ch0 + nch − 1 (nch ≤ 4) of row g, zero padded to a vec4."""
+    last = ch0 + nch - 1
+    return wp.vec4(values[g, ch0],
+                   wp.where(nch > 1, values[g, wp.min(ch0 + 1, last)], 0.0),
+                   wp.where(nch > 2, values[g, wp.min(ch0 + 2, last)], 0.0),
+                   wp.where(nch > 3, values[g, wp.min(ch0 + 3, last)], 0.0))
+
+
+@wp.func
 def blend_alpha(q: wp.vec3, o: float, dx: float, dy: float):
     """α of one blend, 0 where the blend is skipped (σ < 0 or α < 1/255); also returns e^(−σ)."""
     sigma = 0.5 * (q[0] * dx * dx + q[2] * dy * dy) + q[1] * dx * dy
@@ -81,18 +91,25 @@ def raster_forward(
     conics: wp.array(dtype=wp.vec3),
     opacities: wp.array(dtype=float),
     thresholds: wp.array(dtype=float),
-    colors: wp.array(dtype=wp.vec4),
+    colors: wp.array2d(dtype=float),
+    ch0: int,
+    nch: int,
     tiles_x: int,
     n_tiles: int,
     width: int,
     height: int,
-    tile0: int,
-    out_color: wp.array3d(dtype=wp.vec4),
+    n_total: int,
+    next_tile: wp.array(dtype=wp.int32),
+    out_color: wp.array4d(dtype=float),
     out_alpha: wp.array3d(dtype=float),
     out_T: wp.array3d(dtype=float),
     out_last: wp.array3d(dtype=wp.int32),
 ):
-    t = wp.tid() + tile0
+    # tiles come from a counter shared by the threads' launches: no thread idles while
+    # another still has expensive tiles
+    t = next_task(next_tile)
+    if t >= n_total:
+        return
     cam, x0, y0 = tile_origin(t, n_tiles, tiles_x)
     start = tile_offsets[t]
     end = tile_offsets[t + 1]
@@ -127,7 +144,7 @@ def raster_forward(
         m = means2d[g]
         q = conics[g]
         o = opacities[g]
-        col = colors[g]
+        col = channel_group(colors, g, ch0, nch)
         thr = thresholds[g]
         r0, r1 = reach_rows(m, q, thr, y0)
         kf = float(k - start)
@@ -161,7 +178,9 @@ def raster_forward(
             for i in range(16):
                 x = int(x0) + i
                 if x < width:
-                    out_color[cam, y, x] = wp.vec4(c0[r, i], c1[r, i], c2[r, i], c3[r, i])
+                    cv = wp.vec4(c0[r, i], c1[r, i], c2[r, i], c3[r, i])
+                    for c in range(nch):
+                        out_color[cam, y, x, ch0 + c] = cv[c]
                     out_alpha[cam, y, x] = acc[r, i]
                     out_T[cam, y, x] = T[r, i]
                     out_last[cam, y, x] = start + int(last[r, i])
@@ -175,20 +194,24 @@ def raster_backward(
     conics: wp.array(dtype=wp.vec3),
     opacities: wp.array(dtype=float),
     thresholds: wp.array(dtype=float),
-    colors: wp.array(dtype=wp.vec4),
+    colors: wp.array2d(dtype=float),
+    ch0: int,
+    nch: int,
     tiles_x: int,
     n_tiles: int,
     width: int,
     height: int,
-    tile0: int,
+    n_total: int,
+    next_tile: wp.array(dtype=wp.int32),
     out_T: wp.array3d(dtype=float),
     out_last: wp.array3d(dtype=wp.int32),
-    v_color: wp.array3d(dtype=wp.vec4),
+    v_color: wp.array4d(dtype=float),
     v_alpha: wp.array3d(dtype=float),
+    alpha_weight: float,
     v_means2d: wp.array(dtype=wp.vec2),
     v_conics: wp.array(dtype=wp.vec3),
     v_opacities: wp.array(dtype=float),
-    v_colors: wp.array(dtype=wp.vec4),
+    v_colors: wp.array2d(dtype=float),
 ):
     """Gradients of one tile, walking its list back to front.
 
@@ -201,8 +224,14 @@ def raster_backward(
     matters: in ED mode g·cⱼ and ga are both ~ depth/alpha and cancel, and cancelling them
     per blend keeps float32 gradients as accurate as torch autograd's (1e-4); subtracting
     whole sums instead lost 1e-2.
+
+    Channels ch0 .. ch0 + nch − 1 of the colours; the alpha gradient is counted with weight
+    alpha_weight (1 in the first channel group, 0 in the others). The gradients accumulate
+    in this thread's own buffers.
     """
-    t = wp.tid() + tile0
+    t = next_task(next_tile)
+    if t >= n_total:
+        return
     cam, x0, y0 = tile_origin(t, n_tiles, tiles_x)
     start = tile_offsets[t]
 
@@ -225,12 +254,20 @@ def raster_backward(
                     li = out_last[cam, y, x]
                     last[r, i] = float(li - start)
                     end = wp.max(end, li + 1)
-                    vc = v_color[cam, y, x]
-                    g0[r, i] = vc[0]
-                    g1[r, i] = vc[1]
-                    g2[r, i] = vc[2]
-                    g3[r, i] = vc[3]
-                    ga[r, i] = v_alpha[cam, y, x]
+                    g0[r, i] = v_color[cam, y, x, ch0]
+                    if nch > 1:
+                        g1[r, i] = v_color[cam, y, x, ch0 + 1]
+                    if nch > 2:
+                        g2[r, i] = v_color[cam, y, x, ch0 + 2]
+                    if nch > 3:
+                        g3[r, i] = v_color[cam, y, x, ch0 + 3]
+                    ga[r, i] = alpha_weight * v_alpha[cam, y, x]
+
+    # the last blend of each row: rows whose pixels all stopped before a Gaussian skip it
+    row_end = row_vec(-1.0)
+    for r in range(16):
+        for i in range(16):
+            row_end[r] = wp.max(row_end[r], last[r, i])
 
     for kk in range(end - start):
         k = end - 1 - kk
@@ -238,7 +275,7 @@ def raster_backward(
         m = means2d[g]
         q = conics[g]
         o = opacities[g]
-        col = colors[g]
+        col = channel_group(colors, g, ch0, nch)
         thr = thresholds[g]
         r0, r1 = reach_rows(m, q, thr, y0)
         kf = float(k - start)
@@ -256,7 +293,7 @@ def raster_backward(
         a_c3 = row_vec(0.0)
         for r in range(r0, r1 + 1):
             dy = y0 + float(r) + 0.5 - m[1]
-            if row_hits(m[0], q, thr, inv_a, dy, x0):
+            if kf <= row_end[r] and row_hits(m[0], q, thr, inv_a, dy, x0):
                 for i in range(16):
                     dx = x0 + float(i) + 0.5 - m[0]
                     alpha, gexp = blend_alpha(q, o, dx, dy)
@@ -287,27 +324,30 @@ def raster_backward(
         v_means2d[g] = v_means2d[g] + wp.vec2(wp.dot(a_mx, ones), wp.dot(a_my, ones))
         v_conics[g] = v_conics[g] + wp.vec3(wp.dot(a_a, ones), wp.dot(a_b, ones), wp.dot(a_c, ones))
         v_opacities[g] = v_opacities[g] + wp.dot(a_o, ones)
-        v_colors[g] = v_colors[g] + wp.vec4(
-            wp.dot(a_c0, ones), wp.dot(a_c1, ones), wp.dot(a_c2, ones), wp.dot(a_c3, ones)
-        )
+        v_col = wp.vec4(wp.dot(a_c0, ones), wp.dot(a_c1, ones), wp.dot(a_c2, ones), wp.dot(a_c3, ones))
+        for c in range(nch):
+            v_colors[g, ch0 + c] = v_colors[g, ch0 + c] + v_col[c]
 
 
-def forward(tile_offsets, flatten_ids, means2d, conics, opacities, thresholds, colors, tiles_x, n_tiles,
-            width, height, tile_range, out_color, out_alpha, out_T, out_last):
-    t0, t1 = tile_range
-    if t1 > t0:
-        wp.launch(raster_forward, t1 - t0,
-                  inputs=[tile_offsets, flatten_ids, means2d, conics, opacities, thresholds, colors,
-                          tiles_x, n_tiles, width, height, t0],
-                  outputs=[out_color, out_alpha, out_T, out_last], device=DEVICE)
+def forward(tile_offsets, flatten_ids, means2d, conics, opacities, thresholds, colors, channels,
+            tiles_x, n_tiles, width, height, next_tile, out_color, out_alpha, out_T, out_last):
+    """One thread's share of the forward for channels (ch0, nch): tiles from the counter
+    next_tile until all are done."""
+    n_total = tile_offsets.shape[0] - 1
+    wp.launch(raster_forward, n_total,
+              inputs=[tile_offsets, flatten_ids, means2d, conics, opacities, thresholds, colors,
+                      *channels, tiles_x, n_tiles, width, height, n_total, next_tile],
+              outputs=[out_color, out_alpha, out_T, out_last], device=DEVICE)
 
 
-def backward(tile_offsets, flatten_ids, means2d, conics, opacities, thresholds, colors, tiles_x, n_tiles,
-             width, height, tile_range, out_T, out_last, v_color, v_alpha, grads):
-    t0, t1 = tile_range
-    if t1 > t0:
-        wp.launch(raster_backward, t1 - t0,
-                  inputs=[tile_offsets, flatten_ids, means2d, conics, opacities, thresholds, colors,
-                          tiles_x, n_tiles, width, height, t0, out_T, out_last, v_color,
-                          v_alpha],
-                  outputs=list(grads), device=DEVICE)
+def backward(tile_offsets, flatten_ids, means2d, conics, opacities, thresholds, colors, channels,
+             tiles_x, n_tiles, width, height, next_tile, out_T, out_last, v_color, v_alpha,
+             alpha_weight, grads):
+    """One thread's share of the backward, as `forward`; grads are its own buffers
+    (v_means2d, v_conics, v_opacities, v_colors)."""
+    n_total = tile_offsets.shape[0] - 1
+    wp.launch(raster_backward, n_total,
+              inputs=[tile_offsets, flatten_ids, means2d, conics, opacities, thresholds, colors,
+                      *channels, tiles_x, n_tiles, width, height, n_total, next_tile, out_T,
+                      out_last, v_color, v_alpha, alpha_weight],
+              outputs=list(grads), device=DEVICE)

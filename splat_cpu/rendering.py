@@ -17,7 +17,7 @@ from . import project as _project
 from . import raster as _raster
 from . import _warp
 from ._warp import init as _init
-from ._warp import parallel
+from ._warp import on_all_threads
 from .sh import MAX_DEGREE, sh_colors
 from .tiles import TILE, bin_gaussians, ellipse_thresholds
 
@@ -156,16 +156,9 @@ class _Projection(torch.autograd.Function):
         return v_means, None, None, v_covars, None, None, None, None, None, None, None, None
 
 
-def _chunks(x: torch.Tensor):
-    """[C,N,D] -> list of contiguous [C·N, 4] channel groups (zero padded)."""
-    C, N, D = x.shape
-    out = []
-    for j in range(0, D, 4):
-        part = x[..., j:j + 4].reshape(C * N, min(4, D - j))
-        if part.shape[1] < 4:
-            part = torch.cat([part, part.new_zeros(C * N, 4 - part.shape[1])], dim=1)
-        out.append(part.contiguous())
-    return out
+def _channel_groups(D: int):
+    """(first channel, count) of each group of up to 4 channels the kernels composite at once."""
+    return [(j, min(4, D - j)) for j in range(0, D, 4)]
 
 
 class _Composite(torch.autograd.Function):
@@ -188,81 +181,68 @@ class _Composite(torch.autograd.Function):
         tile_offsets = torch.cat(offsets)
         flatten_ids = torch.cat(flats)
 
+        # every pixel is written by its tile's task
         render = torch.empty(C, height, width, D)
-        T = torch.ones(C, height, width)
-        A = torch.zeros(C, height, width)
-        last = torch.full((C, height, width), -1, dtype=torch.int32)
+        T = torch.empty(C, height, width)
+        A = torch.empty(C, height, width)
+        last = torch.empty((C, height, width), dtype=torch.int32)
         common = (_w(tile_offsets), _w(flatten_ids), _w(means2d.reshape(C * N, 2), wp.vec2),
                   _w(conics.reshape(C * N, 3), wp.vec3), _w(opacities.reshape(C * N)),
-                  _w(thr.reshape(C * N)))
-        chunks = _chunks(colors.detach())
-        work = (tile_offsets[1:] - tile_offsets[:-1]).to(torch.float64) + 1.0
-        for j, chunk in enumerate(chunks):
-            out = torch.empty(C, height, width, 4)
-            w_out = (wp.from_torch(out, dtype=wp.vec4), wp.from_torch(A), wp.from_torch(T),
-                     wp.from_torch(last))
-            w_col = wp.from_torch(chunk, dtype=wp.vec4)
+                  _w(thr.reshape(C * N)), _w(colors.reshape(C * N, D)))
+        outs = (wp.from_torch(render), wp.from_torch(A), wp.from_torch(T), wp.from_torch(last))
+        for channels in _channel_groups(D):
+            w_next = wp.from_torch(torch.zeros(1, dtype=torch.int32))
 
-            def run(_slot, lo, hi, w_col=w_col, w_out=w_out):
-                _raster.forward(*common, w_col, tiles_x, n_tiles, width, height, (lo, hi), *w_out)
+            def run(_slot, channels=channels, w_next=w_next):
+                _raster.forward(*common, channels, tiles_x, n_tiles, width, height, w_next, *outs)
 
             if total:
-                parallel(run, C * n_tiles, work, min_items=2)
-            else:
-                out.zero_()
-            render[..., 4 * j:4 * j + 4] = out[..., :min(4, D - 4 * j)]
+                on_all_threads(run, C * n_tiles)
+        if not total:
+            render.zero_()
+            A.zero_()
+            T.fill_(1.0)
+            last.fill_(-1)
         ctx.save_for_backward(means2d, conics, opacities, colors, tile_offsets, flatten_ids, T,
-                              last)
+                              last, thr)
         ctx.dims = (width, height, tiles_x, n_tiles)
         ctx.mark_non_differentiable(tile_offsets, flatten_ids)
-        alphas = A[..., None]
-        return render, alphas, tile_offsets, flatten_ids
+        return render, A[..., None], tile_offsets, flatten_ids
 
     @staticmethod
     def backward(ctx, v_render, v_alphas, _v_off, _v_flat):
-        means2d, conics, opacities, colors, tile_offsets, flatten_ids, T, last = ctx.saved_tensors
+        means2d, conics, opacities, colors, tile_offsets, flatten_ids, T, last, thr = ctx.saved_tensors
         width, height, tiles_x, n_tiles = ctx.dims
         C, N, D = colors.shape
-        if v_render is None:
-            v_render = torch.zeros(C, height, width, D)
-        v_alpha = (torch.zeros(C, height, width) if v_alphas is None
-                   else v_alphas[..., 0].contiguous())
         if flatten_ids.numel() == 0:
             return (torch.zeros_like(means2d), torch.zeros_like(conics),
                     torch.zeros_like(opacities), torch.zeros_like(colors), None, None, None, None)
-        thr = ellipse_thresholds(opacities.detach())
+        v_render = torch.zeros(C, height, width, D) if v_render is None else v_render.contiguous()
+        v_alpha = (torch.zeros(C, height, width) if v_alphas is None
+                   else v_alphas[..., 0].contiguous())
         common = (_w(tile_offsets), _w(flatten_ids), _w(means2d.reshape(C * N, 2), wp.vec2),
                   _w(conics.reshape(C * N, 3), wp.vec3), _w(opacities.reshape(C * N)),
-                  _w(thr.reshape(C * N)))
-        w_T, w_last = wp.from_torch(T), wp.from_torch(last)
-        n_buf = _warp.NUM_THREADS
+                  _w(thr.reshape(C * N)), _w(colors.reshape(C * N, D)))
+        pixels = (wp.from_torch(T), wp.from_torch(last), wp.from_torch(v_render), wp.from_torch(v_alpha))
         # per-thread gradient buffers (tiles on different threads share Gaussians), one tensor
-        # so that zeroing and the final sum are one op each: [thread, C·N, 2 + 3 + 1 + 4 per chunk]
-        n_chunks = (D + 3) // 4
-        buf = torch.zeros(n_buf, C * N, 6 + 4 * n_chunks)
-        zero_alpha = torch.zeros(C, height, width)
-        work = (tile_offsets[1:] - tile_offsets[:-1]).to(torch.float64) + 1.0
-        color_chunks = _chunks(colors.detach())
-        grad_chunks = _chunks(v_render.reshape(C, height * width, D))
-        for j, (chunk, gchunk) in enumerate(zip(color_chunks, grad_chunks)):
-            w_col = wp.from_torch(chunk, dtype=wp.vec4)
-            w_vc = wp.from_torch(gchunk.reshape(C, height, width, 4), dtype=wp.vec4)
-            w_va = wp.from_torch(v_alpha if j == 0 else zero_alpha)
-            wbufs = [(wp.from_torch(b[:, 0:2], dtype=wp.vec2), wp.from_torch(b[:, 2:5], dtype=wp.vec3),
-                      wp.from_torch(b[:, 5]), wp.from_torch(b[:, 6 + 4 * j:10 + 4 * j], dtype=wp.vec4))
-                     for b in buf]
+        # so that zeroing and the final sum are one op each:
+        # [thread, C·N, (means2d 2, conics 3, opacity 1, colours D)]
+        buf = torch.zeros(_warp.NUM_THREADS, C * N, 6 + D)
+        w_bufs = [(wp.from_torch(b[:, 0:2], dtype=wp.vec2), wp.from_torch(b[:, 2:5], dtype=wp.vec3),
+                   wp.from_torch(b[:, 5]), wp.from_torch(b[:, 6:])) for b in buf]
+        used = 1
+        for channels in _channel_groups(D):
+            w_next = wp.from_torch(torch.zeros(1, dtype=torch.int32))
+            alpha_weight = 1.0 if channels[0] == 0 else 0.0
 
-            def run(slot, lo, hi, w_col=w_col, w_vc=w_vc, w_va=w_va, wbufs=wbufs):
-                _raster.backward(*common, w_col, tiles_x, n_tiles, width, height, (lo, hi), w_T,
-                                 w_last, w_vc, w_va, wbufs[slot])
+            def run(slot, channels=channels, w_next=w_next, alpha_weight=alpha_weight):
+                _raster.backward(*common, channels, tiles_x, n_tiles, width, height, w_next,
+                                 *pixels, alpha_weight, w_bufs[slot])
 
-            parallel(run, C * n_tiles, work, min_items=2)
-        total = buf.sum(0) if n_buf > 1 else buf[0]
-        v_means2d = total[:, 0:2].reshape(C, N, 2)
-        v_conics = total[:, 2:5].reshape(C, N, 3)
-        v_opac = total[:, 5].reshape(C, N)
-        v_colors = total[:, 6:6 + D].reshape(C, N, D)
-        return v_means2d, v_conics, v_opac, v_colors, None, None, None, None
+            used = max(used, len(on_all_threads(run, C * n_tiles)))
+        total = buf[:used].sum(0) if used > 1 else buf[0]
+        return (total[:, 0:2].reshape(C, N, 2), total[:, 2:5].reshape(C, N, 3),
+                total[:, 5].reshape(C, N), total[:, 6:].reshape(C, N, D), None, None, None, None)
 
 
 # ---------------------------------------------------------------------------------------------
