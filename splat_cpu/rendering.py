@@ -145,7 +145,9 @@ class _Projection(torch.autograd.Function):
     @staticmethod
     def backward(ctx, v_means2d, v_conics, v_depths, _v_radii):
         conics, radii = (t.detach() for t in ctx.saved_tensors)
-        grads = [torch.zeros_like(o) if v is None else v.contiguous()
+        # strided views are fine (the composite's gradients come as columns of one buffer),
+        # as long as each row's components are adjacent
+        grads = [torch.zeros_like(o) if v is None else v if v.stride(-1) == 1 else v.contiguous()
                  for v, o in zip((v_means2d, v_conics, v_depths), (conics[..., :2], conics,
                                                                   conics[..., 0]))]
         vjp = _project.project_vjp(*ctx.geo, *ctx.cams, *ctx.args, conics, radii, *grads)
@@ -225,7 +227,8 @@ class _Composite(torch.autograd.Function):
                   _w(thr.reshape(C * N)), _w(colors.reshape(C * N, D)))
         pixels = (wp.from_torch(T), wp.from_torch(last), wp.from_torch(v_render), wp.from_torch(v_alpha))
         # per-thread gradient buffers (tiles on different threads share Gaussians), one tensor
-        # so that zeroing and the final sum are one op each:
+        # so that zeroing and the final sum are one op each; a Gaussian's gradients share a
+        # row, so a tile's update touches one cache line, not four:
         # [thread, C·N, (means2d 2, conics 3, opacity 1, colours D)]
         buf = torch.zeros(_warp.NUM_THREADS, C * N, 6 + D)
         w_bufs = [(wp.from_torch(b[:, 0:2], dtype=wp.vec2), wp.from_torch(b[:, 2:5], dtype=wp.vec3),
@@ -325,12 +328,13 @@ def rasterization(
     if sh_degree is not None:
         colors = sh_colors(sh_degree, means, colors, viewmats)
     elif colors.dim() == 2:
-        colors = colors.expand(C, N, D)
+        # a view for one camera: expand's backward would copy
+        colors = colors[None] if C == 1 else colors.expand(C, N, D)
     if render_mode in ("D", "ED"):
         colors = depths[..., None]
     elif render_mode in ("RGB+D", "RGB+ED"):
         colors = torch.cat([colors, depths[..., None]], dim=-1)
-    opac = opacities.expand(C, N)
+    opac = opacities[None] if C == 1 else opacities.expand(C, N)
     render, alphas, tile_offsets, flatten_ids = _Composite.apply(
         means2d, conics, opac, colors, radii, depths, width, height
     )
