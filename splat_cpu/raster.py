@@ -1,32 +1,42 @@
 """Tile compositing kernels: forward, and its hand-written backward.
 
-One task per 16×16 tile. A tile's 256 pixels live in fixed 16×16 local matrices (row r, lane
-i); the lane loop has a constant trip count and is kept a loop (`max_unroll` 1), so clang's
-loop vectoriser turns each step into one 16-wide AVX-512 op. Unrolled, as warp does by default
-for short loops, the 16 copies were left to the SLP vectoriser, which kept most of them scalar
-(backward 4x slower). Lane code avoids `and`/`or` (warp emits short-circuit branches) and calls
-(libm's expf: see `exp_neg`).
+One task per 16×16 tile; the threads' launches take tiles from a shared counter, so the
+work balances itself however unevenly it is spread over the image. A tile's 256 pixels live
+in fixed 16×16 local matrices (row r, lane i); the lane loop has a constant trip count and is
+kept a loop (`max_unroll` 1), so clang's loop vectoriser turns each step into one 16-wide
+AVX-512 op. Unrolled, as warp does by default for short loops, the 16 copies were left to the
+SLP vectoriser, which kept most of them scalar (backward 4x slower). Lane code avoids
+`and`/`or` (warp emits short-circuit branches) and calls (libm's expf: see `exp_neg`).
+
+Tried and dropped: 8×2 pixel blocks instead of 16×1 rows evaluate 26 % fewer lanes on the
+body-shell scene but were no faster: which half of a block row an ellipse reaches is a
+data-dependent branch that mispredicts, where whole rows almost always hit.
 
 Each Gaussian of a tile's front-to-back list is tested against the rows it can reach (its
 ellipse's row span, then per row whether the chord meets the tile) before any exp is taken;
 every 32 blends, rows whose pixels have all stopped are retired, and the tile ends once all
-are. Channels go through in groups of 4; the caller pads and loops.
+are. Channels go through in groups of up to 4, read from and written to the callers' [.., D]
+tensors in place; the group size is fixed when a kernel is compiled (`forward_kernel(nch)`),
+so RGB does not pay for a fourth channel.
 
 The backward walks each tile's list back to front, re-evaluating every α with the same code
 as the forward, so it agrees with the forward's decisions about which blends happened; it
 recovers each pixel's transmittance before a blend from the one after, and keeps the weighted
-gradient of the blends behind as a running sum (see `raster_backward`). `wp.Tape` cannot
+gradient of the blends behind as a running sum (see `backward_kernel`). `wp.Tape` cannot
 produce this: the loop carries T from one Gaussian to the next.
 """
 
 from __future__ import annotations
+
+import functools
 
 import warp as wp
 
 from ._warp import DEVICE, MODULE_OPTIONS, exp_neg, next_task
 from .tiles import TILE
 
-wp.set_module_options({**MODULE_OPTIONS, "max_unroll": 1})
+_OPTIONS = {**MODULE_OPTIONS, "max_unroll": 1}
+wp.set_module_options(_OPTIONS)
 
 ALPHA_MIN = 1.0 / 255.0
 ALPHA_MAX = 0.99
@@ -62,16 +72,6 @@ def reach_rows(m: wp.vec2, q: wp.vec3, thr: float, y0: float):
 
 
 @wp.func
-def channel_group(values: wp.array2d(dtype=float), g: int, ch0: int, nch: int):
-    """Channels ch0 .. ch0 + nch − 1 (nch ≤ 4) of row g, zero padded to a vec4."""
-    last = ch0 + nch - 1
-    return wp.vec4(values[g, ch0],
-                   wp.where(nch > 1, values[g, wp.min(ch0 + 1, last)], 0.0),
-                   wp.where(nch > 2, values[g, wp.min(ch0 + 2, last)], 0.0),
-                   wp.where(nch > 3, values[g, wp.min(ch0 + 3, last)], 0.0))
-
-
-@wp.func
 def blend_alpha(q: wp.vec3, o: float, dx: float, dy: float):
     """α of one blend, 0 where the blend is skipped (σ < 0 or α < 1/255); also returns e^(−σ)."""
     sigma = 0.5 * (q[0] * dx * dx + q[2] * dy * dy) + q[1] * dx * dy
@@ -83,260 +83,284 @@ def blend_alpha(q: wp.vec3, o: float, dx: float, dy: float):
     return alpha, g
 
 
-@wp.kernel
-def raster_forward(
-    tile_offsets: wp.array(dtype=wp.int32),
-    flatten_ids: wp.array(dtype=wp.int32),
-    means2d: wp.array(dtype=wp.vec2),
-    conics: wp.array(dtype=wp.vec3),
-    opacities: wp.array(dtype=float),
-    thresholds: wp.array(dtype=float),
-    colors: wp.array2d(dtype=float),
-    ch0: int,
-    nch: int,
-    tiles_x: int,
-    n_tiles: int,
-    width: int,
-    height: int,
-    n_total: int,
-    next_tile: wp.array(dtype=wp.int32),
-    out_color: wp.array4d(dtype=float),
-    out_alpha: wp.array3d(dtype=float),
-    out_T: wp.array3d(dtype=float),
-    out_last: wp.array3d(dtype=wp.int32),
-):
-    # tiles come from a counter shared by the threads' launches: no thread idles while
-    # another still has expensive tiles
-    t = next_task(next_tile)
-    if t >= n_total:
-        return
-    cam, x0, y0 = tile_origin(t, n_tiles, tiles_x)
-    start = tile_offsets[t]
-    end = tile_offsets[t + 1]
+@functools.cache
+def forward_kernel(nch: int):
+    """The forward kernel for groups of nch (1-4) channels. nch is fixed when the kernel is
+    compiled, so a 3-channel group spends nothing on a fourth."""
 
-    T = tile_mat(1.0)
-    live = tile_mat(1.0)
-    last = tile_mat(-1.0)
-    c0 = tile_mat(0.0)
-    c1 = tile_mat(0.0)
-    c2 = tile_mat(0.0)
-    c3 = tile_mat(0.0)
-    # alpha as Σ wᵢ, not 1 − T: where T ≈ 1, 1 − T keeps few significant bits, and ED mode
-    # divides by alpha
-    acc = tile_mat(0.0)
-    row_live = row_vec(1.0)
-    n_rows = int(16)
+    @wp.kernel(module="unique", module_options=_OPTIONS)
+    def raster_forward(
+        tile_offsets: wp.array(dtype=wp.int32),
+        flatten_ids: wp.array(dtype=wp.int32),
+        means2d: wp.array(dtype=wp.vec2),
+        conics: wp.array(dtype=wp.vec3),
+        opacities: wp.array(dtype=float),
+        thresholds: wp.array(dtype=float),
+        colors: wp.array2d(dtype=float),
+        ch0: int,
+        tiles_x: int,
+        n_tiles: int,
+        width: int,
+        height: int,
+        n_total: int,
+        next_tile: wp.array(dtype=wp.int32),
+        out_color: wp.array4d(dtype=float),
+        out_alpha: wp.array3d(dtype=float),
+        out_T: wp.array3d(dtype=float),
+        out_last: wp.array3d(dtype=wp.int32),
+    ):
+        # tiles come from a counter shared by the threads' launches: no thread idles while
+        # another still has expensive tiles
+        t = next_task(next_tile)
+        if t >= n_total:
+            return
+        cam, x0, y0 = tile_origin(t, n_tiles, tiles_x)
+        start = tile_offsets[t]
+        end = tile_offsets[t + 1]
 
-    for k in range(start, end):
-        # every 32 blends, retire rows whose pixels have all stopped (and stop the tile when
-        # none is left): a per-blend check would put a cross-lane sum on the hot path
-        if (k - start) % 32 == 31:
-            n_rows = int(0)
-            for r in range(16):
-                alive = float(0.0)
+        T = tile_mat(1.0)
+        live = tile_mat(1.0)
+        last = tile_mat(-1.0)
+        c0 = tile_mat(0.0)
+        c1 = tile_mat(0.0)
+        c2 = tile_mat(0.0)
+        c3 = tile_mat(0.0)
+        # alpha as Σ wᵢ, not 1 − T: where T ≈ 1, 1 − T keeps few significant bits, and ED mode
+        # divides by alpha
+        acc = tile_mat(0.0)
+        row_live = row_vec(1.0)
+        n_rows = int(16)
+
+        for k in range(start, end):
+            # every 32 blends, retire rows whose pixels have all stopped (and stop the tile when
+            # none is left): a per-blend check would put a cross-lane sum on the hot path
+            if (k - start) % 32 == 31:
+                n_rows = int(0)
+                for r in range(16):
+                    alive = float(0.0)
+                    for i in range(16):
+                        alive += live[r, i]
+                    row_live[r] = wp.where(alive > 0.0, 1.0, 0.0)
+                    n_rows += int(alive > 0.0)
+                if n_rows == 0:
+                    break
+            g = flatten_ids[k]
+            m = means2d[g]
+            q = conics[g]
+            o = opacities[g]
+            col = wp.vec4(0.0)
+            for c in range(wp.static(nch)):
+                col[c] = colors[g, ch0 + c]
+            thr = thresholds[g]
+            r0, r1 = reach_rows(m, q, thr, y0)
+            kf = float(k - start)
+            inv_a = 1.0 / q[0]
+            for r in range(r0, r1 + 1):
+                if row_live[r] > 0.0:
+                    dy = y0 + float(r) + 0.5 - m[1]
+                    if row_hits(m[0], q, thr, inv_a, dy, x0):
+                        for i in range(16):
+                            dx = x0 + float(i) + 0.5 - m[0]
+                            alpha, gexp = blend_alpha(q, o, dx, dy)
+                            Ti = T[r, i]
+                            nT = Ti * (1.0 - alpha)
+                            # masks as 0/1 floats (see blend_alpha)
+                            on = wp.where(alpha > 0.0, live[r, i], 0.0)
+                            stop = wp.where(nT <= T_MIN, on, 0.0)
+                            use = on - stop
+                            w = use * alpha * Ti
+                            c0[r, i] = c0[r, i] + w * col[0]
+                            if wp.static(nch > 1):
+                                c1[r, i] = c1[r, i] + w * col[1]
+                            if wp.static(nch > 2):
+                                c2[r, i] = c2[r, i] + w * col[2]
+                            if wp.static(nch > 3):
+                                c3[r, i] = c3[r, i] + w * col[3]
+                            acc[r, i] = acc[r, i] + w
+                            T[r, i] = wp.where(use > 0.0, nT, Ti)
+                            last[r, i] = wp.where(use > 0.0, kf, last[r, i])
+                            live[r, i] = live[r, i] - stop
+
+        for r in range(16):
+            y = int(y0) + r
+            if y < height:
                 for i in range(16):
-                    alive += live[r, i]
-                row_live[r] = wp.where(alive > 0.0, 1.0, 0.0)
-                n_rows += int(alive > 0.0)
-            if n_rows == 0:
-                break
-        g = flatten_ids[k]
-        m = means2d[g]
-        q = conics[g]
-        o = opacities[g]
-        col = channel_group(colors, g, ch0, nch)
-        thr = thresholds[g]
-        r0, r1 = reach_rows(m, q, thr, y0)
-        kf = float(k - start)
-        inv_a = 1.0 / q[0]
-        for r in range(r0, r1 + 1):
-            if row_live[r] > 0.0:
+                    x = int(x0) + i
+                    if x < width:
+                        cv = wp.vec4(c0[r, i], c1[r, i], c2[r, i], c3[r, i])
+                        for c in range(wp.static(nch)):
+                            out_color[cam, y, x, ch0 + c] = cv[c]
+                        out_alpha[cam, y, x] = acc[r, i]
+                        out_T[cam, y, x] = T[r, i]
+                        out_last[cam, y, x] = start + int(last[r, i])
+
+    return raster_forward
+
+
+@functools.cache
+def backward_kernel(nch: int):
+    """The backward kernel for groups of nch (1-4) channels, as `forward_kernel`."""
+
+    @wp.kernel(module="unique", module_options=_OPTIONS)
+    def raster_backward(
+        tile_offsets: wp.array(dtype=wp.int32),
+        flatten_ids: wp.array(dtype=wp.int32),
+        means2d: wp.array(dtype=wp.vec2),
+        conics: wp.array(dtype=wp.vec3),
+        opacities: wp.array(dtype=float),
+        thresholds: wp.array(dtype=float),
+        colors: wp.array2d(dtype=float),
+        ch0: int,
+        tiles_x: int,
+        n_tiles: int,
+        width: int,
+        height: int,
+        n_total: int,
+        next_tile: wp.array(dtype=wp.int32),
+        out_T: wp.array3d(dtype=float),
+        out_last: wp.array3d(dtype=wp.int32),
+        v_color: wp.array4d(dtype=float),
+        v_alpha: wp.array3d(dtype=float),
+        alpha_weight: float,
+        v_means2d: wp.array(dtype=wp.vec2),
+        v_conics: wp.array(dtype=wp.vec3),
+        v_opacities: wp.array(dtype=float),
+        v_colors: wp.array2d(dtype=float),
+    ):
+        """Gradients of one tile, walking its list back to front.
+
+        A pixel's loss depends on its colour C = Σ wⱼcⱼ (no background here) and alpha
+        A = 1 − T_final = Σ wⱼ, with wⱼ = αⱼTⱼ; with g = dL/dC and ga = dL/dA, each blend's weight
+        has the gradient uⱼ = g·cⱼ + ga, and
+            dL/dcᵢ = wᵢ g,   dL/dαᵢ = Tᵢuᵢ − (Σⱼ₍ⱼ₎ᵢ₎ wⱼuⱼ) / (1 − αᵢ).
+        Walking back to front, the sum over the blends behind is a running scalar, and
+        Tᵢ = Tᵢ₊₁/(1 − αᵢ) from T_final (α ≤ 0.99 keeps the division safe). Forming uⱼ first
+        matters: in ED mode g·cⱼ and ga are both ~ depth/alpha and cancel, and cancelling them
+        per blend keeps float32 gradients as accurate as torch autograd's (1e-4); subtracting
+        whole sums instead lost 1e-2.
+
+        Channels ch0 .. ch0 + nch − 1 of the colours; the alpha gradient is counted with weight
+        alpha_weight (1 in the first channel group, 0 in the others). The gradients accumulate
+        in this thread's own buffers.
+        """
+        t = next_task(next_tile)
+        if t >= n_total:
+            return
+        cam, x0, y0 = tile_origin(t, n_tiles, tiles_x)
+        start = tile_offsets[t]
+
+        T = tile_mat(0.0)
+        S = tile_mat(0.0)
+        last = tile_mat(-1.0)
+        g0 = tile_mat(0.0)
+        g1 = tile_mat(0.0)
+        g2 = tile_mat(0.0)
+        g3 = tile_mat(0.0)
+        ga = tile_mat(0.0)
+        end = start
+        for r in range(16):
+            y = int(y0) + r
+            if y < height:
+                for i in range(16):
+                    x = int(x0) + i
+                    if x < width:
+                        T[r, i] = out_T[cam, y, x]
+                        li = out_last[cam, y, x]
+                        last[r, i] = float(li - start)
+                        end = wp.max(end, li + 1)
+                        g0[r, i] = v_color[cam, y, x, ch0]
+                        if wp.static(nch > 1):
+                            g1[r, i] = v_color[cam, y, x, ch0 + 1]
+                        if wp.static(nch > 2):
+                            g2[r, i] = v_color[cam, y, x, ch0 + 2]
+                        if wp.static(nch > 3):
+                            g3[r, i] = v_color[cam, y, x, ch0 + 3]
+                        ga[r, i] = alpha_weight * v_alpha[cam, y, x]
+
+        # the last blend of each row: rows whose pixels all stopped before a Gaussian skip it
+        row_end = row_vec(-1.0)
+        for r in range(16):
+            for i in range(16):
+                row_end[r] = wp.max(row_end[r], last[r, i])
+
+        for kk in range(end - start):
+            k = end - 1 - kk
+            g = flatten_ids[k]
+            m = means2d[g]
+            q = conics[g]
+            o = opacities[g]
+            col = wp.vec4(0.0)
+            for c in range(wp.static(nch)):
+                col[c] = colors[g, ch0 + c]
+            thr = thresholds[g]
+            r0, r1 = reach_rows(m, q, thr, y0)
+            kf = float(k - start)
+            inv_a = 1.0 / q[0]
+            # per-lane partial sums, reduced once per Gaussian: keeps the lane loop elementwise
+            a_mx = row_vec(0.0)
+            a_my = row_vec(0.0)
+            a_a = row_vec(0.0)
+            a_b = row_vec(0.0)
+            a_c = row_vec(0.0)
+            a_o = row_vec(0.0)
+            a_c0 = row_vec(0.0)
+            a_c1 = row_vec(0.0)
+            a_c2 = row_vec(0.0)
+            a_c3 = row_vec(0.0)
+            for r in range(r0, r1 + 1):
                 dy = y0 + float(r) + 0.5 - m[1]
-                if row_hits(m[0], q, thr, inv_a, dy, x0):
+                if kf <= row_end[r] and row_hits(m[0], q, thr, inv_a, dy, x0):
                     for i in range(16):
                         dx = x0 + float(i) + 0.5 - m[0]
                         alpha, gexp = blend_alpha(q, o, dx, dy)
-                        Ti = T[r, i]
-                        nT = Ti * (1.0 - alpha)
-                        # masks as 0/1 floats (see blend_alpha)
-                        on = wp.where(alpha > 0.0, live[r, i], 0.0)
-                        stop = wp.where(nT <= T_MIN, on, 0.0)
-                        use = on - stop
-                        w = use * alpha * Ti
-                        c0[r, i] = c0[r, i] + w * col[0]
-                        c1[r, i] = c1[r, i] + w * col[1]
-                        c2[r, i] = c2[r, i] + w * col[2]
-                        c3[r, i] = c3[r, i] + w * col[3]
-                        acc[r, i] = acc[r, i] + w
-                        T[r, i] = wp.where(use > 0.0, nT, Ti)
-                        last[r, i] = wp.where(use > 0.0, kf, last[r, i])
-                        live[r, i] = live[r, i] - stop
+                        alpha = wp.where(kf <= last[r, i], alpha, 0.0)
+                        ra = 1.0 / (1.0 - alpha)
+                        Tb = T[r, i] * ra
+                        w = alpha * Tb
+                        a_c0[i] = a_c0[i] + w * g0[r, i]
+                        u = col[0] * g0[r, i] + ga[r, i]
+                        if wp.static(nch > 1):
+                            a_c1[i] = a_c1[i] + w * g1[r, i]
+                            u = u + col[1] * g1[r, i]
+                        if wp.static(nch > 2):
+                            a_c2[i] = a_c2[i] + w * g2[r, i]
+                            u = u + col[2] * g2[r, i]
+                        if wp.static(nch > 3):
+                            a_c3[i] = a_c3[i] + w * g3[r, i]
+                            u = u + col[3] * g3[r, i]
+                        v_al = Tb * u - S[r, i] * ra
+                        # α = o·e^(−σ) unless clamped at 0.99; none at all if skipped
+                        v_al = wp.where(alpha > 0.0, v_al, 0.0)
+                        v_al = wp.where(o * gexp < ALPHA_MAX, v_al, 0.0)
+                        a_o[i] = a_o[i] + gexp * v_al
+                        v_sig = -alpha * v_al
+                        a_mx[i] = a_mx[i] - v_sig * (q[0] * dx + q[1] * dy)
+                        a_my[i] = a_my[i] - v_sig * (q[1] * dx + q[2] * dy)
+                        a_a[i] = a_a[i] + v_sig * 0.5 * dx * dx
+                        a_b[i] = a_b[i] + v_sig * dx * dy
+                        a_c[i] = a_c[i] + v_sig * 0.5 * dy * dy
+                        S[r, i] = S[r, i] + w * u
+                        T[r, i] = Tb
+            ones = row_vec(1.0)
+            v_means2d[g] = v_means2d[g] + wp.vec2(wp.dot(a_mx, ones), wp.dot(a_my, ones))
+            v_conics[g] = v_conics[g] + wp.vec3(wp.dot(a_a, ones), wp.dot(a_b, ones), wp.dot(a_c, ones))
+            v_opacities[g] = v_opacities[g] + wp.dot(a_o, ones)
+            v_col = wp.vec4(wp.dot(a_c0, ones), wp.dot(a_c1, ones), wp.dot(a_c2, ones), wp.dot(a_c3, ones))
+            for c in range(wp.static(nch)):
+                v_colors[g, ch0 + c] = v_colors[g, ch0 + c] + v_col[c]
 
-    for r in range(16):
-        y = int(y0) + r
-        if y < height:
-            for i in range(16):
-                x = int(x0) + i
-                if x < width:
-                    cv = wp.vec4(c0[r, i], c1[r, i], c2[r, i], c3[r, i])
-                    for c in range(nch):
-                        out_color[cam, y, x, ch0 + c] = cv[c]
-                    out_alpha[cam, y, x] = acc[r, i]
-                    out_T[cam, y, x] = T[r, i]
-                    out_last[cam, y, x] = start + int(last[r, i])
-
-
-@wp.kernel
-def raster_backward(
-    tile_offsets: wp.array(dtype=wp.int32),
-    flatten_ids: wp.array(dtype=wp.int32),
-    means2d: wp.array(dtype=wp.vec2),
-    conics: wp.array(dtype=wp.vec3),
-    opacities: wp.array(dtype=float),
-    thresholds: wp.array(dtype=float),
-    colors: wp.array2d(dtype=float),
-    ch0: int,
-    nch: int,
-    tiles_x: int,
-    n_tiles: int,
-    width: int,
-    height: int,
-    n_total: int,
-    next_tile: wp.array(dtype=wp.int32),
-    out_T: wp.array3d(dtype=float),
-    out_last: wp.array3d(dtype=wp.int32),
-    v_color: wp.array4d(dtype=float),
-    v_alpha: wp.array3d(dtype=float),
-    alpha_weight: float,
-    v_means2d: wp.array(dtype=wp.vec2),
-    v_conics: wp.array(dtype=wp.vec3),
-    v_opacities: wp.array(dtype=float),
-    v_colors: wp.array2d(dtype=float),
-):
-    """Gradients of one tile, walking its list back to front.
-
-    A pixel's loss depends on its colour C = Σ wⱼcⱼ (no background here) and alpha
-    A = 1 − T_final = Σ wⱼ, with wⱼ = αⱼTⱼ; with g = dL/dC and ga = dL/dA, each blend's weight
-    has the gradient uⱼ = g·cⱼ + ga, and
-        dL/dcᵢ = wᵢ g,   dL/dαᵢ = Tᵢuᵢ − (Σⱼ₍ⱼ₎ᵢ₎ wⱼuⱼ) / (1 − αᵢ).
-    Walking back to front, the sum over the blends behind is a running scalar, and
-    Tᵢ = Tᵢ₊₁/(1 − αᵢ) from T_final (α ≤ 0.99 keeps the division safe). Forming uⱼ first
-    matters: in ED mode g·cⱼ and ga are both ~ depth/alpha and cancel, and cancelling them
-    per blend keeps float32 gradients as accurate as torch autograd's (1e-4); subtracting
-    whole sums instead lost 1e-2.
-
-    Channels ch0 .. ch0 + nch − 1 of the colours; the alpha gradient is counted with weight
-    alpha_weight (1 in the first channel group, 0 in the others). The gradients accumulate
-    in this thread's own buffers.
-    """
-    t = next_task(next_tile)
-    if t >= n_total:
-        return
-    cam, x0, y0 = tile_origin(t, n_tiles, tiles_x)
-    start = tile_offsets[t]
-
-    T = tile_mat(0.0)
-    S = tile_mat(0.0)
-    last = tile_mat(-1.0)
-    g0 = tile_mat(0.0)
-    g1 = tile_mat(0.0)
-    g2 = tile_mat(0.0)
-    g3 = tile_mat(0.0)
-    ga = tile_mat(0.0)
-    end = start
-    for r in range(16):
-        y = int(y0) + r
-        if y < height:
-            for i in range(16):
-                x = int(x0) + i
-                if x < width:
-                    T[r, i] = out_T[cam, y, x]
-                    li = out_last[cam, y, x]
-                    last[r, i] = float(li - start)
-                    end = wp.max(end, li + 1)
-                    g0[r, i] = v_color[cam, y, x, ch0]
-                    if nch > 1:
-                        g1[r, i] = v_color[cam, y, x, ch0 + 1]
-                    if nch > 2:
-                        g2[r, i] = v_color[cam, y, x, ch0 + 2]
-                    if nch > 3:
-                        g3[r, i] = v_color[cam, y, x, ch0 + 3]
-                    ga[r, i] = alpha_weight * v_alpha[cam, y, x]
-
-    # the last blend of each row: rows whose pixels all stopped before a Gaussian skip it
-    row_end = row_vec(-1.0)
-    for r in range(16):
-        for i in range(16):
-            row_end[r] = wp.max(row_end[r], last[r, i])
-
-    for kk in range(end - start):
-        k = end - 1 - kk
-        g = flatten_ids[k]
-        m = means2d[g]
-        q = conics[g]
-        o = opacities[g]
-        col = channel_group(colors, g, ch0, nch)
-        thr = thresholds[g]
-        r0, r1 = reach_rows(m, q, thr, y0)
-        kf = float(k - start)
-        inv_a = 1.0 / q[0]
-        # per-lane partial sums, reduced once per Gaussian: keeps the lane loop elementwise
-        a_mx = row_vec(0.0)
-        a_my = row_vec(0.0)
-        a_a = row_vec(0.0)
-        a_b = row_vec(0.0)
-        a_c = row_vec(0.0)
-        a_o = row_vec(0.0)
-        a_c0 = row_vec(0.0)
-        a_c1 = row_vec(0.0)
-        a_c2 = row_vec(0.0)
-        a_c3 = row_vec(0.0)
-        for r in range(r0, r1 + 1):
-            dy = y0 + float(r) + 0.5 - m[1]
-            if kf <= row_end[r] and row_hits(m[0], q, thr, inv_a, dy, x0):
-                for i in range(16):
-                    dx = x0 + float(i) + 0.5 - m[0]
-                    alpha, gexp = blend_alpha(q, o, dx, dy)
-                    alpha = wp.where(kf <= last[r, i], alpha, 0.0)
-                    ra = 1.0 / (1.0 - alpha)
-                    Tb = T[r, i] * ra
-                    w = alpha * Tb
-                    a_c0[i] = a_c0[i] + w * g0[r, i]
-                    a_c1[i] = a_c1[i] + w * g1[r, i]
-                    a_c2[i] = a_c2[i] + w * g2[r, i]
-                    a_c3[i] = a_c3[i] + w * g3[r, i]
-                    u = (col[0] * g0[r, i] + col[1] * g1[r, i] + col[2] * g2[r, i]
-                         + col[3] * g3[r, i] + ga[r, i])
-                    v_al = Tb * u - S[r, i] * ra
-                    # α = o·e^(−σ) unless clamped at 0.99; none at all if skipped
-                    v_al = wp.where(alpha > 0.0, v_al, 0.0)
-                    v_al = wp.where(o * gexp < ALPHA_MAX, v_al, 0.0)
-                    a_o[i] = a_o[i] + gexp * v_al
-                    v_sig = -alpha * v_al
-                    a_mx[i] = a_mx[i] - v_sig * (q[0] * dx + q[1] * dy)
-                    a_my[i] = a_my[i] - v_sig * (q[1] * dx + q[2] * dy)
-                    a_a[i] = a_a[i] + v_sig * 0.5 * dx * dx
-                    a_b[i] = a_b[i] + v_sig * dx * dy
-                    a_c[i] = a_c[i] + v_sig * 0.5 * dy * dy
-                    S[r, i] = S[r, i] + w * u
-                    T[r, i] = Tb
-        ones = row_vec(1.0)
-        v_means2d[g] = v_means2d[g] + wp.vec2(wp.dot(a_mx, ones), wp.dot(a_my, ones))
-        v_conics[g] = v_conics[g] + wp.vec3(wp.dot(a_a, ones), wp.dot(a_b, ones), wp.dot(a_c, ones))
-        v_opacities[g] = v_opacities[g] + wp.dot(a_o, ones)
-        v_col = wp.vec4(wp.dot(a_c0, ones), wp.dot(a_c1, ones), wp.dot(a_c2, ones), wp.dot(a_c3, ones))
-        for c in range(nch):
-            v_colors[g, ch0 + c] = v_colors[g, ch0 + c] + v_col[c]
+    return raster_backward
 
 
 def forward(tile_offsets, flatten_ids, means2d, conics, opacities, thresholds, colors, channels,
             tiles_x, n_tiles, width, height, next_tile, out_color, out_alpha, out_T, out_last):
     """One thread's share of the forward for channels (ch0, nch): tiles from the counter
     next_tile until all are done."""
+    ch0, nch = channels
     n_total = tile_offsets.shape[0] - 1
-    wp.launch(raster_forward, n_total,
+    wp.launch(forward_kernel(nch), n_total,
               inputs=[tile_offsets, flatten_ids, means2d, conics, opacities, thresholds, colors,
-                      *channels, tiles_x, n_tiles, width, height, n_total, next_tile],
+                      ch0, tiles_x, n_tiles, width, height, n_total, next_tile],
               outputs=[out_color, out_alpha, out_T, out_last], device=DEVICE)
 
 
@@ -345,9 +369,10 @@ def backward(tile_offsets, flatten_ids, means2d, conics, opacities, thresholds, 
              alpha_weight, grads):
     """One thread's share of the backward, as `forward`; grads are its own buffers
     (v_means2d, v_conics, v_opacities, v_colors)."""
+    ch0, nch = channels
     n_total = tile_offsets.shape[0] - 1
-    wp.launch(raster_backward, n_total,
+    wp.launch(backward_kernel(nch), n_total,
               inputs=[tile_offsets, flatten_ids, means2d, conics, opacities, thresholds, colors,
-                      *channels, tiles_x, n_tiles, width, height, n_total, next_tile, out_T,
-                      out_last, v_color, v_alpha, alpha_weight],
+                      ch0, tiles_x, n_tiles, width, height, n_total, next_tile, out_T, out_last,
+                      v_color, v_alpha, alpha_weight],
               outputs=list(grads), device=DEVICE)

@@ -2,8 +2,9 @@
 
 Per call: validation -> EWA projection of every Gaussian for every camera (`project`) ->
 per-camera tile lists in depth order (`tiles`) -> tile compositing (`raster`) -> background
-and expected depth (torch). Kernels run on all cores by splitting their tasks between threads
-(`_warp.parallel`). Two `torch.autograd.Function`s join the kernels to torch: projection and
+and expected depth (torch). Kernels run on all cores: projection and binning split their
+Gaussians between threads (`_warp.parallel`); the compositing kernels run on every thread and
+take tiles from a shared counter (`_warp.on_all_threads`). Two `torch.autograd.Function`s join the kernels to torch: projection and
 compositing, so `meta["means2d"]` is a real graph node and `.retain_grad()` on it gives the
 screen-space gradients that 3DGS densification reads, as with gsplat.
 """

@@ -57,7 +57,7 @@ def make_ellipse(m: wp.vec2, q: wp.vec3, thr: float):
     e.a_thr = q[0] * thr
     e.hx = wp.sqrt(thr * q[2] / det)
     e.hy = wp.sqrt(thr * q[0] / det)
-    e.yr = -q[1] * wp.sqrt(thr / (q[2] * det))
+    e.yr = -q[1] * e.hx / q[2]  # −b·√(thr / (c·det)), from hx without another root
     return e
 
 
@@ -119,11 +119,13 @@ def tile_pairs(
         v = splats[k]
         e = make_ellipse(wp.vec2(v[0], v[1]), wp.vec3(v[2], v[3], v[4]), v[5])
         ty0, ty1 = tile_range(e.my, -e.hy, e.hy, tiles_y)
+        bx0, bx1 = tile_range(e.mx, -e.hx, e.hx, tiles_x)
         for ty in range(ty0, ty1 + 1):
             y = float(ty * TILE) - e.my
             lo = -e.hx
             hi = e.hx
-            if ty0 != ty1:  # one tile row holding the whole ellipse needs no chord
+            # a band's chord can only drop tiles when the box spans several of each
+            if ty0 != ty1 and bx0 != bx1:
                 lo, hi = band_span(e, y + 0.5, y + 15.5)
             if lo <= hi:
                 tx0, tx1 = tile_range(e.mx, lo, hi, tiles_x)
