@@ -14,7 +14,7 @@ rates, blends per pixel, and peak RSS. `--baselines` adds, for the configuration
 per-pixel warp kernel (forward only, on our own tile lists: what a CUDA-style port does) and the
 torch reference (forward + backward).
 
-Run: python benchmarks/raster.py [--quick] [--baselines] [--threads 1 2]
+Run: python benchmarks/raster.py [--quick] [--baselines] [--threads 1 2] [--torch-threads 1]
 """
 
 from __future__ import annotations
@@ -115,13 +115,15 @@ def per_pixel(
     out[y, x] = c
 
 
-def run_one(kind, n, size, repeat, baselines, threads):
+def run_one(kind, n, size, repeat, baselines, threads, torch_threads):
     import splat_cpu
     from splat_cpu import _warp, reference
     from splat_cpu.tiles import ellipse_thresholds
 
     if threads:
         _warp.NUM_THREADS = threads
+    if torch_threads:
+        torch.set_num_threads(torch_threads)
     scene = make_scene(kind, n, size)
     params = [t.clone().requires_grad_() for t in scene[:5]]
     grad_out = torch.rand(1, size, size, 3)
@@ -157,7 +159,8 @@ def run_one(kind, n, size, repeat, baselines, threads):
     lanes, blends = int(lanes.sum()), int(blends.sum())
     rec = {
         "bench": "raster", "scene": kind, "gaussians": n, "size": size,
-        "threads": _warp.NUM_THREADS, "forward_ms": round(1e3 * fwd, 2),
+        "threads": _warp.NUM_THREADS, "torch_threads": torch.get_num_threads(),
+        "forward_ms": round(1e3 * fwd, 2),
         "backward_ms": round(1e3 * bwd, 2), "tile_pairs": int(meta["flatten_ids"].numel()),
         "evaluated_lanes": lanes, "blends": blends,
         "evaluated_per_s_G": round(lanes / fwd / 1e9, 3),
@@ -193,13 +196,16 @@ def main():
     ap.add_argument("--quick", action="store_true", help="only the 10k/256 and 100k/512 scenes")
     ap.add_argument("--baselines", action="store_true", help="add the per-pixel kernel and the torch reference")
     ap.add_argument("--threads", type=int, nargs="*", default=[0], help="thread counts to run (0: default)")
+    ap.add_argument("--torch-threads", type=int, default=0,
+                    help="torch.set_num_threads for the run (0: torch's default). torch's OpenMP "
+                         "threads spin after each parallel op and take cores from splat_cpu's threads")
     ap.add_argument("--repeat", type=int, default=8)
     ap.add_argument("--one", nargs=3, metavar=("SCENE", "N", "SIZE"), help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
         kind, n, size = args.one[0], int(args.one[1]), int(args.one[2])
-        print(json.dumps(run_one(kind, n, size, args.repeat, args.baselines, args.threads[0])),
-              flush=True)
+        print(json.dumps(run_one(kind, n, size, args.repeat, args.baselines, args.threads[0],
+                                 args.torch_threads)), flush=True)
         return
     configs = [(10_000, 256), (100_000, 512)] if args.quick else CONFIGS
     for kind in ("body_shell", "random"):
@@ -207,7 +213,7 @@ def main():
             for threads in args.threads:
                 cmd = [sys.executable, __file__, "--one", kind, str(n), str(size),
                        "--repeat", str(args.repeat if n < 1_000_000 else max(2, args.repeat // 2)),
-                       "--threads", str(threads)]
+                       "--threads", str(threads), "--torch-threads", str(args.torch_threads)]
                 if args.baselines:
                     cmd.append("--baselines")
                 subprocess.run(cmd, check=True)
