@@ -296,12 +296,13 @@ def backward_kernel(nch: int):
             r0, r1 = reach_rows(m, q, thr, y0)
             kf = float(k - start)
             inv_a = 1.0 / q[0]
-            # per-lane partial sums, reduced once per Gaussian: keeps the lane loop elementwise
-            a_mx = row_vec(0.0)
-            a_my = row_vec(0.0)
-            a_a = row_vec(0.0)
-            a_b = row_vec(0.0)
-            a_c = row_vec(0.0)
+            # per-lane partial sums, reduced once per Gaussian: keeps the lane loop elementwise.
+            # dσ/d(mean, conic) are products of a lane's dx and a row's dy, and dx is the same
+            # on every row, so the lanes keep three moments of v_σ over the rows (Σ v, Σ v·dy,
+            # Σ v·dy²) and the dx factors are applied once per Gaussian at the end.
+            a_p0 = row_vec(0.0)
+            a_p1 = row_vec(0.0)
+            a_p2 = row_vec(0.0)
             a_o = row_vec(0.0)
             a_c0 = row_vec(0.0)
             a_c1 = row_vec(0.0)
@@ -309,6 +310,7 @@ def backward_kernel(nch: int):
             a_c3 = row_vec(0.0)
             for r in range(r0, r1 + 1):
                 dy = y0 + float(r) + 0.5 - m[1]
+                dy2 = dy * dy
                 if kf <= row_end[r] and row_hits(m[0], q, thr, inv_a, dy, x0):
                     for i in range(16):
                         dx = x0 + float(i) + 0.5 - m[0]
@@ -334,16 +336,23 @@ def backward_kernel(nch: int):
                         v_al = wp.where(o * gexp < ALPHA_MAX, v_al, 0.0)
                         a_o[i] = a_o[i] + gexp * v_al
                         v_sig = -alpha * v_al
-                        a_mx[i] = a_mx[i] - v_sig * (q[0] * dx + q[1] * dy)
-                        a_my[i] = a_my[i] - v_sig * (q[1] * dx + q[2] * dy)
-                        a_a[i] = a_a[i] + v_sig * 0.5 * dx * dx
-                        a_b[i] = a_b[i] + v_sig * dx * dy
-                        a_c[i] = a_c[i] + v_sig * 0.5 * dy * dy
+                        a_p0[i] = a_p0[i] + v_sig
+                        a_p1[i] = a_p1[i] + v_sig * dy
+                        a_p2[i] = a_p2[i] + v_sig * dy2
                         S[r, i] = S[r, i] + w * u
                         T[r, i] = Tb
             ones = row_vec(1.0)
-            v_means2d[g] = v_means2d[g] + wp.vec2(wp.dot(a_mx, ones), wp.dot(a_my, ones))
-            v_conics[g] = v_conics[g] + wp.vec3(wp.dot(a_a, ones), wp.dot(a_b, ones), wp.dot(a_c, ones))
+            lane_dx = row_vec(0.0)
+            for i in range(16):
+                lane_dx[i] = x0 + float(i) + 0.5 - m[0]
+            s_vx = wp.dot(a_p0, lane_dx)  # Σ v_σ dx
+            s_vy = wp.dot(a_p1, ones)  # Σ v_σ dy
+            s_vxx = wp.dot(a_p0, wp.cw_mul(lane_dx, lane_dx))
+            s_vxy = wp.dot(a_p1, lane_dx)
+            s_vyy = wp.dot(a_p2, ones)
+            # σ = ½(a dx² + c dy²) + b dx dy with dx = px − mx: dσ/dmx = −(a dx + b dy), ...
+            v_means2d[g] = v_means2d[g] - wp.vec2(q[0] * s_vx + q[1] * s_vy, q[1] * s_vx + q[2] * s_vy)
+            v_conics[g] = v_conics[g] + wp.vec3(0.5 * s_vxx, s_vxy, 0.5 * s_vyy)
             v_opacities[g] = v_opacities[g] + wp.dot(a_o, ones)
             v_col = wp.vec4(wp.dot(a_c0, ones), wp.dot(a_c1, ones), wp.dot(a_c2, ones), wp.dot(a_c3, ones))
             for c in range(wp.static(nch)):
