@@ -308,10 +308,12 @@ def backward_kernel(nch: int):
             a_c1 = row_vec(0.0)
             a_c2 = row_vec(0.0)
             a_c3 = row_vec(0.0)
+            touched = int(0)
             for r in range(r0, r1 + 1):
                 dy = y0 + float(r) + 0.5 - m[1]
                 dy2 = dy * dy
                 if kf <= row_end[r] and row_hits(m[0], q, thr, inv_a, dy, x0):
+                    touched = 1
                     for i in range(16):
                         dx = x0 + float(i) + 0.5 - m[0]
                         alpha, gexp = blend_alpha(q, o, dx, dy)
@@ -341,22 +343,24 @@ def backward_kernel(nch: int):
                         a_p2[i] = a_p2[i] + v_sig * dy2
                         S[r, i] = S[r, i] + w * u
                         T[r, i] = Tb
-            ones = row_vec(1.0)
-            lane_dx = row_vec(0.0)
-            for i in range(16):
-                lane_dx[i] = x0 + float(i) + 0.5 - m[0]
-            s_vx = wp.dot(a_p0, lane_dx)  # Σ v_σ dx
-            s_vy = wp.dot(a_p1, ones)  # Σ v_σ dy
-            s_vxx = wp.dot(a_p0, wp.cw_mul(lane_dx, lane_dx))
-            s_vxy = wp.dot(a_p1, lane_dx)
-            s_vyy = wp.dot(a_p2, ones)
-            # σ = ½(a dx² + c dy²) + b dx dy with dx = px − mx: dσ/dmx = −(a dx + b dy), ...
-            v_means2d[g] = v_means2d[g] - wp.vec2(q[0] * s_vx + q[1] * s_vy, q[1] * s_vx + q[2] * s_vy)
-            v_conics[g] = v_conics[g] + wp.vec3(0.5 * s_vxx, s_vxy, 0.5 * s_vyy)
-            v_opacities[g] = v_opacities[g] + wp.dot(a_o, ones)
-            v_col = wp.vec4(wp.dot(a_c0, ones), wp.dot(a_c1, ones), wp.dot(a_c2, ones), wp.dot(a_c3, ones))
-            for c in range(wp.static(nch)):
-                v_colors[g, ch0 + c] = v_colors[g, ch0 + c] + v_col[c]
+            # a Gaussian none of whose rows passed the tests has nothing to add
+            if touched != 0:
+                ones = row_vec(1.0)
+                lane_dx = row_vec(0.0)
+                for i in range(16):
+                    lane_dx[i] = x0 + float(i) + 0.5 - m[0]
+                s_vx = wp.dot(a_p0, lane_dx)  # Σ v_σ dx
+                s_vy = wp.dot(a_p1, ones)  # Σ v_σ dy
+                s_vxx = wp.dot(a_p0, wp.cw_mul(lane_dx, lane_dx))
+                s_vxy = wp.dot(a_p1, lane_dx)
+                s_vyy = wp.dot(a_p2, ones)
+                # σ = ½(a dx² + c dy²) + b dx dy with dx = px − mx: dσ/dmx = −(a dx + b dy), ...
+                v_means2d[g] = v_means2d[g] - wp.vec2(q[0] * s_vx + q[1] * s_vy, q[1] * s_vx + q[2] * s_vy)
+                v_conics[g] = v_conics[g] + wp.vec3(0.5 * s_vxx, s_vxy, 0.5 * s_vyy)
+                v_opacities[g] = v_opacities[g] + wp.dot(a_o, ones)
+                v_col = wp.vec4(wp.dot(a_c0, ones), wp.dot(a_c1, ones), wp.dot(a_c2, ones), wp.dot(a_c3, ones))
+                for c in range(wp.static(nch)):
+                    v_colors[g, ch0 + c] = v_colors[g, ch0 + c] + v_col[c]
 
     return raster_backward
 
