@@ -33,7 +33,7 @@ import functools
 import warp as wp
 
 from ._warp import DEVICE, MODULE_OPTIONS, exp_neg, next_task
-from .tiles import TILE
+from .tiles import TILE, pair_vec
 
 _OPTIONS = {**MODULE_OPTIONS, "max_unroll": 1}
 wp.set_module_options(_OPTIONS)
@@ -72,6 +72,12 @@ def reach_rows(m: wp.vec2, q: wp.vec3, thr: float, y0: float):
 
 
 @wp.func
+def unpack(p: pair_vec):
+    """A tile-list entry's mean, conic, threshold and opacity (see `tiles.bin_gaussians`)."""
+    return wp.vec2(p[0], p[1]), wp.vec3(p[2], p[3], p[4]), p[5], p[6]
+
+
+@wp.func
 def blend_alpha(q: wp.vec3, o: float, dx: float, dy: float):
     """α of one blend, 0 where the blend is skipped (σ < 0 or α < 1/255); also returns e^(−σ)."""
     sigma = 0.5 * (q[0] * dx * dx + q[2] * dy * dy) + q[1] * dx * dy
@@ -92,10 +98,7 @@ def forward_kernel(nch: int):
     def raster_forward(
         tile_offsets: wp.array(dtype=wp.int32),
         flatten_ids: wp.array(dtype=wp.int32),
-        means2d: wp.array(dtype=wp.vec2),
-        conics: wp.array(dtype=wp.vec3),
-        opacities: wp.array(dtype=float),
-        thresholds: wp.array(dtype=float),
+        pairs: wp.array(dtype=pair_vec),
         colors: wp.array2d(dtype=float),
         ch0: int,
         tiles_x: int,
@@ -145,13 +148,10 @@ def forward_kernel(nch: int):
                 if n_rows == 0:
                     break
             g = flatten_ids[k]
-            m = means2d[g]
-            q = conics[g]
-            o = opacities[g]
+            m, q, thr, o = unpack(pairs[k])
             col = wp.vec4(0.0)
             for c in range(wp.static(nch)):
                 col[c] = colors[g, ch0 + c]
-            thr = thresholds[g]
             r0, r1 = reach_rows(m, q, thr, y0)
             kf = float(k - start)
             inv_a = 1.0 / q[0]
@@ -205,10 +205,7 @@ def backward_kernel(nch: int):
     def raster_backward(
         tile_offsets: wp.array(dtype=wp.int32),
         flatten_ids: wp.array(dtype=wp.int32),
-        means2d: wp.array(dtype=wp.vec2),
-        conics: wp.array(dtype=wp.vec3),
-        opacities: wp.array(dtype=float),
-        thresholds: wp.array(dtype=float),
+        pairs: wp.array(dtype=pair_vec),
         colors: wp.array2d(dtype=float),
         ch0: int,
         tiles_x: int,
@@ -286,13 +283,10 @@ def backward_kernel(nch: int):
         for kk in range(end - start):
             k = end - 1 - kk
             g = flatten_ids[k]
-            m = means2d[g]
-            q = conics[g]
-            o = opacities[g]
+            m, q, thr, o = unpack(pairs[k])
             col = wp.vec4(0.0)
             for c in range(wp.static(nch)):
                 col[c] = colors[g, ch0 + c]
-            thr = thresholds[g]
             r0, r1 = reach_rows(m, q, thr, y0)
             kf = float(k - start)
             inv_a = 1.0 / q[0]
@@ -365,27 +359,25 @@ def backward_kernel(nch: int):
     return raster_backward
 
 
-def forward(tile_offsets, flatten_ids, means2d, conics, opacities, thresholds, colors, channels,
-            tiles_x, n_tiles, width, height, next_tile, out_color, out_alpha, out_T, out_last):
+def forward(tile_offsets, flatten_ids, pairs, colors, channels, tiles_x, n_tiles, width, height,
+            next_tile, out_color, out_alpha, out_T, out_last):
     """One thread's share of the forward for channels (ch0, nch): tiles from the counter
     next_tile until all are done."""
     ch0, nch = channels
     n_total = tile_offsets.shape[0] - 1
     wp.launch(forward_kernel(nch), n_total,
-              inputs=[tile_offsets, flatten_ids, means2d, conics, opacities, thresholds, colors,
-                      ch0, tiles_x, n_tiles, width, height, n_total, next_tile],
+              inputs=[tile_offsets, flatten_ids, pairs, colors, ch0, tiles_x, n_tiles, width, height,
+                      n_total, next_tile],
               outputs=[out_color, out_alpha, out_T, out_last], device=DEVICE)
 
 
-def backward(tile_offsets, flatten_ids, means2d, conics, opacities, thresholds, colors, channels,
-             tiles_x, n_tiles, width, height, next_tile, out_T, out_last, v_color, v_alpha,
-             alpha_weight, grads):
+def backward(tile_offsets, flatten_ids, pairs, colors, channels, tiles_x, n_tiles, width, height,
+             next_tile, out_T, out_last, v_color, v_alpha, alpha_weight, grads):
     """One thread's share of the backward, as `forward`; grads are its own buffers
     (v_means2d, v_conics, v_opacities, v_colors)."""
     ch0, nch = channels
     n_total = tile_offsets.shape[0] - 1
     wp.launch(backward_kernel(nch), n_total,
-              inputs=[tile_offsets, flatten_ids, means2d, conics, opacities, thresholds, colors,
-                      ch0, tiles_x, n_tiles, width, height, n_total, next_tile, out_T, out_last,
-                      v_color, v_alpha, alpha_weight],
+              inputs=[tile_offsets, flatten_ids, pairs, colors, ch0, tiles_x, n_tiles, width, height,
+                      n_total, next_tile, out_T, out_last, v_color, v_alpha, alpha_weight],
               outputs=list(grads), device=DEVICE)

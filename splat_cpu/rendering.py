@@ -20,7 +20,7 @@ from . import _warp
 from ._warp import init as _init
 from ._warp import on_all_threads
 from .sh import MAX_DEGREE, sh_colors
-from .tiles import TILE, bin_gaussians, ellipse_thresholds
+from .tiles import TILE, bin_gaussians, ellipse_thresholds, pair_vec
 
 RENDER_MODES = ("RGB", "D", "ED", "RGB+D", "RGB+ED")
 
@@ -173,25 +173,25 @@ class _Composite(torch.autograd.Function):
         tiles_x = (width + TILE - 1) // TILE
         n_tiles = tiles_x * ((height + TILE - 1) // TILE)
         thr = ellipse_thresholds(opacities.detach()).contiguous()
-        offsets, flats, total = [torch.zeros(1, dtype=torch.int32)], [], 0
+        offsets, flats, packed, total = [torch.zeros(1, dtype=torch.int32)], [], [], 0
         for cam in range(C):
-            off, flat = bin_gaussians(means2d[cam].detach(), conics[cam].detach(), thr[cam],
-                                      radii[cam], depths[cam].detach(), width, height,
-                                      base=cam * N)
+            off, flat, pairs = bin_gaussians(means2d[cam].detach(), conics[cam].detach(), thr[cam],
+                                             opacities[cam].detach(), radii[cam],
+                                             depths[cam].detach(), width, height, base=cam * N)
             offsets.append(off[1:] + total)
             flats.append(flat)
+            packed.append(pairs)
             total += flat.numel()
         tile_offsets = torch.cat(offsets)
         flatten_ids = torch.cat(flats)
+        pairs = torch.cat(packed) if C > 1 else packed[0]
 
         # every pixel is written by its tile's task
         render = torch.empty(C, height, width, D)
         T = torch.empty(C, height, width)
         A = torch.empty(C, height, width)
         last = torch.empty((C, height, width), dtype=torch.int32)
-        common = (_w(tile_offsets), _w(flatten_ids), _w(means2d.reshape(C * N, 2), wp.vec2),
-                  _w(conics.reshape(C * N, 3), wp.vec3), _w(opacities.reshape(C * N)),
-                  _w(thr.reshape(C * N)), _w(colors.reshape(C * N, D)))
+        common = (_w(tile_offsets), _w(flatten_ids), _w(pairs, pair_vec), _w(colors.reshape(C * N, D)))
         outs = (wp.from_torch(render), wp.from_torch(A), wp.from_torch(T), wp.from_torch(last))
         for channels in _channel_groups(D):
             w_next = wp.from_torch(torch.zeros(1, dtype=torch.int32))
@@ -207,14 +207,14 @@ class _Composite(torch.autograd.Function):
             T.fill_(1.0)
             last.fill_(-1)
         ctx.save_for_backward(means2d, conics, opacities, colors, tile_offsets, flatten_ids, T,
-                              last, thr)
+                              last, pairs)
         ctx.dims = (width, height, tiles_x, n_tiles)
         ctx.mark_non_differentiable(tile_offsets, flatten_ids)
         return render, A[..., None], tile_offsets, flatten_ids
 
     @staticmethod
     def backward(ctx, v_render, v_alphas, _v_off, _v_flat):
-        means2d, conics, opacities, colors, tile_offsets, flatten_ids, T, last, thr = ctx.saved_tensors
+        means2d, conics, opacities, colors, tile_offsets, flatten_ids, T, last, pairs = ctx.saved_tensors
         width, height, tiles_x, n_tiles = ctx.dims
         C, N, D = colors.shape
         if flatten_ids.numel() == 0:
@@ -223,9 +223,7 @@ class _Composite(torch.autograd.Function):
         v_render = torch.zeros(C, height, width, D) if v_render is None else v_render.contiguous()
         v_alpha = (torch.zeros(C, height, width) if v_alphas is None
                    else v_alphas[..., 0].contiguous())
-        common = (_w(tile_offsets), _w(flatten_ids), _w(means2d.reshape(C * N, 2), wp.vec2),
-                  _w(conics.reshape(C * N, 3), wp.vec3), _w(opacities.reshape(C * N)),
-                  _w(thr.reshape(C * N)), _w(colors.reshape(C * N, D)))
+        common = (_w(tile_offsets), _w(flatten_ids), _w(pairs, pair_vec), _w(colors.reshape(C * N, D)))
         pixels = (wp.from_torch(T), wp.from_torch(last), wp.from_torch(v_render), wp.from_torch(v_alpha))
         # per-thread gradient buffers (tiles on different threads share Gaussians), one tensor
         # so that zeroing and the final sum are one op each; a Gaussian's gradients share a

@@ -94,12 +94,15 @@ def tile_range(c: float, lo: float, hi: float, n: int):
             wp.min(int(wp.floor((c + hi - 0.5) / 16.0)), n - 1))
 
 
-splat_vec = wp.types.vector(length=6, dtype=wp.float32)
+# A Gaussian as the binning and the tile kernels read it: (mx, my, a, b, c, thr, opacity, 0).
+# The tile kernels get one per tile-list entry, in list order: read in sequence, where
+# gathering each from [N] arrays by id missed the cache (−13 % kernel time when sequential).
+pair_vec = wp.types.vector(length=8, dtype=wp.float32)
 
 
 @wp.kernel
 def tile_pairs(
-    splats: wp.array(dtype=splat_vec),
+    splats: wp.array(dtype=pair_vec),
     order: wp.array(dtype=wp.int32),
     tiles_x: int,
     tiles_y: int,
@@ -110,11 +113,12 @@ def tile_pairs(
     base: int,
     cursors: wp.array2d(dtype=wp.int32),
     flatten_ids: wp.array(dtype=wp.int32),
+    pairs: wp.array(dtype=pair_vec),
 ):
     """One thread's range [k0, k1) of the depth-ordered Gaussians, as a single task, so the
     per-tile cursors cursors[slot] are its own. emit = 0: count each tile's pairs there;
-    emit = 1: write base + order[k] at the cursor (which starts at this range's place in
-    the tile's list) and advance it. splats[k] = (mx, my, a, b, c, thr) of Gaussian order[k]."""
+    emit = 1: write base + order[k] and the Gaussian itself at the cursor (which starts at
+    this range's place in the tile's list) and advance it. splats[k] is Gaussian order[k]."""
     for k in range(k0, k1):
         v = splats[k]
         e = make_ellipse(wp.vec2(v[0], v[1]), wp.vec3(v[2], v[3], v[4]), v[5])
@@ -134,17 +138,19 @@ def tile_pairs(
                     c = cursors[slot, t]
                     if emit != 0:
                         flatten_ids[c] = base + order[k]
+                        pairs[c] = v
                     cursors[slot, t] = c + 1
 
 
-def bin_gaussians(means2d, conics, thresholds, radii, depths, width, height, base=0):
+def bin_gaussians(means2d, conics, thresholds, opacities, radii, depths, width, height, base=0):
     """Per-tile, front-to-back Gaussian lists for one camera.
 
     Args (torch, one camera): means2d [N,2], conics [N,3], thresholds [N] (from
-    `ellipse_thresholds`), radii [N,2] int32, depths [N]; base is added to the ids written
-    (gsplat flattens camera c's ids to c·N + i).
+    `ellipse_thresholds`), opacities [N], radii [N,2] int32, depths [N]; base is added to the
+    ids written (gsplat flattens camera c's ids to c·N + i).
 
-    Returns (tile_offsets [tiles_y·tiles_x + 1] int32, flatten_ids [pairs] int32).
+    Returns (tile_offsets [tiles_y·tiles_x + 1] int32, flatten_ids [pairs] int32, and each
+    entry's Gaussian as a `pair_vec` [pairs, 8]).
 
     Steps: 1. radix-sort the kept Gaussians by depth (float keys: exact; stable: equal depths
     keep index order), dropped ones last; 2. gather their ellipses into that order, so the
@@ -160,7 +166,7 @@ def bin_gaussians(means2d, conics, thresholds, radii, depths, width, height, bas
     kept = radii[:, 0] > 0
     m = int(kept.sum()) if N else 0
     if m == 0:
-        return offsets, torch.empty(0, dtype=torch.int32)
+        return offsets, torch.empty(0, dtype=torch.int32), torch.empty(0, 8)
     # 1. (radix sort wants room for twice the keys)
     keys = torch.empty(2 * N, dtype=torch.float32)
     order = torch.empty(2 * N, dtype=torch.int32)
@@ -169,27 +175,29 @@ def bin_gaussians(means2d, conics, thresholds, radii, depths, width, height, bas
     wp.utils.radix_sort_pairs(wp.from_torch(keys), wp.from_torch(order), N)
     order = order[:m]
     # 2.
-    splats = torch.cat([means2d, conics, thresholds[:, None]], dim=1)[order.long()]
+    splats = torch.cat([means2d, conics, thresholds[:, None], opacities[:, None],
+                        means2d.new_zeros(N, 1)], dim=1)[order.long()]
     # 3.
     n_threads = _warp.NUM_THREADS if m >= 16384 else 1
     cuts = [m * j // n_threads for j in range(n_threads + 1)]
     cursors = torch.zeros(n_threads, n_tiles, dtype=torch.int32)
-    args = [wp.from_torch(splats, dtype=splat_vec), wp.from_torch(order), tiles_x, tiles_y]
+    args = [wp.from_torch(splats, dtype=pair_vec), wp.from_torch(order), tiles_x, tiles_y]
     w_cursors = wp.from_torch(cursors)
 
-    def run(emit, flat):
+    def run(emit, flat, pairs):
         def one(slot, _lo, _hi):
             wp.launch(tile_pairs, 1, inputs=[*args, cuts[slot], cuts[slot + 1], slot, emit, base],
-                      outputs=[w_cursors, flat], device=DEVICE)
+                      outputs=[w_cursors, flat, pairs], device=DEVICE)
         parallel(one, n_threads, min_items=1)
 
-    run(0, wp.empty(0, dtype=wp.int32, device=DEVICE))
+    run(0, wp.empty(0, dtype=wp.int32, device=DEVICE), wp.empty(0, dtype=pair_vec, device=DEVICE))
     # 4.
     per_tile = cursors.sum(0)
     offsets[1:] = torch.cumsum(per_tile, 0)
     starts = offsets[:-1] + torch.cumsum(cursors, 0) - cursors  # [thread, tile]
     cursors.copy_(starts)
     flatten_ids = torch.empty(int(offsets[-1]), dtype=torch.int32)
+    pairs = torch.empty(len(flatten_ids), 8)
     # 5.
-    run(1, wp.from_torch(flatten_ids))
-    return offsets, flatten_ids
+    run(1, wp.from_torch(flatten_ids), wp.from_torch(pairs, dtype=pair_vec))
+    return offsets, flatten_ids, pairs
