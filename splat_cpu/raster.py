@@ -148,10 +148,12 @@ def forward_kernel(nch: int):
                 if n_rows == 0:
                     break
             g = flatten_ids[k]
-            m, q, thr, o = unpack(pairs[k])
-            col = wp.vec4(0.0)
-            for c in range(wp.static(nch)):
-                col[c] = colors[g, ch0 + c]
+            p = pairs[k]
+            m, q, thr, o = unpack(p)
+            col = wp.vec4(p[8], p[9], p[10], p[11])
+            if ch0 != 0:  # later channel groups are not in the tile lists
+                for c in range(wp.static(nch)):
+                    col[c] = colors[g, ch0 + c]
             r0, r1 = reach_rows(m, q, thr, y0)
             kf = float(k - start)
             inv_a = 1.0 / q[0]
@@ -283,10 +285,12 @@ def backward_kernel(nch: int):
         for kk in range(end - start):
             k = end - 1 - kk
             g = flatten_ids[k]
-            m, q, thr, o = unpack(pairs[k])
-            col = wp.vec4(0.0)
-            for c in range(wp.static(nch)):
-                col[c] = colors[g, ch0 + c]
+            p = pairs[k]
+            m, q, thr, o = unpack(p)
+            col = wp.vec4(p[8], p[9], p[10], p[11])
+            if ch0 != 0:  # later channel groups are not in the tile lists
+                for c in range(wp.static(nch)):
+                    col[c] = colors[g, ch0 + c]
             r0, r1 = reach_rows(m, q, thr, y0)
             kf = float(k - start)
             inv_a = 1.0 / q[0]

@@ -94,10 +94,12 @@ def tile_range(c: float, lo: float, hi: float, n: int):
             wp.min(int(wp.floor((c + hi - 0.5) / 16.0)), n - 1))
 
 
-# A Gaussian as the binning and the tile kernels read it: (mx, my, a, b, c, thr, opacity, 0).
+# A Gaussian as the binning and the tile kernels read it: (mx, my, a, b, c, thr, opacity, 0,
+# and its first four colour channels, zero padded).
 # The tile kernels get one per tile-list entry, in list order: read in sequence, where
 # gathering each from [N] arrays by id missed the cache (−13 % kernel time when sequential).
-pair_vec = wp.types.vector(length=8, dtype=wp.float32)
+pair_vec = wp.types.vector(length=12, dtype=wp.float32)
+PAIR = 12
 
 
 @wp.kernel
@@ -142,15 +144,16 @@ def tile_pairs(
                     cursors[slot, t] = c + 1
 
 
-def bin_gaussians(means2d, conics, thresholds, opacities, radii, depths, width, height, base=0):
+def bin_gaussians(means2d, conics, thresholds, opacities, colors4, radii, depths, width, height, base=0):
     """Per-tile, front-to-back Gaussian lists for one camera.
 
     Args (torch, one camera): means2d [N,2], conics [N,3], thresholds [N] (from
-    `ellipse_thresholds`), opacities [N], radii [N,2] int32, depths [N]; base is added to the
+    `ellipse_thresholds`), opacities [N], colors4 [N, 4] (the first four colour channels, zero
+    padded), radii [N,2] int32, depths [N]; base is added to the
     ids written (gsplat flattens camera c's ids to c·N + i).
 
     Returns (tile_offsets [tiles_y·tiles_x + 1] int32, flatten_ids [pairs] int32, and each
-    entry's Gaussian as a `pair_vec` [pairs, 8]).
+    entry's Gaussian as a `pair_vec` [pairs, 12]).
 
     Steps: 1. radix-sort the kept Gaussians by depth (float keys: exact; stable: equal depths
     keep index order), dropped ones last; 2. gather their ellipses into that order, so the
@@ -166,7 +169,7 @@ def bin_gaussians(means2d, conics, thresholds, opacities, radii, depths, width, 
     kept = radii[:, 0] > 0
     m = int(kept.sum()) if N else 0
     if m == 0:
-        return offsets, torch.empty(0, dtype=torch.int32), torch.empty(0, 8)
+        return offsets, torch.empty(0, dtype=torch.int32), torch.empty(0, PAIR)
     # 1. (radix sort wants room for twice the keys)
     keys = torch.empty(2 * N, dtype=torch.float32)
     order = torch.empty(2 * N, dtype=torch.int32)
@@ -176,7 +179,7 @@ def bin_gaussians(means2d, conics, thresholds, opacities, radii, depths, width, 
     order = order[:m]
     # 2.
     splats = torch.cat([means2d, conics, thresholds[:, None], opacities[:, None],
-                        means2d.new_zeros(N, 1)], dim=1)[order.long()]
+                        means2d.new_zeros(N, 1), colors4], dim=1)[order.long()]
     # 3.
     n_threads = _warp.NUM_THREADS if m >= 16384 else 1
     cuts = [m * j // n_threads for j in range(n_threads + 1)]
@@ -197,7 +200,7 @@ def bin_gaussians(means2d, conics, thresholds, opacities, radii, depths, width, 
     starts = offsets[:-1] + torch.cumsum(cursors, 0) - cursors  # [thread, tile]
     cursors.copy_(starts)
     flatten_ids = torch.empty(int(offsets[-1]), dtype=torch.int32)
-    pairs = torch.empty(len(flatten_ids), 8)
+    pairs = torch.empty(len(flatten_ids), PAIR)
     # 5.
     run(1, wp.from_torch(flatten_ids), wp.from_torch(pairs, dtype=pair_vec))
     return offsets, flatten_ids, pairs
