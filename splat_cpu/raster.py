@@ -15,9 +15,11 @@ data-dependent branch that mispredicts, where whole rows almost always hit.
 Each Gaussian of a tile's front-to-back list is tested against the rows it can reach (its
 ellipse's row span, then per row whether the chord meets the tile) before any exp is taken;
 every 32 blends, rows whose pixels have all stopped are retired, and the tile ends once all
-are. Channels go through in groups of up to 4, read from and written to the callers' [.., D]
-tensors in place; the group size is fixed when a kernel is compiled (`forward_kernel(nch)`),
-so RGB does not pay for a fourth channel.
+are. Each list entry carries its Gaussian and its first four colour channels
+(`tiles.pair_vec`), so a tile reads its list in sequence. Channels go through in groups of up
+to 4, read from and written to the callers' [.., D] tensors in place (groups after the first
+gather their colours by id); the group size is fixed when a kernel is compiled
+(`forward_kernel(nch)`), so RGB does not pay for a fourth channel.
 
 The backward walks each tile's list back to front, re-evaluating every α with the same code
 as the forward, so it agrees with the forward's decisions about which blends happened; it

@@ -4,6 +4,9 @@ A Gaussian's alpha passes 1/255 exactly where 2σ = dᵀ Q d ≤ 2 ln(255 o) =: 
 an ellipse. Binning by that ellipse instead of its bounding box drops the box's empty corner
 tiles (308k instead of 371k pairs on the body-shell scene).
 
+Each list entry also carries its Gaussian (`pair_vec`), written by the same pass, so the tile
+kernels read their lists in sequence.
+
 Order: the N depths are radix-sorted once (float keys: exact, no depth quantisation as
 32-bit (tile, depth) keys would need) and the pairs are then placed by a counting sort over
 tiles, split between threads by ranges of that order; no per-pair sort.
@@ -97,7 +100,7 @@ def tile_range(c: float, lo: float, hi: float, n: int):
 # A Gaussian as the binning and the tile kernels read it: (mx, my, a, b, c, thr, opacity, 0,
 # and its first four colour channels, zero padded).
 # The tile kernels get one per tile-list entry, in list order: read in sequence, where
-# gathering each from [N] arrays by id missed the cache (−13 % kernel time when sequential).
+# gathering each from [N] arrays by id missed the cache (forward kernel −20 %, backward −13 %).
 pair_vec = wp.types.vector(length=12, dtype=wp.float32)
 PAIR = 12
 
