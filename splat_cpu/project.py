@@ -169,9 +169,24 @@ def project_backward(
     v_covars: wp.array(dtype=wp.mat33),
 ):
     i = wp.tid() + i0
-    cov = covariance(i, use_quats, quats, scales, covars)
+    # With quats and scales, Σ = M Mᵀ (M = R(q̂) diag(s)) is never formed: Σ2d = A Aᵀ with
+    # A = J Rv M, so dL/dA = 2 dL/dΣ2d · A and dL/dM = Σ_cams (J Rv)ᵀ dL/dA, about half the
+    # arithmetic of going through Σ and Σc.
+    qn = wp.vec4(1.0, 0.0, 0.0, 0.0)
+    R = wp.mat33(0.0)
+    s = wp.vec3(0.0)
+    M = wp.mat33(0.0)
+    cov = wp.mat33(0.0)
+    if use_quats != 0:
+        qn = wp.normalize(quats[i])
+        R = quat_to_rotmat(qn)
+        s = scales[i]
+        M = R * wp.diag(s)
+    else:
+        cov = covars[i]
     v_mean = wp.vec3(0.0)
     v_cov = wp.mat33(0.0)
+    v_M = wp.mat33(0.0)
     for cam in range(n_cams):
         r = radii[cam, i]
         # dropped Gaussians reach no pixel: their adjoints are zero
@@ -184,7 +199,6 @@ def project_backward(
             z = mc[2]
             lim = fov_limits(K, width, height)
             J = jacobian(mc, z, K, lim)
-            cc = Rv * cov * wp.transpose(Rv)
 
             # conic = Σ2d⁻¹ (upper triangle; the off-diagonal stored once)
             q = conics[cam, i]
@@ -192,11 +206,16 @@ def project_backward(
             vq = v_conics[cam, i]
             Vq = wp.mat22(vq[0], 0.5 * vq[1], 0.5 * vq[1], vq[2])
             v_cov2 = -(inv * Vq * inv)
-            # Σ2d = J Σc Jᵀ (+ eps2d, constant)
-            v_cc = wp.transpose(J) * v_cov2 * J
-            v_J = 2.0 * (v_cov2 * J * cc)
-            # Σc = Rv Σ Rvᵀ
-            v_cov += wp.transpose(Rv) * v_cc * Rv
+            # Σ2d = J Σc Jᵀ (+ eps2d, constant), Σc = Rv Σ Rvᵀ
+            v_J = mat23(0.0)
+            if use_quats != 0:
+                B = Rv * M
+                v_A = 2.0 * (v_cov2 * (J * B))
+                v_J = v_A * wp.transpose(B)
+                v_M += wp.transpose(Rv) * (wp.transpose(J) * v_A)
+            else:
+                v_J = 2.0 * (v_cov2 * J * (Rv * cov * wp.transpose(Rv)))
+                v_cov += wp.transpose(Rv) * (wp.transpose(J) * v_cov2 * J) * Rv
 
             # μ2d = K μc / z, depth = z
             vm = v_means2d[cam, i]
@@ -225,12 +244,7 @@ def project_backward(
             v_mean += wp.transpose(Rv) * v_mc
     v_means[i] = v_mean
     if use_quats != 0:
-        # Σ = M Mᵀ, M = R(q̂) diag(s)
-        qn = wp.normalize(quats[i])
-        R = quat_to_rotmat(qn)
-        s = scales[i]
-        M = R * wp.diag(s)
-        v_M = (v_cov + wp.transpose(v_cov)) * M
+        # M = R(q̂) diag(s)
         v_scales[i] = wp.vec3(
             v_M[0, 0] * R[0, 0] + v_M[1, 0] * R[1, 0] + v_M[2, 0] * R[2, 0],
             v_M[0, 1] * R[0, 1] + v_M[1, 1] * R[1, 1] + v_M[2, 1] * R[2, 1],
