@@ -4,7 +4,8 @@ One task per Gaussian, looping over the cameras, so a task owns its Gaussian's g
 launches can be split between threads without atomics. The semantics are those of
 `splat_cpu.reference.project`; the backward is the chain rule through each step, in reverse:
 
-    q, s ─► Σ = (R(q̂) S)(R(q̂) S)ᵀ ─► Σc = Rv Σ Rvᵀ ─► Σ2d = J Σc Jᵀ + eps2d·I ─► conic = Σ2d⁻¹
+    q, s ─► M = R(q̂) S ─► A = J Rv M ─► Σ2d = A Aᵀ + eps2d·I ─► conic = Σ2d⁻¹
+    (covars Σ instead:                Σ2d = J Rv Σ Rvᵀ Jᵀ + eps2d·I)
     μ ─► μc = Rv μ + tv ─► (J(μc), μ2d = K μc / z, depth = z)
 """
 
@@ -52,15 +53,6 @@ def rotmat_vjp(q: wp.vec4, G: wp.mat33):
         -2.0 * z * G[0, 0] - w * G[0, 1] + x * G[0, 2] + w * G[1, 0] - 2.0 * z * G[1, 1]
         + y * G[1, 2] + x * G[2, 0] + y * G[2, 1],
     )
-
-
-@wp.func
-def covariance(i: int, use_quats: int, quats: wp.array(dtype=wp.vec4),
-               scales: wp.array(dtype=wp.vec3), covars: wp.array(dtype=wp.mat33)):
-    if use_quats != 0:
-        M = quat_to_rotmat(wp.normalize(quats[i])) * wp.diag(scales[i])
-        return M * wp.transpose(M)
-    return covars[i]
 
 
 @wp.func
@@ -113,7 +105,14 @@ def project_forward(
     radii: wp.array2d(dtype=wp.vec2i),
 ):
     i = wp.tid() + i0
-    cov = covariance(i, use_quats, quats, scales, covars)
+    # With quats and scales, Σ2d = A Aᵀ with A = J Rv M, M = R(q̂) diag(s): Σ itself is
+    # never formed (fewer operations than J Rv Σ Rvᵀ Jᵀ)
+    M = wp.mat33(0.0)
+    cov = wp.mat33(0.0)
+    if use_quats != 0:
+        M = quat_to_rotmat(wp.normalize(quats[i])) * wp.diag(scales[i])
+    else:
+        cov = covars[i]
     o = opacities[i]
     # opacity-aware extent (gsplat): beyond it α < 1/255, so the box bounds every pixel used
     extent = wp.min(3.33, wp.sqrt(2.0 * wp.log(wp.max(o, ALPHA_MIN) / ALPHA_MIN)))
@@ -124,7 +123,12 @@ def project_forward(
         # behind the camera the maths would divide by ~0: such Gaussians are dropped anyway
         z = wp.max(mc[2], near)
         J = jacobian(mc, z, K, fov_limits(K, width, height))
-        cov2 = J * (Rv * cov * wp.transpose(Rv)) * wp.transpose(J)
+        cov2 = wp.mat22(0.0)
+        if use_quats != 0:
+            A = J * (Rv * M)
+            cov2 = A * wp.transpose(A)
+        else:
+            cov2 = J * (Rv * cov * wp.transpose(Rv)) * wp.transpose(J)
         a = cov2[0, 0] + eps2d
         b = cov2[0, 1]
         c = cov2[1, 1] + eps2d
