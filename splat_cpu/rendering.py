@@ -174,12 +174,10 @@ class _Composite(torch.autograd.Function):
         n_tiles = tiles_x * ((height + TILE - 1) // TILE)
         thr = ellipse_thresholds(opacities.detach()).contiguous()
         offsets, flats, packed, total = [torch.zeros(1, dtype=torch.int32)], [], [], 0
-        colors4 = colors.detach()[..., :4]
-        if D < 4:
-            colors4 = torch.cat([colors4, colors4.new_zeros(C, N, 4 - D)], dim=-1)
+        cols = colors.detach().contiguous()
         for cam in range(C):
             off, flat, pairs = bin_gaussians(means2d[cam].detach(), conics[cam].detach(), thr[cam],
-                                             opacities[cam].detach(), colors4[cam], radii[cam],
+                                             opacities[cam].detach(), cols[cam], radii[cam],
                                              depths[cam].detach(), width, height, base=cam * N)
             offsets.append(off[1:] + total)
             flats.append(flat)

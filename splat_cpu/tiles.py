@@ -147,13 +147,35 @@ def tile_pairs(
                     cursors[slot, t] = c + 1
 
 
-def bin_gaussians(means2d, conics, thresholds, opacities, colors4, radii, depths, width, height, base=0):
+@wp.kernel
+def gather_splats(
+    order: wp.array(dtype=wp.int32),
+    means2d: wp.array(dtype=wp.vec2),
+    conics: wp.array(dtype=wp.vec3),
+    thresholds: wp.array(dtype=float),
+    opacities: wp.array(dtype=float),
+    colors: wp.array2d(dtype=float),
+    k0: int,
+    splats: wp.array(dtype=pair_vec),
+):
+    """splats[k] = Gaussian order[k] as a `pair_vec` (its first four colour channels)."""
+    k = wp.tid() + k0
+    i = order[k]
+    m = means2d[i]
+    q = conics[i]
+    v = pair_vec(m[0], m[1], q[0], q[1], q[2], thresholds[i], opacities[i], 0.0, 0.0, 0.0, 0.0, 0.0)
+    for c in range(wp.min(colors.shape[1], 4)):
+        v[8 + c] = colors[i, c]
+    splats[k] = v
+
+
+def bin_gaussians(means2d, conics, thresholds, opacities, colors, radii, depths, width, height, base=0):
     """Per-tile, front-to-back Gaussian lists for one camera.
 
     Args (torch, one camera): means2d [N,2], conics [N,3], thresholds [N] (from
-    `ellipse_thresholds`), opacities [N], colors4 [N, 4] (the first four colour channels, zero
-    padded), radii [N,2] int32, depths [N]; base is added to the
-    ids written (gsplat flattens camera c's ids to c·N + i).
+    `ellipse_thresholds`), opacities [N], colors [N, D] (the first four channels travel in the
+    lists), radii [N,2] int32, depths [N]; base is added to the ids written (gsplat flattens
+    camera c's ids to c·N + i).
 
     Returns (tile_offsets [tiles_y·tiles_x + 1] int32, flatten_ids [pairs] int32, and each
     entry's Gaussian as a `pair_vec` [pairs, 12]).
@@ -181,13 +203,21 @@ def bin_gaussians(means2d, conics, thresholds, opacities, colors4, radii, depths
     wp.utils.radix_sort_pairs(wp.from_torch(keys), wp.from_torch(order), N)
     order = order[:m]
     # 2.
-    splats = torch.cat([means2d, conics, thresholds[:, None], opacities[:, None],
-                        means2d.new_zeros(N, 1), colors4], dim=1)[order.long()]
+    splats = torch.empty(m, PAIR)
+    w_splats = wp.from_torch(splats, dtype=pair_vec)
+    gathered = [wp.from_torch(order), wp.from_torch(means2d, dtype=wp.vec2),
+                wp.from_torch(conics, dtype=wp.vec3), wp.from_torch(thresholds),
+                wp.from_torch(opacities), wp.from_torch(colors)]
+
+    def gather(_slot, lo, hi):
+        wp.launch(gather_splats, hi - lo, inputs=[*gathered, lo], outputs=[w_splats], device=DEVICE)
+
+    parallel(gather, m, min_items=16384)
     # 3.
     n_threads = _warp.NUM_THREADS if m >= 16384 else 1
     cuts = [m * j // n_threads for j in range(n_threads + 1)]
     cursors = torch.zeros(n_threads, n_tiles, dtype=torch.int32)
-    args = [wp.from_torch(splats, dtype=pair_vec), wp.from_torch(order), tiles_x, tiles_y]
+    args = [w_splats, wp.from_torch(order), tiles_x, tiles_y]
     w_cursors = wp.from_torch(cursors)
 
     def run(emit, flat, pairs):
