@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 from concurrent.futures import ThreadPoolExecutor
 
-import torch
 import warp as wp
 
 # warp announces every module load at INFO; a rasterizer should be silent unless asked
@@ -89,20 +88,15 @@ def on_all_threads(fn, n_items: int) -> list:
     return parallel(lambda slot, _lo, _hi: fn(slot), n_items, min_items=2)
 
 
-def parallel(fn, n_items: int, weights=None, min_items: int = 256) -> list:
-    """Run fn(slot, lo, hi) over NUM_THREADS contiguous ranges of [0, n_items), balanced by
-    `weights` (torch, one per item) when given; returns the slots used (0, 1, ...)."""
+def parallel(fn, n_items: int, min_items: int = 256) -> list:
+    """Run fn(slot, lo, hi) over NUM_THREADS equal contiguous ranges of [0, n_items); returns
+    the slots used (0, 1, ...)."""
     global _pool
     n = min(NUM_THREADS, n_items) if n_items >= min_items else 1
     if n == 1:
         fn(0, 0, n_items)
         return [0]
-    if weights is None:
-        cuts = [n_items * j // n for j in range(n + 1)]
-    else:
-        cum = torch.cumsum(weights.to(torch.float64), 0)
-        total = float(cum[-1])
-        cuts = [0] + [int(torch.searchsorted(cum, total * j / n)) for j in range(1, n)] + [n_items]
+    cuts = [n_items * j // n for j in range(n + 1)]
     if _pool is None:
         _pool = ThreadPoolExecutor(NUM_THREADS - 1, thread_name_prefix="splat_cpu")
     # the calling thread takes the first range itself: one hand-off fewer
