@@ -313,6 +313,10 @@ def rasterization(
     opacity-aware 3.33σ extent bounds them, so no tile boundary truncates a Gaussian. As in
     3DGS, α is capped at 0.99 (gsplat 1.x caps at 0.999). `splat_cpu.reference` holds the same
     semantics as plain torch.
+
+    Renders are deterministic. With several threads, gradients can differ in their last bits
+    from run to run: threads take tiles as they free up and sum their own partial gradients,
+    much as gsplat's atomics do on the GPU.
     """
     C, N, D = _validate(means, quats, scales, opacities, colors, viewmats, Ks, width, height,
                         near_plane, far_plane, eps2d, backgrounds, render_mode, covars, sh_degree)

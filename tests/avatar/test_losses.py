@@ -22,7 +22,7 @@ def test_simple_losses():
                         (23 / 24) ** 2 + 23 / 24 ** 2, rel_tol=1e-6)
     img = torch.rand(20, 20, 3, generator=torch.Generator().manual_seed(0))
     assert math.isclose(float(ssim(img, img)), 1.0, rel_tol=1e-6)
-    assert ssim(img, torch.rand(20, 20, 3)) < 0.3
+    assert ssim(img, torch.rand(20, 20, 3, generator=torch.Generator().manual_seed(1))) < 0.3
     assert math.isclose(psnr(img, img + 0.1), 20.0, rel_tol=1e-5)
 
 

@@ -52,7 +52,7 @@ def test_odd_image_sizes(W, H):
 def test_several_cameras_and_per_camera_colors():
     means, quats, scales, opac, _, *_ = scene()
     views, Ks = cameras(3, 40, 32)
-    colors = torch.rand(3, means.shape[0], 3)
+    colors = torch.rand(3, means.shape[0], 3, generator=torch.Generator().manual_seed(3))
     out, ref = render_both(means, quats, scales, opac, colors, views, Ks, 40, 32)
     assert out[0].shape == (3, 32, 40, 3)
     assert_images_match(out, ref)
@@ -252,7 +252,7 @@ def kwargs(args):
 @pytest.mark.parametrize("mode", ["RGB", "RGB+ED", "D"])
 def test_gradients_match_reference(mode):
     k = kwargs(scene(N=300, C=2, W=40, H=32, seed=7))
-    k["backgrounds"] = torch.rand(2, 3)
+    k["backgrounds"] = torch.rand(2, 3, generator=torch.Generator().manual_seed(7))
     params = {n: k.pop(n) for n in ("means", "quats", "scales", "opacities", "colors")}
     if mode != "D":
         params["backgrounds"] = k.pop("backgrounds")
