@@ -102,7 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "atomic checkpoints and AVATAR.curve.png; --resume continues an interrupted fit.")
     fit.add_argument("data", metavar="DATA", help="dataset folder (annots.npy or cam_params.json)")
     fit.add_argument("--out", required=True, metavar="AVATAR", help="avatar file to write (.pt)")
-    fit.add_argument("--body", default="default", metavar="default|PATH", help="body model (default: built-in)")
+    _body_option(fit)
     fit.add_argument("--iters", type=int, default=2000, help="iterations (default 2000)")
     fit.add_argument("--size", type=int, default=256, help="image width used for fitting (default 256)")
     fit.add_argument("--gaussians", type=int, default=20_000, help="number of Gaussians (default 20000)")

@@ -56,6 +56,27 @@ def rotmat_vjp(q: wp.vec4, G: wp.mat33):
 
 
 @wp.func
+def shape(i: int, use_quats: int, quats: wp.array(dtype=wp.vec4), scales: wp.array(dtype=wp.vec3),
+          covars: wp.array(dtype=wp.mat33)):
+    """Gaussian i's shape: (q̂, R(q̂), s, M = R(q̂) diag(s), 0) from quats and scales, or
+    (0, 0, 0, 0, Σ) from covars. With quats and scales Σ = M Mᵀ is never formed: Σ2d = A Aᵀ
+    with A = J Rv M takes fewer operations than J Rv Σ Rvᵀ Jᵀ, and so does its backward."""
+    qn = wp.vec4(1.0, 0.0, 0.0, 0.0)
+    R = wp.mat33(0.0)
+    s = wp.vec3(0.0)
+    M = wp.mat33(0.0)
+    cov = wp.mat33(0.0)
+    if use_quats != 0:
+        qn = wp.normalize(quats[i])
+        R = quat_to_rotmat(qn)
+        s = scales[i]
+        M = R * wp.diag(s)
+    else:
+        cov = covars[i]
+    return qn, R, s, M, cov
+
+
+@wp.func
 def to_camera(V: wp.mat44, p: wp.vec3):
     """The view's rotation Rv, and p in camera space: Rv p + tv."""
     Rv = wp.mat33(V[0, 0], V[0, 1], V[0, 2], V[1, 0], V[1, 1], V[1, 2], V[2, 0], V[2, 1], V[2, 2])
@@ -105,14 +126,7 @@ def project_forward(
     radii: wp.array2d(dtype=wp.vec2i),
 ):
     i = wp.tid() + i0
-    # With quats and scales, Σ2d = A Aᵀ with A = J Rv M, M = R(q̂) diag(s): Σ itself is
-    # never formed (fewer operations than J Rv Σ Rvᵀ Jᵀ)
-    M = wp.mat33(0.0)
-    cov = wp.mat33(0.0)
-    if use_quats != 0:
-        M = quat_to_rotmat(wp.normalize(quats[i])) * wp.diag(scales[i])
-    else:
-        cov = covars[i]
+    _qn, _R, _s, M, cov = shape(i, use_quats, quats, scales, covars)
     o = opacities[i]
     # opacity-aware extent (gsplat): beyond it α < 1/255, so the box bounds every pixel used
     extent = wp.min(3.33, wp.sqrt(2.0 * wp.log(wp.max(o, ALPHA_MIN) / ALPHA_MIN)))
@@ -173,21 +187,8 @@ def project_backward(
     v_covars: wp.array(dtype=wp.mat33),
 ):
     i = wp.tid() + i0
-    # With quats and scales, Σ = M Mᵀ (M = R(q̂) diag(s)) is never formed: Σ2d = A Aᵀ with
-    # A = J Rv M, so dL/dA = 2 dL/dΣ2d · A and dL/dM = Σ_cams (J Rv)ᵀ dL/dA, about half the
-    # arithmetic of going through Σ and Σc.
-    qn = wp.vec4(1.0, 0.0, 0.0, 0.0)
-    R = wp.mat33(0.0)
-    s = wp.vec3(0.0)
-    M = wp.mat33(0.0)
-    cov = wp.mat33(0.0)
-    if use_quats != 0:
-        qn = wp.normalize(quats[i])
-        R = quat_to_rotmat(qn)
-        s = scales[i]
-        M = R * wp.diag(s)
-    else:
-        cov = covars[i]
+    # Σ2d = A Aᵀ, A = J Rv M: dL/dA = 2 dL/dΣ2d · A and dL/dM = Σ_cams (J Rv)ᵀ dL/dA
+    qn, R, s, M, cov = shape(i, use_quats, quats, scales, covars)
     v_mean = wp.vec3(0.0)
     v_cov = wp.mat33(0.0)
     v_M = wp.mat33(0.0)

@@ -102,7 +102,7 @@ def tile_range(c: float, lo: float, hi: float, n: int):
 # The tile kernels get one per tile-list entry, in list order: read in sequence, where
 # gathering each from [N] arrays by id missed the cache (forward kernel −20 %, backward −13 %).
 pair_vec = wp.types.vector(length=12, dtype=wp.float32)
-PAIR = 12
+PAIR = pair_vec._length_
 
 
 @wp.kernel
