@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from bridge.formats import publish
 from bridge.motion import Motion, MotionFormatError
 from bridge.skeleton import forward_kinematics
 from bridge.rotations import axis_angle_to_matrix
@@ -191,14 +192,14 @@ class FrameWriter:
             rows = [np.concatenate(tiles[i:i + cols] + [np.full_like(tiles[0], 255)] * (cols - len(tiles[i:i + cols])), 1)
                     for i in range(0, len(tiles), cols)]
             cv2.imwrite(str(self.tmp), cv2.cvtColor(np.concatenate(rows, 0), cv2.COLOR_RGB2BGR))
-            os.replace(self.tmp, self.out)
+            publish(self.tmp, self.out)
         elif self.video is not None:
             self.video.release()
-            os.replace(self.tmp, self.out)
+            publish(self.tmp, self.out)
         else:
             if self.out.exists():
                 shutil.rmtree(self.out) if self.out.is_dir() else self.out.unlink()
-            os.replace(self.tmp, self.out)
+            publish(self.tmp, self.out)
 
     def abort(self) -> None:
         if self.video is not None and self.sheet is None:

@@ -19,7 +19,6 @@ root rotation is zero and without translation; cameras map world x to R x + T/10
 from __future__ import annotations
 
 import math
-import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -28,6 +27,7 @@ import numpy as np
 import torch
 import warp as wp
 
+from bridge.formats import publish
 from bridge.motion import Motion, MotionFormatError
 from bridge.rotations import axis_angle_to_matrix
 
@@ -180,7 +180,7 @@ def write_synthetic(out, motion: Motion, *, cameras: int = 8, size: int = 512, f
             np.save(tmp / "vertices" / f"{t}.npy", world.astype(np.float32))
         np.save(tmp / "annots.npy", {"cams": {"K": list(K), "D": [np.zeros((5, 1)) for _ in range(cameras)],
                                               "R": list(R), "T": list(T_mm[..., None])}, "ims": ims})
-        os.replace(tmp, out)
+        publish(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

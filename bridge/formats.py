@@ -41,7 +41,7 @@ from bridge.kit import KIT_FPS, KIT_JOINTS, kit_to_smpl_joints
 from bridge.safe_pickle import UnsafePickleError, load_npy, load_pickle
 from bridge.skeleton import NUM_JOINTS
 
-__all__ = ["load_motion", "save_motion", "describe", "FORMATS", "change_frame", "atomic_output"]
+__all__ = ["load_motion", "save_motion", "describe", "FORMATS", "change_frame", "atomic_output", "publish"]
 
 FORMATS = ("mdm_results", "mdm_smpl", "rot6d", "humanml3d", "joints", "amass", "aistpp", "bvh")
 WRITERS = {".npz": "amass", ".pkl": "aistpp", ".bvh": "bvh"}
@@ -50,6 +50,15 @@ _JOINT_COUNTS = (KIT_JOINTS, 22, NUM_JOINTS)  # position formats: KIT-ML, HumanM
 # AMASS and SMPL-H tools are Z up; ours is Y up. A proper rotation (not HumanML3D's axis swap,
 # which mirrors): (x, y, z)_zup -> (x, z, -y)_yup.
 Z_UP_TO_Y_UP = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
+
+
+def publish(tmp, path) -> None:
+    """Move a finished temporary file or folder to ``path``, with the permissions a file created
+    there directly would have (``mkstemp``/``mkdtemp`` make them private to the owner)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(tmp, (0o777 if os.path.isdir(tmp) else 0o666) & ~mask)
+    os.replace(tmp, path)
 
 
 @contextlib.contextmanager
@@ -62,7 +71,7 @@ def atomic_output(path):
     os.close(fd)
     try:
         yield Path(tmp)
-        os.replace(tmp, path)
+        publish(tmp, path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)

@@ -234,6 +234,16 @@ def test_failed_write_leaves_nothing(tmp_path, motion, monkeypatch):
     assert os.listdir(tmp_path) == []
 
 
+def test_outputs_get_the_usual_permissions(tmp_path, motion):
+    # written under a private temporary name, published with the umask's permissions
+    mask = os.umask(0o022)
+    try:
+        motion.save(tmp_path / "x.bvh")
+    finally:
+        os.umask(mask)
+    assert (tmp_path / "x.bvh").stat().st_mode & 0o777 == 0o644
+
+
 def test_real_mdm_file(shared_fixture):
     m = load_motion(shared_fixture, sample=0, repetition=2)
     assert m.text == "A person throws a ball" and m.fps == 20 and 0 < m.num_frames <= 196
