@@ -30,6 +30,7 @@ import torch
 import warp as wp
 
 from splat_cpu.raster import reach_rows, row_hits, tile_origin
+from splat_cpu.tiles import ellipse_threshold, half_height
 from timing import best
 
 CONFIGS = [(n, s) for n in (10_000, 100_000, 1_000_000) for s in (256, 512, 1024)]
@@ -59,7 +60,7 @@ def make_scene(kind: str, n: int, size: int, seed: int = 0):
 def count_work(
     tile_offsets: wp.array(dtype=wp.int32), flatten_ids: wp.array(dtype=wp.int32),
     means2d: wp.array(dtype=wp.vec2), conics: wp.array(dtype=wp.vec3),
-    opacities: wp.array(dtype=float), thresholds: wp.array(dtype=float), tiles_x: int,
+    opacities: wp.array(dtype=float), tiles_x: int,
     n_tiles: int, lanes: wp.array(dtype=wp.int64), blends: wp.array(dtype=wp.int64),
 ):
     t = wp.tid()
@@ -70,8 +71,8 @@ def count_work(
         g = flatten_ids[k]
         m = means2d[g]
         q = conics[g]
-        thr = thresholds[g]
-        r0, r1 = reach_rows(m, q, thr, y0)
+        thr = ellipse_threshold(opacities[g])
+        r0, r1 = reach_rows(m[1], half_height(q, thr), y0)
         for r in range(r0, r1 + 1):
             dy = y0 + float(r) + 0.5 - m[1]
             if row_hits(m[0], q, thr, 1.0 / q[0], dy, x0):  # the tile kernels' own culling
@@ -118,7 +119,6 @@ def per_pixel(
 def run_one(kind, n, size, repeat, baselines, threads, torch_threads):
     import splat_cpu
     from splat_cpu import _warp, reference
-    from splat_cpu.tiles import ellipse_thresholds
 
     if threads:
         _warp.NUM_THREADS = threads
@@ -144,7 +144,6 @@ def run_one(kind, n, size, repeat, baselines, threads, torch_threads):
     bwd = min(state["bwd"])
     img, alpha, meta = forward()
 
-    thr = ellipse_thresholds(scene[3]).contiguous()
     n_tiles = meta["tile_width"] * meta["tile_height"]
     offsets = torch.cat([meta["isect_offsets"].flatten(),
                          torch.tensor([meta["flatten_ids"].numel()], dtype=torch.int32)])
@@ -154,7 +153,7 @@ def run_one(kind, n, size, repeat, baselines, threads, torch_threads):
               wp.from_torch(meta["means2d"][0].detach().contiguous(), dtype=wp.vec2),
               wp.from_torch(meta["conics"][0].detach().contiguous(), dtype=wp.vec3),
               wp.from_torch(scene[3])]
-    wp.launch(count_work, n_tiles, inputs=[*arrays, wp.from_torch(thr), meta["tile_width"], n_tiles],
+    wp.launch(count_work, n_tiles, inputs=[*arrays, meta["tile_width"], n_tiles],
               outputs=[wp.from_torch(lanes), wp.from_torch(blends)], device="cpu")
     lanes, blends = int(lanes.sum()), int(blends.sum())
     rec = {

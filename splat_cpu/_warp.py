@@ -35,6 +35,13 @@ def init() -> None:
         _initialised = True
 
 
+def view(t, dtype=None):
+    """A warp view of the CPU torch tensor t, no copy, as the low-level descriptor that kernel
+    launches take: a third of `wp.from_torch`'s cost (2.4 against 6 µs, and a rasterization
+    makes ~30). It does not keep t alive: the caller holds t until the launch returns."""
+    return wp.from_torch(t, dtype=dtype, requires_grad=False, return_ctype=True)
+
+
 @wp.func_native("union { int i; float f; } u; u.i = (127 - k) << 23; return u.f;")
 def pow2_neg(k: int) -> float:
     """2^(−k) for 0 ≤ k ≤ 126, built from its exponent bits: warp has no bit cast. This and
@@ -78,6 +85,9 @@ def exp_neg(s: float):
 # ranges of tasks run on separate cores. Measured on the 2-vCPU machines: see
 # benchmarks/RESULTS.md. SPLAT_CPU_THREADS overrides the count.
 NUM_THREADS = max(1, min(int(os.environ.get("SPLAT_CPU_THREADS", os.cpu_count() or 1)), 16))
+# per-Gaussian launches with fewer items run on the calling thread alone: handing work to
+# another thread costs ~70 µs on these VMs (waking a vCPU), more than splitting 10k saves
+PARALLEL_MIN = 16384
 _pool: ThreadPoolExecutor | None = None
 
 

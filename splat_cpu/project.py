@@ -14,7 +14,8 @@ from __future__ import annotations
 import torch
 import warp as wp
 
-from ._warp import DEVICE, MODULE_OPTIONS, parallel
+from . import _warp
+from ._warp import DEVICE, MODULE_OPTIONS, parallel, view
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -265,12 +266,15 @@ def project_backward(
 def _arrays(means, quats, scales, covars):
     """Warp views of the geometry; the unused representation is an empty array."""
     use_quats = covars is None
-    empty3 = wp.empty(0, dtype=wp.mat33, device=DEVICE)
+    if use_quats:
+        covars = torch.empty(0, 3, 3)
+    else:
+        quats, scales = torch.empty(0, 4), torch.empty(0, 3)
     return (
-        wp.from_torch(means, dtype=wp.vec3),
-        wp.from_torch(quats, dtype=wp.vec4) if use_quats else wp.empty(0, dtype=wp.vec4, device=DEVICE),
-        wp.from_torch(scales, dtype=wp.vec3) if use_quats else wp.empty(0, dtype=wp.vec3, device=DEVICE),
-        empty3 if use_quats else wp.from_torch(covars, dtype=wp.mat33),
+        view(means, dtype=wp.vec3),
+        view(quats, dtype=wp.vec4),
+        view(scales, dtype=wp.vec3),
+        view(covars, dtype=wp.mat33),
         int(use_quats),
     )
 
@@ -282,18 +286,18 @@ def project(means, quats, scales, covars, opacities, viewmats, Ks, width, height
     radii [C,N,2] int32), written in place."""
     N, C = means.shape[0], viewmats.shape[0]
     geo = _arrays(means, quats, scales, covars)
-    w_out = (wp.from_torch(out[0], dtype=wp.vec2), wp.from_torch(out[1], dtype=wp.vec3),
-             wp.from_torch(out[2]), wp.from_torch(out[3], dtype=wp.vec2i))
-    cams = (wp.from_torch(viewmats, dtype=wp.mat44), wp.from_torch(Ks, dtype=wp.mat33))
+    w_out = (view(out[0], dtype=wp.vec2), view(out[1], dtype=wp.vec3),
+             view(out[2]), view(out[3], dtype=wp.vec2i))
+    cams = (view(viewmats, dtype=wp.mat44), view(Ks, dtype=wp.mat33))
 
     def run(_slot, lo, hi):
         wp.launch(project_forward, hi - lo,
-                  inputs=[*geo, wp.from_torch(opacities), *cams, C, width, height, eps2d, near,
+                  inputs=[*geo, view(opacities), *cams, C, width, height, eps2d, near,
                           far, lo],
                   outputs=list(w_out), device=DEVICE)
 
     if N:
-        parallel(run, N, min_items=16384)
+        parallel(run, N, min_items=_warp.PARALLEL_MIN)
 
 
 def project_vjp(means, quats, scales, covars, viewmats, Ks, width, height, eps2d, near, conics,
@@ -306,20 +310,20 @@ def project_vjp(means, quats, scales, covars, viewmats, Ks, width, height, eps2d
     v_quats = torch.empty(N if covars is None else 0, 4)
     v_scales = torch.empty(N if covars is None else 0, 3)
     v_covars = torch.empty(0 if covars is None else N, 3, 3)
-    ins = [*geo, wp.from_torch(viewmats, dtype=wp.mat44), wp.from_torch(Ks, dtype=wp.mat33), C,
+    ins = [*geo, view(viewmats, dtype=wp.mat44), view(Ks, dtype=wp.mat33), C,
            width, height, eps2d, near]
-    tail = [wp.from_torch(conics, dtype=wp.vec3), wp.from_torch(radii, dtype=wp.vec2i),
-            wp.from_torch(v_means2d, dtype=wp.vec2), wp.from_torch(v_conics, dtype=wp.vec3),
-            wp.from_torch(v_depths)]
-    outs = [wp.from_torch(v_means, dtype=wp.vec3), wp.from_torch(v_quats, dtype=wp.vec4),
-            wp.from_torch(v_scales, dtype=wp.vec3), wp.from_torch(v_covars, dtype=wp.mat33)]
+    tail = [view(conics, dtype=wp.vec3), view(radii, dtype=wp.vec2i),
+            view(v_means2d, dtype=wp.vec2), view(v_conics, dtype=wp.vec3),
+            view(v_depths)]
+    outs = [view(v_means, dtype=wp.vec3), view(v_quats, dtype=wp.vec4),
+            view(v_scales, dtype=wp.vec3), view(v_covars, dtype=wp.mat33)]
 
     def run(_slot, lo, hi):
         wp.launch(project_backward, hi - lo, inputs=[*ins, lo, *tail], outputs=outs,
                   device=DEVICE)
 
     if N:
-        parallel(run, N, min_items=16384)
+        parallel(run, N, min_items=_warp.PARALLEL_MIN)
     if covars is None:
         return v_means, v_quats, v_scales
     return v_means, v_covars

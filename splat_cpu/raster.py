@@ -66,17 +66,17 @@ def tile_origin(t: int, n_tiles: int, tiles_x: int):
 
 
 @wp.func
-def reach_rows(m: wp.vec2, q: wp.vec3, thr: float, y0: float):
-    """First and last rows (0-15) of the tile at y0 whose pixel centres the ellipse spans."""
-    hy = wp.sqrt(thr * q[0] / (q[0] * q[2] - q[1] * q[1]))
-    return (wp.max(int(wp.ceil(m[1] - hy - y0 - 0.5)), 0),
-            wp.min(int(wp.floor(m[1] + hy - y0 - 0.5)), 15))
+def reach_rows(my: float, hy: float, y0: float):
+    """First and last rows (0-15) of the tile at y0 whose pixel centres the ellipse spans
+    (centre row my, half height hy)."""
+    return (wp.max(int(wp.ceil(my - hy - y0 - 0.5)), 0),
+            wp.min(int(wp.floor(my + hy - y0 - 0.5)), 15))
 
 
 @wp.func
 def unpack(p: pair_vec):
-    """A tile-list entry's mean, conic, threshold and opacity (see `tiles.bin_gaussians`)."""
-    return wp.vec2(p[0], p[1]), wp.vec3(p[2], p[3], p[4]), p[5], p[6]
+    """A tile-list entry's mean, conic, threshold, opacity and half height (see `tiles.pair_vec`)."""
+    return wp.vec2(p[0], p[1]), wp.vec3(p[2], p[3], p[4]), p[5], p[6], p[7]
 
 
 @wp.func
@@ -151,12 +151,12 @@ def forward_kernel(nch: int):
                     break
             g = flatten_ids[k]
             p = pairs[k]
-            m, q, thr, o = unpack(p)
+            m, q, thr, o, hy = unpack(p)
             col = wp.vec4(p[8], p[9], p[10], p[11])
             if ch0 != 0:  # later channel groups are not in the tile lists
                 for c in range(wp.static(nch)):
                     col[c] = colors[g, ch0 + c]
-            r0, r1 = reach_rows(m, q, thr, y0)
+            r0, r1 = reach_rows(m[1], hy, y0)
             kf = float(k - start)
             inv_a = 1.0 / q[0]
             for r in range(r0, r1 + 1):
@@ -288,12 +288,12 @@ def backward_kernel(nch: int):
             k = end - 1 - kk
             g = flatten_ids[k]
             p = pairs[k]
-            m, q, thr, o = unpack(p)
+            m, q, thr, o, hy = unpack(p)
             col = wp.vec4(p[8], p[9], p[10], p[11])
             if ch0 != 0:  # later channel groups are not in the tile lists
                 for c in range(wp.static(nch)):
                     col[c] = colors[g, ch0 + c]
-            r0, r1 = reach_rows(m, q, thr, y0)
+            r0, r1 = reach_rows(m[1], hy, y0)
             kf = float(k - start)
             inv_a = 1.0 / q[0]
             # per-lane partial sums, reduced once per Gaussian: keeps the lane loop elementwise.

@@ -11,6 +11,9 @@ screen-space gradients that 3DGS densification reads, as with gsplat.
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
 import torch
 import warp as wp
 
@@ -18,15 +21,11 @@ from . import project as _project
 from . import raster as _raster
 from . import _warp
 from ._warp import init as _init
-from ._warp import on_all_threads
+from ._warp import on_all_threads, view
 from .sh import MAX_DEGREE, sh_colors
-from .tiles import TILE, bin_gaussians, ellipse_thresholds, pair_vec
+from .tiles import TILE, bin_gaussians, pair_vec
 
 RENDER_MODES = ("RGB", "D", "ED", "RGB+D", "RGB+ED")
-
-
-def _w(t: torch.Tensor, dtype=None):
-    return wp.from_torch(t.detach().contiguous(), dtype=dtype, requires_grad=False)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -38,10 +37,14 @@ def _fail(name: str, expected: str, got) -> None:
 
 
 def _check_tensor(name, x, shape, allow_none=False):
-    """shape: tuple of ints or None (any size) per dim."""
+    """shape: tuple of ints or None (any size) per dim. Returns x's (min, max) as floats,
+    (nan, nan) when empty.
+
+    The reductions run in numpy: torch would run them on its OpenMP threads from 32k values
+    up, which then spin on the core that the kernels' second thread needs."""
     if x is None:
         if allow_none:
-            return
+            return None
         _fail(name, "a tensor", None)
     if not isinstance(x, torch.Tensor):
         _fail(name, "a torch.Tensor", type(x).__name__)
@@ -52,9 +55,24 @@ def _check_tensor(name, x, shape, allow_none=False):
     if x.dim() != len(shape) or any(s is not None and s != d for s, d in zip(shape, x.shape)):
         want = "[" + ",".join("*" if s is None else str(s) for s in shape) + "]"
         _fail(name, f"of shape {want}", list(x.shape))
-    # one float64 reduction: finite unless a NaN or inf is present (no float32 sum overflows it)
-    if x.numel() and not torch.isfinite(x.sum(dtype=torch.float64)):
+    if not x.numel():
+        return float("nan"), float("nan")
+    a = x.detach().numpy()
+    # min and max propagate NaN and expose ±inf: finite iff both are
+    lo, hi = float(a.min()), float(a.max())
+    if not (math.isfinite(lo) and math.isfinite(hi)):
         _fail(name, "finite", "NaN or inf values")
+    return lo, hi
+
+
+def _row_max_abs(x: torch.Tensor) -> np.ndarray:
+    """max_j |x[i, j]| per row, column by column (numpy's reduction along a short last axis
+    is 20× slower)."""
+    a = x.detach().numpy()
+    m = np.abs(a[:, 0])
+    for j in range(1, a.shape[1]):
+        np.maximum(m, np.abs(a[:, j]), out=m)
+    return m
 
 
 def _validate(means, quats, scales, opacities, colors, viewmats, Ks, width, height,
@@ -70,9 +88,8 @@ def _validate(means, quats, scales, opacities, colors, viewmats, Ks, width, heig
         _fail("eps2d", ">= 0", eps2d)
     _check_tensor("means", means, (None, 3))
     N = means.shape[0]
-    _check_tensor("opacities", opacities, (N,))
+    lo, hi = _check_tensor("opacities", opacities, (N,))
     if N:
-        lo, hi = torch.aminmax(opacities)
         if lo < 0 or hi > 1:
             _fail("opacities", "in [0, 1]", f"values in [{lo:g}, {hi:g}]")
     _check_tensor("viewmats", viewmats, (None, 4, 4))
@@ -80,16 +97,16 @@ def _validate(means, quats, scales, opacities, colors, viewmats, Ks, width, heig
     if C == 0:
         _fail("viewmats", "at least one camera", "[0,4,4]")
     _check_tensor("Ks", Ks, (C, 3, 3))
-    if (Ks[:, 0, 0] <= 0).any() or (Ks[:, 1, 1] <= 0).any():
+    if min(Ks[:, 0, 0].min(), Ks[:, 1, 1].min()) <= 0:
         _fail("Ks", "pinhole matrices with positive focal lengths fx, fy",
               f"fx={Ks[:, 0, 0].tolist()}, fy={Ks[:, 1, 1].tolist()}")
     if covars is None:
         _check_tensor("quats", quats, (N, 4))
-        _check_tensor("scales", scales, (N, 3))
-        if N and quats.abs().amax(dim=-1).min() == 0:
+        lo, _ = _check_tensor("scales", scales, (N, 3))
+        if N and _row_max_abs(quats).min() == 0:
             _fail("quats", "non-zero", "a zero quaternion")
-        if N and scales.min() <= 0:
-            _fail("scales", "positive (linear, not log)", f"min {scales.min():g}")
+        if N and lo <= 0:
+            _fail("scales", "positive (linear, not log)", f"min {lo:g}")
     else:
         if not isinstance(covars, torch.Tensor) or covars.shape[1:] not in ((6,), (3, 3)):
             _fail("covars", "of shape [N,6] or [N,3,3]",
@@ -172,11 +189,10 @@ class _Composite(torch.autograd.Function):
         C, N, D = colors.shape
         tiles_x = (width + TILE - 1) // TILE
         n_tiles = tiles_x * ((height + TILE - 1) // TILE)
-        thr = ellipse_thresholds(opacities.detach()).contiguous()
         offsets, flats, packed, total = [torch.zeros(1, dtype=torch.int32)], [], [], 0
         cols = colors.detach().contiguous()
         for cam in range(C):
-            off, flat, pairs = bin_gaussians(means2d[cam].detach(), conics[cam].detach(), thr[cam],
+            off, flat, pairs = bin_gaussians(means2d[cam].detach(), conics[cam].detach(),
                                              opacities[cam].detach(), cols[cam], radii[cam],
                                              depths[cam].detach(), width, height, base=cam * N)
             offsets.append(off[1:] + total)
@@ -192,10 +208,11 @@ class _Composite(torch.autograd.Function):
         T = torch.empty(C, height, width)
         A = torch.empty(C, height, width)
         last = torch.empty((C, height, width), dtype=torch.int32)
-        common = (_w(tile_offsets), _w(flatten_ids), _w(pairs, pair_vec), _w(colors.reshape(C * N, D)))
-        outs = (wp.from_torch(render), wp.from_torch(A), wp.from_torch(T), wp.from_torch(last))
+        common = (view(tile_offsets), view(flatten_ids), view(pairs, pair_vec), view(cols.view(C * N, D)))
+        outs = (view(render), view(A), view(T), view(last))
+        counters = torch.zeros(D, dtype=torch.int32)  # one per channel group: tiles taken
         for channels in _channel_groups(D):
-            w_next = wp.from_torch(torch.zeros(1, dtype=torch.int32))
+            w_next = view(counters[channels[0]:channels[0] + 1])
 
             def run(_slot, channels=channels, w_next=w_next):
                 _raster.forward(*common, channels, tiles_x, n_tiles, width, height, w_next, *outs)
@@ -224,18 +241,20 @@ class _Composite(torch.autograd.Function):
         v_render = torch.zeros(C, height, width, D) if v_render is None else v_render.contiguous()
         v_alpha = (torch.zeros(C, height, width) if v_alphas is None
                    else v_alphas[..., 0].contiguous())
-        common = (_w(tile_offsets), _w(flatten_ids), _w(pairs, pair_vec), _w(colors.reshape(C * N, D)))
-        pixels = (wp.from_torch(T), wp.from_torch(last), wp.from_torch(v_render), wp.from_torch(v_alpha))
+        cols = colors.detach().contiguous()
+        common = (view(tile_offsets), view(flatten_ids), view(pairs, pair_vec), view(cols.view(C * N, D)))
+        pixels = (view(T), view(last), view(v_render), view(v_alpha))
         # per-thread gradient buffers (tiles on different threads share Gaussians), one tensor
         # so that zeroing and the final sum are one op each; a Gaussian's gradients share a
         # row, so a tile's update touches one cache line, not four:
         # [thread, C·N, (means2d 2, conics 3, opacity 1, colours D)]
         buf = torch.zeros(_warp.NUM_THREADS, C * N, 6 + D)
-        w_bufs = [(wp.from_torch(b[:, 0:2], dtype=wp.vec2), wp.from_torch(b[:, 2:5], dtype=wp.vec3),
-                   wp.from_torch(b[:, 5]), wp.from_torch(b[:, 6:])) for b in buf]
+        w_bufs = [(view(b[:, 0:2], dtype=wp.vec2), view(b[:, 2:5], dtype=wp.vec3),
+                   view(b[:, 5]), view(b[:, 6:])) for b in buf]
         used = 1
+        counters = torch.zeros(D, dtype=torch.int32)
         for channels in _channel_groups(D):
-            w_next = wp.from_torch(torch.zeros(1, dtype=torch.int32))
+            w_next = view(counters[channels[0]:channels[0] + 1])
             alpha_weight = 1.0 if channels[0] == 0 else 0.0
 
             def run(slot, channels=channels, w_next=w_next, alpha_weight=alpha_weight):

@@ -9,7 +9,9 @@ kernels read their lists in sequence.
 
 Order: the N depths are radix-sorted once (float keys: exact, no depth quantisation as
 32-bit (tile, depth) keys would need) and the pairs are then placed by a counting sort over
-tiles, split between threads by ranges of that order; no per-pair sort.
+tiles, split between threads by ranges of that order; no per-pair sort. The counting pass
+records each pair's tile, so the ellipse-tile tests run once, not again when placing (10k
+Gaussians at 256²: binning 1.7 -> 1.3 ms).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import torch
 import warp as wp
 
 from . import _warp
-from ._warp import DEVICE, MODULE_OPTIONS, parallel
+from ._warp import DEVICE, MODULE_OPTIONS, parallel, view
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -28,9 +30,12 @@ TILE = 16
 THR_SLACK = 1.0 + 1e-4
 
 
-def ellipse_thresholds(opacities: torch.Tensor) -> torch.Tensor:
-    """thr = 2 ln(255 o) per Gaussian (widened by THR_SLACK), [N] -> [N] float32."""
-    return 2.0 * torch.log(opacities.clamp(min=1.0 / 255.0) * 255.0) * THR_SLACK + 1e-4
+@wp.func
+def ellipse_threshold(o: float):
+    """thr = 2 ln(255 o), widened by THR_SLACK. In a kernel, not torch: torch runs its log on
+    OpenMP threads even for 10k values, and they then spin on the core that the tile kernels'
+    second thread needs (10k Gaussians at 256²: forward 5.6 -> 4.3 ms)."""
+    return 2.0 * wp.log(wp.max(o, 1.0 / 255.0) * 255.0) * THR_SLACK + 1e-4
 
 
 @wp.struct
@@ -49,6 +54,12 @@ class Ellipse:
 
 
 @wp.func
+def half_height(q: wp.vec3, thr: float):
+    """Half the height of the ellipse dᵀQd ≤ thr."""
+    return wp.sqrt(thr * q[0] / (q[0] * q[2] - q[1] * q[1]))
+
+
+@wp.func
 def make_ellipse(m: wp.vec2, q: wp.vec3, thr: float):
     e = Ellipse()
     det = q[0] * q[2] - q[1] * q[1]
@@ -59,7 +70,7 @@ def make_ellipse(m: wp.vec2, q: wp.vec3, thr: float):
     e.k = -det
     e.a_thr = q[0] * thr
     e.hx = wp.sqrt(thr * q[2] / det)
-    e.hy = wp.sqrt(thr * q[0] / det)
+    e.hy = half_height(q, thr)
     e.yr = -q[1] * e.hx / q[2]  # −b·√(thr / (c·det)), from hx without another root
     return e
 
@@ -97,38 +108,94 @@ def tile_range(c: float, lo: float, hi: float, n: int):
             wp.min(int(wp.floor((c + hi - 0.5) / 16.0)), n - 1))
 
 
-# A Gaussian as the binning and the tile kernels read it: (mx, my, a, b, c, thr, opacity, 0,
-# and its first four colour channels, zero padded).
+# A Gaussian as the tile kernels read it: (mx, my, a, b, c, thr, opacity, half height hy, and
+# its first four colour channels, zero padded).
 # The tile kernels get one per tile-list entry, in list order: read in sequence, where
 # gathering each from [N] arrays by id missed the cache (forward kernel −20 %, backward −13 %).
 pair_vec = wp.types.vector(length=12, dtype=wp.float32)
 PAIR = pair_vec._length_
+# tile ids the binning makes room for per Gaussian before it knows (see `bin_gaussians`)
+PAIRS_GUESS = 8
 
 
 @wp.kernel
-def tile_pairs(
-    splats: wp.array(dtype=pair_vec),
+def depth_keys(
+    radii: wp.array(dtype=wp.vec2i),
+    depths: wp.array(dtype=float),
+    n: int,
+    keys: wp.array(dtype=float),
     order: wp.array(dtype=wp.int32),
+    kept: wp.array(dtype=wp.int32),
+):
+    """The radix sort's input, as a single task: keys = depths, +inf for the Gaussians the
+    projection dropped (radius 0), so they sort last; order = 0 .. n − 1; kept[0] = how many
+    were kept."""
+    count = int(0)
+    for i in range(n):
+        keep = radii[i][0] > 0
+        keys[i] = wp.where(keep, depths[i], wp.inf)
+        order[i] = i
+        count += int(keep)
+    kept[0] = count
+
+
+@wp.kernel
+def tile_starts(
+    counts: wp.array2d(dtype=wp.int32),
+    offsets: wp.array(dtype=wp.int32),
+    cursors: wp.array2d(dtype=wp.int32),
+):
+    """Prefix sums over tiles, then threads: offsets[t] = where tile t's list starts (offsets
+    has one more entry, the total); cursors[s, t] = where thread s's pairs for tile t start."""
+    total = int(0)
+    for t in range(counts.shape[1]):
+        offsets[t] = total
+        for s in range(counts.shape[0]):
+            cursors[s, t] = total
+            total += counts[s, t]
+    offsets[counts.shape[1]] = total
+
+
+@wp.kernel
+def count_tiles(
+    order: wp.array(dtype=wp.int32),
+    means2d: wp.array(dtype=wp.vec2),
+    conics: wp.array(dtype=wp.vec3),
+    opacities: wp.array(dtype=float),
+    colors: wp.array2d(dtype=float),
     tiles_x: int,
     tiles_y: int,
     k0: int,
     k1: int,
     slot: int,
-    emit: int,
-    base: int,
-    cursors: wp.array2d(dtype=wp.int32),
-    flatten_ids: wp.array(dtype=wp.int32),
-    pairs: wp.array(dtype=pair_vec),
+    j0: int,
+    j1: int,
+    splats: wp.array(dtype=pair_vec),
+    n_tiles_of: wp.array(dtype=wp.int32),
+    tile_of: wp.array(dtype=wp.int32),
+    counts: wp.array2d(dtype=wp.int32),
+    n_pairs: wp.array(dtype=wp.int32),
 ):
-    """One thread's range [k0, k1) of the depth-ordered Gaussians, as a single task, so the
-    per-tile cursors cursors[slot] are its own. emit = 0: count each tile's pairs there;
-    emit = 1: write base + order[k] and the Gaussian itself at the cursor (which starts at
-    this range's place in the tile's list) and advance it. splats[k] is Gaussian order[k]."""
+    """One thread's range [k0, k1) of the depth order, as a single task, so counts[slot] is
+    its own. For each k: gathers Gaussian order[k] into splats[k] (its first four colour
+    channels), finds the tiles its ellipse reaches, appends them to tile_of[j0:j1] (as long
+    as there is room), n_tiles_of[k] = how many, and counts each tile's pairs in counts[slot].
+    n_pairs[slot] = the pairs found, which may exceed j1 − j0: then the caller retries."""
+    j = j0
     for k in range(k0, k1):
-        v = splats[k]
-        e = make_ellipse(wp.vec2(v[0], v[1]), wp.vec3(v[2], v[3], v[4]), v[5])
+        i = order[k]
+        m = means2d[i]
+        q = conics[i]
+        o = opacities[i]
+        thr = ellipse_threshold(o)
+        e = make_ellipse(m, q, thr)
+        v = pair_vec(m[0], m[1], q[0], q[1], q[2], thr, o, e.hy, 0.0, 0.0, 0.0, 0.0)
+        for c in range(wp.min(colors.shape[1], 4)):
+            v[8 + c] = colors[i, c]
+        splats[k] = v
         ty0, ty1 = tile_range(e.my, -e.hy, e.hy, tiles_y)
         bx0, bx1 = tile_range(e.mx, -e.hx, e.hx, tiles_x)
+        jk = j
         for ty in range(ty0, ty1 + 1):
             y = float(ty * TILE) - e.my
             lo = -e.hx
@@ -140,100 +207,122 @@ def tile_pairs(
                 tx0, tx1 = tile_range(e.mx, lo, hi, tiles_x)
                 for tx in range(tx0, tx1 + 1):
                     t = ty * tiles_x + tx
-                    c = cursors[slot, t]
-                    if emit != 0:
-                        flatten_ids[c] = base + order[k]
-                        pairs[c] = v
-                    cursors[slot, t] = c + 1
+                    if j < j1:
+                        tile_of[j] = t
+                    j += 1
+                    counts[slot, t] = counts[slot, t] + 1
+        n_tiles_of[k] = j - jk
+    n_pairs[slot] = j - j0
 
 
 @wp.kernel
-def gather_splats(
+def emit_pairs(
     order: wp.array(dtype=wp.int32),
-    means2d: wp.array(dtype=wp.vec2),
-    conics: wp.array(dtype=wp.vec3),
-    thresholds: wp.array(dtype=float),
-    opacities: wp.array(dtype=float),
-    colors: wp.array2d(dtype=float),
-    k0: int,
     splats: wp.array(dtype=pair_vec),
+    n_tiles_of: wp.array(dtype=wp.int32),
+    tile_of: wp.array(dtype=wp.int32),
+    k0: int,
+    k1: int,
+    slot: int,
+    j0: int,
+    base: int,
+    cursors: wp.array2d(dtype=wp.int32),
+    flatten_ids: wp.array(dtype=wp.int32),
+    pairs: wp.array(dtype=pair_vec),
 ):
-    """splats[k] = Gaussian order[k] as a `pair_vec` (its first four colour channels)."""
-    k = wp.tid() + k0
-    i = order[k]
-    m = means2d[i]
-    q = conics[i]
-    v = pair_vec(m[0], m[1], q[0], q[1], q[2], thresholds[i], opacities[i], 0.0, 0.0, 0.0, 0.0, 0.0)
-    for c in range(wp.min(colors.shape[1], 4)):
-        v[8 + c] = colors[i, c]
-    splats[k] = v
+    """The same range again: each pair recorded by `count_tiles` goes to its tile's cursor
+    (which starts at this range's place in the tile's list) as base + order[k] and the
+    Gaussian itself."""
+    j = j0
+    for k in range(k0, k1):
+        v = splats[k]
+        g = base + order[k]
+        for _ in range(n_tiles_of[k]):
+            t = tile_of[j]
+            j += 1
+            c = cursors[slot, t]
+            cursors[slot, t] = c + 1
+            flatten_ids[c] = g
+            pairs[c] = v
 
 
-def bin_gaussians(means2d, conics, thresholds, opacities, colors, radii, depths, width, height, base=0):
+def bin_gaussians(means2d, conics, opacities, colors, radii, depths, width, height, base=0):
     """Per-tile, front-to-back Gaussian lists for one camera.
 
-    Args (torch, one camera): means2d [N,2], conics [N,3], thresholds [N] (from
-    `ellipse_thresholds`), opacities [N], colors [N, D] (the first four channels travel in the
-    lists), radii [N,2] int32, depths [N]; base is added to the ids written (gsplat flattens
-    camera c's ids to c·N + i).
+    Args (torch, one camera): means2d [N,2], conics [N,3], opacities [N], colors [N, D] (the
+    first four channels travel in the lists), radii [N,2] int32, depths [N]; base is added to
+    the ids written (gsplat flattens camera c's ids to c·N + i).
 
     Returns (tile_offsets [tiles_y·tiles_x + 1] int32, flatten_ids [pairs] int32, and each
     entry's Gaussian as a `pair_vec` [pairs, 12]).
 
     Steps: 1. radix-sort the kept Gaussians by depth (float keys: exact; stable: equal depths
-    keep index order), dropped ones last; 2. gather their ellipses into that order, so the
-    passes below read memory in sequence; 3. each thread counts, per tile, the pairs of its
-    range of the order; 4. prefix sums give every (thread, tile) its place; 5. each thread
-    writes its pairs there. A counting sort in depth order: no per-pair sort at all.
+    keep index order), dropped ones last; 2. each thread takes a range of that order, gathers
+    its Gaussians into it, and records the tiles each one reaches and how many pairs every
+    tile gets; 3. prefix sums give every (thread, tile) its place in the tile lists; 4. each
+    thread writes its pairs there, in depth order. A counting sort: no per-pair sort at all,
+    and the ellipse-tile tests run once.
     """
     N = means2d.shape[0]
     tiles_x = (width + TILE - 1) // TILE
     tiles_y = (height + TILE - 1) // TILE
     n_tiles = tiles_x * tiles_y
     offsets = torch.zeros(n_tiles + 1, dtype=torch.int32)
-    kept = radii[:, 0] > 0
-    m = int(kept.sum()) if N else 0
-    if m == 0:
+    if N == 0:
         return offsets, torch.empty(0, dtype=torch.int32), torch.empty(0, PAIR)
     # 1. (radix sort wants room for twice the keys)
     keys = torch.empty(2 * N, dtype=torch.float32)
     order = torch.empty(2 * N, dtype=torch.int32)
-    keys[:N] = depths.masked_fill(~kept, torch.inf)
-    order[:N] = torch.arange(N, dtype=torch.int32)
+    kept = torch.empty(1, dtype=torch.int32)
+    wp.launch(depth_keys, 1, inputs=[view(radii, dtype=wp.vec2i), view(depths), N],
+              outputs=[view(keys), view(order), view(kept)], device=DEVICE)
+    m = int(kept)
+    if m == 0:
+        return offsets, torch.empty(0, dtype=torch.int32), torch.empty(0, PAIR)
     wp.utils.radix_sort_pairs(wp.from_torch(keys), wp.from_torch(order), N)
     order = order[:m]
     # 2.
-    splats = torch.empty(m, PAIR)
-    w_splats = wp.from_torch(splats, dtype=pair_vec)
-    gathered = [wp.from_torch(order), wp.from_torch(means2d, dtype=wp.vec2),
-                wp.from_torch(conics, dtype=wp.vec3), wp.from_torch(thresholds),
-                wp.from_torch(opacities), wp.from_torch(colors)]
-
-    def gather(_slot, lo, hi):
-        wp.launch(gather_splats, hi - lo, inputs=[*gathered, lo], outputs=[w_splats], device=DEVICE)
-
-    parallel(gather, m, min_items=16384)
-    # 3.
-    n_threads = _warp.NUM_THREADS if m >= 16384 else 1
+    n_threads = _warp.NUM_THREADS if m >= _warp.PARALLEL_MIN else 1
     cuts = [m * j // n_threads for j in range(n_threads + 1)]
-    cursors = torch.zeros(n_threads, n_tiles, dtype=torch.int32)
-    args = [w_splats, wp.from_torch(order), tiles_x, tiles_y]
-    w_cursors = wp.from_torch(cursors)
+    splats = torch.empty(m, PAIR)
+    n_tiles_of = torch.empty(m, dtype=torch.int32)
+    n_pairs = torch.zeros(n_threads, dtype=torch.int32)
+    counts = torch.zeros(n_threads, n_tiles, dtype=torch.int32)
+    w_order, w_splats, w_n_tiles_of = view(order), view(splats, dtype=pair_vec), view(n_tiles_of)
+    w_counts = view(counts)
+    gathered = [w_order, view(means2d, dtype=wp.vec2), view(conics, dtype=wp.vec3),
+                view(opacities), view(colors), tiles_x, tiles_y]
+    # room for each thread's tile ids: most Gaussians reach 1-4 tiles; a scene with more
+    # counts them once, then again with room for all
+    room = [PAIRS_GUESS * (cuts[j + 1] - cuts[j]) for j in range(n_threads)]
+    for _attempt in range(2):
+        firsts = [sum(room[:j]) for j in range(n_threads + 1)]
+        tile_of = torch.empty(firsts[-1], dtype=torch.int32)
+        w_tile_of, w_n_pairs = view(tile_of), view(n_pairs)
 
-    def run(emit, flat, pairs):
-        def one(slot, _lo, _hi):
-            wp.launch(tile_pairs, 1, inputs=[*args, cuts[slot], cuts[slot + 1], slot, emit, base],
-                      outputs=[w_cursors, flat, pairs], device=DEVICE)
-        parallel(one, n_threads, min_items=1)
+        def count(slot, _lo, _hi):
+            wp.launch(count_tiles, 1,
+                      inputs=[*gathered, cuts[slot], cuts[slot + 1], slot, firsts[slot], firsts[slot + 1]],
+                      outputs=[w_splats, w_n_tiles_of, w_tile_of, w_counts, w_n_pairs], device=DEVICE)
 
-    run(0, wp.empty(0, dtype=wp.int32, device=DEVICE), wp.empty(0, dtype=pair_vec, device=DEVICE))
-    # 4.
-    per_tile = cursors.sum(0)
-    offsets[1:] = torch.cumsum(per_tile, 0)
-    starts = offsets[:-1] + torch.cumsum(cursors, 0) - cursors  # [thread, tile]
-    cursors.copy_(starts)
+        parallel(count, n_threads, min_items=1)
+        found = n_pairs.tolist()
+        if all(f <= r for f, r in zip(found, room)):
+            break
+        room = found
+        counts.zero_()
+    # 3.
+    cursors = torch.empty(n_threads, n_tiles, dtype=torch.int32)
+    wp.launch(tile_starts, 1, inputs=[w_counts], outputs=[view(offsets), view(cursors)], device=DEVICE)
     flatten_ids = torch.empty(int(offsets[-1]), dtype=torch.int32)
     pairs = torch.empty(len(flatten_ids), PAIR)
-    # 5.
-    run(1, wp.from_torch(flatten_ids), wp.from_torch(pairs, dtype=pair_vec))
+    # 4.
+    emitted = [w_order, w_splats, w_n_tiles_of, w_tile_of]
+    outs = [view(cursors), view(flatten_ids), view(pairs, dtype=pair_vec)]
+
+    def emit(slot, _lo, _hi):
+        wp.launch(emit_pairs, 1, inputs=[*emitted, cuts[slot], cuts[slot + 1], slot, firsts[slot], base],
+                  outputs=outs, device=DEVICE)
+
+    parallel(emit, n_threads, min_items=1)
     return offsets, flatten_ids, pairs

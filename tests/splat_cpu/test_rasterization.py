@@ -6,7 +6,7 @@ import pytest
 import torch
 
 import splat_cpu
-from splat_cpu import _warp, reference
+from splat_cpu import _warp, reference, tiles
 
 from scenes import cameras, gaussians
 
@@ -188,6 +188,8 @@ def test_threads_give_identical_results(monkeypatch):
     outs = []
     for n in (1, 2):
         monkeypatch.setattr(_warp, "NUM_THREADS", n)
+        # with two threads, split the projection and binning too (by default only from 16k)
+        monkeypatch.setattr(_warp, "PARALLEL_MIN", 1 if n == 2 else 10**9)
         p = [t.clone().requires_grad_() for t in args[:5]]
         img, alpha, _ = splat_cpu.rasterization(*p, *args[5:])
         (img.sum() + alpha.sum()).backward()
@@ -196,6 +198,23 @@ def test_threads_give_identical_results(monkeypatch):
     assert torch.equal(one[0], two[0]) and torch.equal(one[1], two[1])  # tiles are independent
     for a, b in zip(one[2:], two[2:]):  # gradients: per-thread sums, added in another order
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_binning_retries_when_its_first_guess_of_room_is_short(monkeypatch, threads):
+    # the binning makes room for tiles.PAIRS_GUESS tiles per Gaussian, counts, and retries
+    # with room for all when a thread found more: the tile lists must not change
+    args = scene(N=500, W=80, H=64, log_scale=-1.5)  # large Gaussians: many tiles each
+    monkeypatch.setattr(_warp, "NUM_THREADS", threads)
+    monkeypatch.setattr(_warp, "PARALLEL_MIN", 1)
+    img, alpha, meta = splat_cpu.rasterization(*args)
+    assert meta["flatten_ids"].numel() > 2 * 500
+    monkeypatch.setattr(tiles, "PAIRS_GUESS", 1)
+    img2, alpha2, meta2 = splat_cpu.rasterization(*args)
+    assert torch.equal(meta["flatten_ids"], meta2["flatten_ids"])
+    assert torch.equal(meta["isect_offsets"], meta2["isect_offsets"])
+    assert torch.equal(img, img2) and torch.equal(alpha, alpha2)
+    assert_images_match((img, alpha, meta), reference.rasterization(*args))
 
 
 def test_matches_gsplat_torch_projection():
