@@ -317,6 +317,11 @@ def test_means2d_retain_grad():
     (dict(opacities=torch.full((300,), 1.5)), "opacities"),
     (dict(scales=-torch.ones(300, 3)), "scales"),
     (dict(quats=torch.zeros(300, 4)), "quats"),
+    (dict(means=torch.full((300, 3), float("inf"))), "means"),
+    (dict(quats=torch.full((300, 4), float("nan"))), "quats"),
+    (dict(scales=torch.full((300, 3), float("nan"))), "scales"),
+    (dict(covars=torch.full((300, 6), float("nan"))), "covars"),
+    (dict(colors=torch.full((300, 3), float("nan"))), "colors"),
     (dict(means=torch.zeros(300, 3, dtype=torch.float64)), "means"),
     (dict(colors=torch.zeros(300)), "colors"),
     (dict(Ks=torch.zeros(1, 3, 3)), "Ks"),
@@ -363,3 +368,17 @@ def test_sh_degree_bad_input():
         splat_cpu.rasterization(**k, sh_degree=4)
     with pytest.raises(ValueError, match="at least 16 SH coefficients"):
         splat_cpu.rasterization(**{**k, "colors": torch.zeros(50, 9, 3)}, sh_degree=3)
+
+
+@pytest.mark.parametrize("where", [0, 299])
+@pytest.mark.parametrize("name,value,needle", [
+    ("means", float("nan"), "finite"), ("scales", 0.0, "positive"),
+    ("opacities", -0.1, r"in \[0, 1\]"), ("quats", float("inf"), "finite"),
+])
+def test_a_single_bad_value_is_found(where, name, value, needle):
+    k = kwargs(scene(N=300))
+    x = k[name].clone()
+    x[where] = value
+    k[name] = x
+    with pytest.raises(ValueError, match=f"`{name}` must be {needle}"):
+        splat_cpu.rasterization(**k)
