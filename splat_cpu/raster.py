@@ -111,8 +111,8 @@ def forward_kernel(nch: int):
         next_tile: wp.array(dtype=wp.int32),
         out_color: wp.array4d(dtype=float),
         out_alpha: wp.array3d(dtype=float),
-        out_T: wp.array3d(dtype=float),
-        out_last: wp.array3d(dtype=wp.int32),
+        out_T: wp.array(dtype=tile_mat),
+        out_last: wp.array(dtype=tile_mat),
     ):
         # tiles come from a counter shared by the threads' launches: no thread idles while
         # another still has expensive tiles
@@ -195,8 +195,9 @@ def forward_kernel(nch: int):
                         for c in range(wp.static(nch)):
                             out_color[cam, y, x, ch0 + c] = cv[c]
                         out_alpha[cam, y, x] = acc[r, i]
-                        out_T[cam, y, x] = T[r, i]
-                        out_last[cam, y, x] = start + int(last[r, i])
+        # what the backward needs, in tile order: whole-tile stores, not pixel scatters
+        out_T[t] = T
+        out_last[t] = last
 
     return raster_forward
 
@@ -218,8 +219,8 @@ def backward_kernel(nch: int):
         height: int,
         n_total: int,
         next_tile: wp.array(dtype=wp.int32),
-        out_T: wp.array3d(dtype=float),
-        out_last: wp.array3d(dtype=wp.int32),
+        out_T: wp.array(dtype=tile_mat),
+        out_last: wp.array(dtype=tile_mat),
         v_color: wp.array4d(dtype=float),
         v_alpha: wp.array3d(dtype=float),
         alpha_weight: float,
@@ -250,8 +251,10 @@ def backward_kernel(nch: int):
         cam, x0, y0 = tile_origin(t, n_tiles, tiles_x)
         start = tile_offsets[t]
 
-        T = tile_mat(0.0)
+        T = out_T[t]
+        stored_last = out_last[t]
         S = tile_mat(0.0)
+        # pixels outside the image keep −1: no blend of theirs is walked back
         last = tile_mat(-1.0)
         g0 = tile_mat(0.0)
         g1 = tile_mat(0.0)
@@ -265,10 +268,8 @@ def backward_kernel(nch: int):
                 for i in range(16):
                     x = int(x0) + i
                     if x < width:
-                        T[r, i] = out_T[cam, y, x]
-                        li = out_last[cam, y, x]
-                        last[r, i] = float(li - start)
-                        end = wp.max(end, li + 1)
+                        last[r, i] = stored_last[r, i]
+                        end = wp.max(end, start + int(stored_last[r, i]) + 1)
                         g0[r, i] = v_color[cam, y, x, ch0]
                         if wp.static(nch > 1):
                             g1[r, i] = v_color[cam, y, x, ch0 + 1]

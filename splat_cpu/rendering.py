@@ -203,13 +203,14 @@ class _Composite(torch.autograd.Function):
         flatten_ids = torch.cat(flats)
         pairs = torch.cat(packed) if C > 1 else packed[0]
 
-        # every pixel is written by its tile's task
+        # every pixel is written by its tile's task; T and the index of the last blend (from
+        # the tile's list start, −1: none), which only the backward reads, tile by tile
         render = torch.empty(C, height, width, D)
-        T = torch.empty(C, height, width)
         A = torch.empty(C, height, width)
-        last = torch.empty((C, height, width), dtype=torch.int32)
+        T = torch.empty(C * n_tiles, TILE, TILE)
+        last = torch.empty(C * n_tiles, TILE, TILE)
         common = (view(tile_offsets), view(flatten_ids), view(pairs, pair_vec), view(cols.view(C * N, D)))
-        outs = (view(render), view(A), view(T), view(last))
+        outs = (view(render), view(A), view(T, _raster.tile_mat), view(last, _raster.tile_mat))
         counters = torch.zeros(D, dtype=torch.int32)  # one per channel group: tiles taken
         for channels in _channel_groups(D):
             w_next = view(counters[channels[0]:channels[0] + 1])
@@ -243,7 +244,7 @@ class _Composite(torch.autograd.Function):
                    else v_alphas[..., 0].contiguous())
         cols = colors.detach().contiguous()
         common = (view(tile_offsets), view(flatten_ids), view(pairs, pair_vec), view(cols.view(C * N, D)))
-        pixels = (view(T), view(last), view(v_render), view(v_alpha))
+        pixels = (view(T, _raster.tile_mat), view(last, _raster.tile_mat), view(v_render), view(v_alpha))
         # per-thread gradient buffers (tiles on different threads share Gaussians), one tensor
         # so that zeroing and the final sum are one op each; a Gaussian's gradients share a
         # row, so a tile's update touches one cache line, not four:
