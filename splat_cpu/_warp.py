@@ -44,8 +44,21 @@ def view(t, dtype=None):
 
 @wp.func_native("union { int i; float f; } u; u.i = (127 - k) << 23; return u.f;")
 def pow2_neg(k: int) -> float:
-    """2^(−k) for 0 ≤ k ≤ 126, built from its exponent bits: warp has no bit cast. This and
-    `next_task` are the only native code in splat_cpu, one line each."""
+    """2^(−k) for 0 ≤ k ≤ 126, built from its exponent bits: warp has no bit cast. This,
+    `exponent_of`, `mantissa_of` and `next_task` are the only native code in splat_cpu, one
+    line each."""
+    ...
+
+
+@wp.func_native("union { float f; int i; } u; u.f = x; return ((u.i >> 23) & 0xff) - 127;")
+def exponent_of(x: float) -> int:
+    """e with x = m·2^e, 1 ≤ m < 2, for a positive normal float x (its exponent bits)."""
+    ...
+
+
+@wp.func_native("union { float f; int i; } u; u.f = x; u.i = (u.i & 0x007fffff) | 0x3f800000; return u.f;")
+def mantissa_of(x: float) -> float:
+    """m with x = m·2^e, 1 ≤ m < 2, for a positive normal float x (its mantissa bits)."""
     ...
 
 
@@ -79,6 +92,27 @@ def exp_neg(s: float):
     p = p * r - 1.0
     p = p * r + 1.0
     return p * pow2_neg(k)
+
+
+@wp.func
+def log_pos(x: float):
+    """ln x for a positive normal float, to ~1e-7 relative, as code clang can vectorise (libm's
+    logf is a call, which keeps a loop scalar). x = m·2^e with m folded into [√½, √2), then
+    ln m = 2 atanh(u), u = (m − 1)/(m + 1), |u| ≤ 0.172, by its series to u⁹ (the next term
+    is below 3e-10)."""
+    e = exponent_of(x)
+    m = mantissa_of(x)
+    big = m > 1.4142135623730951
+    m = wp.where(big, 0.5 * m, m)
+    ef = float(e) + wp.where(big, 1.0, 0.0)
+    u = (m - 1.0) / (m + 1.0)
+    t = u * u
+    p = float(1.0 / 9.0)
+    p = p * t + 1.0 / 7.0
+    p = p * t + 1.0 / 5.0
+    p = p * t + 1.0 / 3.0
+    p = p * t + 1.0
+    return ef * 0.6931471805599453 + 2.0 * u * p
 
 
 # Launches split between threads: warp releases the GIL while a CPU kernel runs, so disjoint

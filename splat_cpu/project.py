@@ -1,7 +1,8 @@
 """Projection of 3D Gaussians to screen-space ellipses (EWA), forward and hand-written backward.
 
-One task per Gaussian, looping over the cameras, so a task owns its Gaussian's gradient and
-launches can be split between threads without atomics. The semantics are those of
+Each task owns its Gaussians for all cameras, so launches split between threads without
+atomics: the forward takes blocks of 16 in vector lanes (19 against 40 ns a Gaussian), the
+backward one Gaussian, which owns its gradient. The semantics are those of
 `splat_cpu.reference.project`; the backward is the chain rule through each step, in reverse:
 
     q, s ─► M = R(q̂) S ─► A = J Rv M ─► Σ2d = A Aᵀ + eps2d·I ─► conic = Σ2d⁻¹
@@ -15,7 +16,7 @@ import torch
 import warp as wp
 
 from . import _warp
-from ._warp import DEVICE, MODULE_OPTIONS, parallel, view
+from ._warp import DEVICE, MODULE_OPTIONS, log_pos, parallel, view
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -104,7 +105,9 @@ def jacobian(mc: wp.vec3, z: float, K: wp.mat33, lim: wp.vec4):
     return mat23(K[0, 0] / z, 0.0, -K[0, 0] * jx / (z * z), 0.0, K[1, 1] / z, -K[1, 1] * jy / (z * z))
 
 
-@wp.kernel
+LANES = 16
+lanes = wp.types.vector(length=LANES, dtype=wp.float32)
+@wp.kernel(module="unique", module_options={**MODULE_OPTIONS, "max_unroll": 1})
 def project_forward(
     means: wp.array(dtype=wp.vec3),
     quats: wp.array(dtype=wp.vec4),
@@ -121,45 +124,151 @@ def project_forward(
     near: float,
     far: float,
     i0: int,
+    i1: int,
     means2d: wp.array2d(dtype=wp.vec2),
     conics: wp.array2d(dtype=wp.vec3),
     depths: wp.array2d(dtype=float),
     radii: wp.array2d(dtype=wp.vec2i),
 ):
-    i = wp.tid() + i0
-    _qn, _R, _s, M, cov = shape(i, use_quats, quats, scales, covars)
-    o = opacities[i]
+    """Gaussians i0 + 16·tid ... (up to i1), a block of 16 per task, held in 16-lane local
+    vectors: the loads and stores go lane by lane, and the maths between them runs as loops
+    over the lanes, which clang vectorises (one Gaussian at a time was scalar code, ~140
+    cycles each)."""
+    first = i0 + wp.tid() * LANES
+    # 1. the block's means and shapes (M = R(q̂) diag(s), or Σ), lane by lane
+    px = lanes()
+    py = lanes()
+    pz = lanes()
+    # M or Σ, entry by entry
+    g00 = lanes()
+    g01 = lanes()
+    g02 = lanes()
+    g10 = lanes()
+    g11 = lanes()
+    g12 = lanes()
+    g20 = lanes()
+    g21 = lanes()
+    g22 = lanes()
+    op = lanes()
+    for l in range(LANES):
+        i = wp.min(first + l, i1 - 1)
+        p = means[i]
+        px[l] = p[0]
+        py[l] = p[1]
+        pz[l] = p[2]
+        op[l] = opacities[i]
     # opacity-aware extent (gsplat): beyond it α < 1/255, so the box bounds every pixel used
-    extent = wp.min(3.33, wp.sqrt(2.0 * wp.log(wp.max(o, ALPHA_MIN) / ALPHA_MIN)))
+    extent = lanes()
+    for l in range(LANES):
+        extent[l] = wp.min(3.33, wp.sqrt(2.0 * log_pos(wp.max(op[l], ALPHA_MIN) / ALPHA_MIN)))
+    if use_quats != 0:
+        qw = lanes()
+        qx = lanes()
+        qy = lanes()
+        qz = lanes()
+        sx = lanes()
+        sy = lanes()
+        sz = lanes()
+        for l in range(LANES):
+            i = wp.min(first + l, i1 - 1)
+            q = quats[i]
+            sc = scales[i]
+            qw[l] = q[0]
+            qx[l] = q[1]
+            qy[l] = q[2]
+            qz[l] = q[3]
+            sx[l] = sc[0]
+            sy[l] = sc[1]
+            sz[l] = sc[2]
+        for l in range(LANES):
+            R = quat_to_rotmat(wp.normalize(wp.vec4(qw[l], qx[l], qy[l], qz[l])))
+            M = R * wp.diag(wp.vec3(sx[l], sy[l], sz[l]))
+            g00[l] = M[0, 0]
+            g01[l] = M[0, 1]
+            g02[l] = M[0, 2]
+            g10[l] = M[1, 0]
+            g11[l] = M[1, 1]
+            g12[l] = M[1, 2]
+            g20[l] = M[2, 0]
+            g21[l] = M[2, 1]
+            g22[l] = M[2, 2]
+    else:
+        for l in range(LANES):
+            M = covars[wp.min(first + l, i1 - 1)]
+            g00[l] = M[0, 0]
+            g01[l] = M[0, 1]
+            g02[l] = M[0, 2]
+            g10[l] = M[1, 0]
+            g11[l] = M[1, 1]
+            g12[l] = M[1, 2]
+            g20[l] = M[2, 0]
+            g21[l] = M[2, 1]
+            g22[l] = M[2, 2]
     for cam in range(n_cams):
         V = viewmats[cam]
         K = Ks[cam]
-        Rv, mc = to_camera(V, means[i])
-        # behind the camera the maths would divide by ~0: such Gaussians are dropped anyway
-        z = wp.max(mc[2], near)
-        J = jacobian(mc, z, K, fov_limits(K, width, height))
-        cov2 = wp.mat22(0.0)
+        lim = fov_limits(K, width, height)
+        # 2. the projection of all 16, as vector operations
+        mx = lanes()
+        my = lanes()
+        z = lanes()
+        ca = lanes()
+        cb = lanes()
+        cc = lanes()
         if use_quats != 0:
-            A = J * (Rv * M)
-            cov2 = A * wp.transpose(A)
+            for l in range(LANES):
+                Rv, mc = to_camera(V, wp.vec3(px[l], py[l], pz[l]))
+                # behind the camera the maths would divide by ~0: such Gaussians are dropped
+                zc = wp.max(mc[2], near)
+                A = jacobian(mc, zc, K, lim) * (Rv * wp.mat33(g00[l], g01[l], g02[l], g10[l], g11[l], g12[l], g20[l], g21[l], g22[l]))
+                cov2 = A * wp.transpose(A)
+                mx[l] = K[0, 0] * mc[0] / zc + K[0, 2]
+                my[l] = K[1, 1] * mc[1] / zc + K[1, 2]
+                z[l] = mc[2]
+                ca[l] = cov2[0, 0] + eps2d
+                cb[l] = cov2[0, 1]
+                cc[l] = cov2[1, 1] + eps2d
         else:
-            cov2 = J * (Rv * cov * wp.transpose(Rv)) * wp.transpose(J)
-        a = cov2[0, 0] + eps2d
-        b = cov2[0, 1]
-        c = cov2[1, 1] + eps2d
-        det = a * c - b * b
-        inv_det = 1.0 / wp.where(det > 0.0, det, 1.0)
-        mx = K[0, 0] * mc[0] / z + K[0, 2]
-        my = K[1, 1] * mc[1] / z + K[1, 2]
-        conics[cam, i] = wp.vec3(c * inv_det, -b * inv_det, a * inv_det)
-        means2d[cam, i] = wp.vec2(mx, my)
-        depths[cam, i] = mc[2]
-        rx = wp.ceil(extent * wp.sqrt(wp.max(a, 0.0)))
-        ry = wp.ceil(extent * wp.sqrt(wp.max(c, 0.0)))
-        keep = int(mc[2] >= near) * int(mc[2] <= far) * int(det > 0.0) * int(o >= ALPHA_MIN)
-        keep = keep * int(mx + rx > 0.0) * int(mx - rx < float(width))
-        keep = keep * int(my + ry > 0.0) * int(my - ry < float(height))
-        radii[cam, i] = wp.vec2i(int(rx) * keep, int(ry) * keep)
+            for l in range(LANES):
+                Rv, mc = to_camera(V, wp.vec3(px[l], py[l], pz[l]))
+                zc = wp.max(mc[2], near)
+                J = jacobian(mc, zc, K, lim)
+                cov2 = J * (Rv * wp.mat33(g00[l], g01[l], g02[l], g10[l], g11[l], g12[l], g20[l], g21[l], g22[l]) * wp.transpose(Rv)) * wp.transpose(J)
+                mx[l] = K[0, 0] * mc[0] / zc + K[0, 2]
+                my[l] = K[1, 1] * mc[1] / zc + K[1, 2]
+                z[l] = mc[2]
+                ca[l] = cov2[0, 0] + eps2d
+                cb[l] = cov2[0, 1]
+                cc[l] = cov2[1, 1] + eps2d
+        # 3. conics and radii, still as vector operations
+        rx = lanes()
+        ry = lanes()
+        for l in range(LANES):
+            a = ca[l]
+            b = cb[l]
+            c = cc[l]
+            det = a * c - b * b
+            inv_det = 1.0 / wp.where(det > 0.0, det, 1.0)
+            ca[l] = c * inv_det
+            cb[l] = -b * inv_det
+            cc[l] = a * inv_det
+            r_x = wp.ceil(extent[l] * wp.sqrt(wp.max(a, 0.0)))
+            r_y = wp.ceil(extent[l] * wp.sqrt(wp.max(c, 0.0)))
+            # masks as 0/1 floats: `and` would be a branch in the lane loop
+            keep = wp.where(z[l] >= near, 1.0, 0.0) * wp.where(z[l] <= far, 1.0, 0.0)
+            keep = keep * wp.where(det > 0.0, 1.0, 0.0) * wp.where(op[l] >= ALPHA_MIN, 1.0, 0.0)
+            keep = keep * wp.where(mx[l] + r_x > 0.0, 1.0, 0.0) * wp.where(mx[l] - r_x < float(width), 1.0, 0.0)
+            keep = keep * wp.where(my[l] + r_y > 0.0, 1.0, 0.0) * wp.where(my[l] - r_y < float(height), 1.0, 0.0)
+            rx[l] = r_x * keep
+            ry[l] = r_y * keep
+        # 4. results, lane by lane
+        for l in range(LANES):
+            i = first + l
+            if i < i1:
+                conics[cam, i] = wp.vec3(ca[l], cb[l], cc[l])
+                means2d[cam, i] = wp.vec2(mx[l], my[l])
+                depths[cam, i] = z[l]
+                radii[cam, i] = wp.vec2i(int(rx[l]), int(ry[l]))
 
 
 @wp.kernel
@@ -291,9 +400,9 @@ def project(means, quats, scales, covars, opacities, viewmats, Ks, width, height
     cams = (view(viewmats, dtype=wp.mat44), view(Ks, dtype=wp.mat33))
 
     def run(_slot, lo, hi):
-        wp.launch(project_forward, hi - lo,
+        wp.launch(project_forward, (hi - lo + LANES - 1) // LANES,
                   inputs=[*geo, view(opacities), *cams, C, width, height, eps2d, near,
-                          far, lo],
+                          far, lo, hi],
                   outputs=list(w_out), device=DEVICE)
 
     if N:

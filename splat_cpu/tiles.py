@@ -20,7 +20,7 @@ import torch
 import warp as wp
 
 from . import _warp
-from ._warp import DEVICE, MODULE_OPTIONS, parallel, view
+from ._warp import DEVICE, MODULE_OPTIONS, log_pos, parallel, view
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -35,7 +35,7 @@ def ellipse_threshold(o: float):
     """thr = 2 ln(255 o), widened by THR_SLACK. In a kernel, not torch: torch runs its log on
     OpenMP threads even for 10k values, and they then spin on the core that the tile kernels'
     second thread needs (10k Gaussians at 256²: forward 5.6 -> 4.3 ms)."""
-    return 2.0 * wp.log(wp.max(o, 1.0 / 255.0) * 255.0) * THR_SLACK + 1e-4
+    return 2.0 * log_pos(wp.max(o, 1.0 / 255.0) * 255.0) * THR_SLACK + 1e-4
 
 
 @wp.struct
