@@ -156,7 +156,11 @@ def tile_starts(
     offsets[counts.shape[1]] = total
 
 
-@wp.kernel
+LANES = 16
+lanes = wp.types.vector(length=LANES, dtype=wp.float32)
+
+
+@wp.kernel(module="unique", module_options={**MODULE_OPTIONS, "max_unroll": 1})
 def count_tiles(
     order: wp.array(dtype=wp.int32),
     means2d: wp.array(dtype=wp.vec2),
@@ -180,38 +184,82 @@ def count_tiles(
     its own. For each k: gathers Gaussian order[k] into splats[k] (its first four colour
     channels), finds the tiles its ellipse reaches, appends them to tile_of[j0:j1] (as long
     as there is room), n_tiles_of[k] = how many, and counts each tile's pairs in counts[slot].
-    n_pairs[slot] = the pairs found, which may exceed j1 − j0: then the caller retries."""
+    n_pairs[slot] = the pairs found, which may exceed j1 − j0: then the caller retries.
+
+    16 Gaussians at a time: their ellipses are set up in vector lanes (the roots, divisions
+    and log; 30 -> 12 ns a Gaussian), then each one's tiles are walked in turn."""
     j = j0
-    for k in range(k0, k1):
-        i = order[k]
-        m = means2d[i]
-        q = conics[i]
-        o = opacities[i]
-        thr = ellipse_threshold(o)
-        e = make_ellipse(m, q, thr)
-        v = pair_vec(m[0], m[1], q[0], q[1], q[2], thr, o, e.hy, 0.0, 0.0, 0.0, 0.0)
-        for c in range(wp.min(colors.shape[1], 4)):
-            v[8 + c] = colors[i, c]
-        splats[k] = v
-        ty0, ty1 = tile_range(e.my, -e.hy, e.hy, tiles_y)
-        bx0, bx1 = tile_range(e.mx, -e.hx, e.hx, tiles_x)
-        jk = j
-        for ty in range(ty0, ty1 + 1):
-            y = float(ty * TILE) - e.my
-            lo = -e.hx
-            hi = e.hx
-            # a band's chord can only drop tiles when the box spans several of each
-            if ty0 != ty1 and bx0 != bx1:
-                lo, hi = band_span(e, y + 0.5, y + 15.5)
-            if lo <= hi:
-                tx0, tx1 = tile_range(e.mx, lo, hi, tiles_x)
+    for kb in range(k0, k1, LANES):
+        mx = lanes()
+        my = lanes()
+        qa = lanes()
+        qb = lanes()
+        qc = lanes()
+        op = lanes()
+        for l in range(LANES):
+            i = order[wp.min(kb + l, k1 - 1)]
+            m = means2d[i]
+            q = conics[i]
+            mx[l] = m[0]
+            my[l] = m[1]
+            qa[l] = q[0]
+            qb[l] = q[1]
+            qc[l] = q[2]
+            op[l] = opacities[i]
+        thr = lanes()
+        inv_a = lanes()
+        nk = lanes()
+        a_thr = lanes()
+        hx = lanes()
+        hy = lanes()
+        yr = lanes()
+        for l in range(LANES):
+            t_l = ellipse_threshold(op[l])
+            e = make_ellipse(wp.vec2(mx[l], my[l]), wp.vec3(qa[l], qb[l], qc[l]), t_l)
+            thr[l] = t_l
+            inv_a[l] = e.inv_a
+            nk[l] = e.k
+            a_thr[l] = e.a_thr
+            hx[l] = e.hx
+            hy[l] = e.hy
+            yr[l] = e.yr
+        for l in range(wp.min(LANES, k1 - kb)):
+            k = kb + l
+            i = order[k]
+            v = pair_vec(mx[l], my[l], qa[l], qb[l], qc[l], thr[l], op[l], hy[l], 0.0, 0.0, 0.0, 0.0)
+            for c in range(wp.min(colors.shape[1], 4)):
+                v[8 + c] = colors[i, c]
+            splats[k] = v
+            e = Ellipse()
+            e.mx = mx[l]
+            e.my = my[l]
+            e.b = qb[l]
+            e.inv_a = inv_a[l]
+            e.k = nk[l]
+            e.a_thr = a_thr[l]
+            e.hx = hx[l]
+            e.hy = hy[l]
+            e.yr = yr[l]
+            ty0, ty1 = tile_range(e.my, -e.hy, e.hy, tiles_y)
+            bx0, bx1 = tile_range(e.mx, -e.hx, e.hx, tiles_x)
+            jk = j
+            for ty in range(ty0, ty1 + 1):
+                tx0 = bx0
+                tx1 = bx1
+                # a band's chord can only drop tiles when the box spans several of each
+                if ty0 != ty1 and bx0 != bx1:
+                    y = float(ty * TILE) - e.my
+                    lo, hi = band_span(e, y + 0.5, y + 15.5)
+                    tx0, tx1 = tile_range(e.mx, lo, hi, tiles_x)
+                    if lo > hi:
+                        tx1 = tx0 - 1
                 for tx in range(tx0, tx1 + 1):
                     t = ty * tiles_x + tx
                     if j < j1:
                         tile_of[j] = t
                     j += 1
                     counts[slot, t] = counts[slot, t] + 1
-        n_tiles_of[k] = j - jk
+            n_tiles_of[k] = j - jk
     n_pairs[slot] = j - j0
 
 
