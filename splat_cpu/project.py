@@ -16,7 +16,7 @@ import torch
 import warp as wp
 
 from . import _warp
-from ._warp import DEVICE, MODULE_OPTIONS, log_pos, parallel, view
+from ._warp import DEVICE, MODULE_OPTIONS, log_pos, next_task, on_all_threads, view
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -107,6 +107,10 @@ def jacobian(mc: wp.vec3, z: float, K: wp.mat33, lim: wp.vec4):
 
 LANES = 16
 lanes = wp.types.vector(length=LANES, dtype=wp.float32)
+# Gaussians per task in both directions: the threads take chunks from a shared counter, so a
+# thread slowed down (e.g. by torch's OpenMP threads spinning on its core) takes fewer; a
+# chunk per 16 Gaussians cost more in contended atomics than the balance gained
+CHUNK = wp.constant(512)
 @wp.kernel(module="unique", module_options={**MODULE_OPTIONS, "max_unroll": 1})
 def project_forward(
     means: wp.array(dtype=wp.vec3),
@@ -123,156 +127,159 @@ def project_forward(
     eps2d: float,
     near: float,
     far: float,
-    i0: int,
     i1: int,
+    next_chunk: wp.array(dtype=wp.int32),
     means2d: wp.array2d(dtype=wp.vec2),
     conics: wp.array2d(dtype=wp.vec3),
     depths: wp.array2d(dtype=float),
     radii: wp.array2d(dtype=wp.vec2i),
 ):
-    """Gaussians i0 + 16·tid ... (up to i1), a block of 16 per task, held in 16-lane local
-    vectors: the loads and stores go lane by lane, and the maths between them runs as loops
-    over the lanes, which clang vectorises (one Gaussian at a time was scalar code, ~140
-    cycles each)."""
-    first = i0 + wp.tid() * LANES
-    # 1. the block's means and shapes (M = R(q̂) diag(s), or Σ), lane by lane
-    px = lanes()
-    py = lanes()
-    pz = lanes()
-    # M or Σ, entry by entry
-    g00 = lanes()
-    g01 = lanes()
-    g02 = lanes()
-    g10 = lanes()
-    g11 = lanes()
-    g12 = lanes()
-    g20 = lanes()
-    g21 = lanes()
-    g22 = lanes()
-    op = lanes()
-    for l in range(LANES):
-        i = wp.min(first + l, i1 - 1)
-        p = means[i]
-        px[l] = p[0]
-        py[l] = p[1]
-        pz[l] = p[2]
-        op[l] = opacities[i]
-    # opacity-aware extent (gsplat): beyond it α < 1/255, so the box bounds every pixel used
-    extent = lanes()
-    for l in range(LANES):
-        extent[l] = wp.min(3.33, wp.sqrt(2.0 * log_pos(wp.max(op[l], ALPHA_MIN) / ALPHA_MIN)))
-    if use_quats != 0:
-        qw = lanes()
-        qx = lanes()
-        qy = lanes()
-        qz = lanes()
-        sx = lanes()
-        sy = lanes()
-        sz = lanes()
+    """A CHUNK of Gaussians per task (chunk numbers from the counter next_chunk, shared by the
+    threads' launches; i1 Gaussians in all), 16 at a time in 16-lane local vectors: the
+    loads and stores go lane by lane, and the maths between them runs as loops over the
+    lanes, which clang vectorises (one Gaussian at a time was scalar code, ~140 cycles)."""
+    c0 = next_task(next_chunk) * CHUNK
+    for first in range(c0, wp.min(c0 + CHUNK, i1), LANES):
+        # 1. the block's means and shapes (M = R(q̂) diag(s), or Σ), lane by lane
+        px = lanes()
+        py = lanes()
+        pz = lanes()
+        # M or Σ, entry by entry
+        g00 = lanes()
+        g01 = lanes()
+        g02 = lanes()
+        g10 = lanes()
+        g11 = lanes()
+        g12 = lanes()
+        g20 = lanes()
+        g21 = lanes()
+        g22 = lanes()
+        op = lanes()
         for l in range(LANES):
             i = wp.min(first + l, i1 - 1)
-            q = quats[i]
-            sc = scales[i]
-            qw[l] = q[0]
-            qx[l] = q[1]
-            qy[l] = q[2]
-            qz[l] = q[3]
-            sx[l] = sc[0]
-            sy[l] = sc[1]
-            sz[l] = sc[2]
+            p = means[i]
+            px[l] = p[0]
+            py[l] = p[1]
+            pz[l] = p[2]
+            op[l] = opacities[i]
+        # opacity-aware extent (gsplat): beyond it α < 1/255, so the box bounds every pixel used
+        extent = lanes()
         for l in range(LANES):
-            R = quat_to_rotmat(wp.normalize(wp.vec4(qw[l], qx[l], qy[l], qz[l])))
-            M = R * wp.diag(wp.vec3(sx[l], sy[l], sz[l]))
-            g00[l] = M[0, 0]
-            g01[l] = M[0, 1]
-            g02[l] = M[0, 2]
-            g10[l] = M[1, 0]
-            g11[l] = M[1, 1]
-            g12[l] = M[1, 2]
-            g20[l] = M[2, 0]
-            g21[l] = M[2, 1]
-            g22[l] = M[2, 2]
-    else:
-        for l in range(LANES):
-            M = covars[wp.min(first + l, i1 - 1)]
-            g00[l] = M[0, 0]
-            g01[l] = M[0, 1]
-            g02[l] = M[0, 2]
-            g10[l] = M[1, 0]
-            g11[l] = M[1, 1]
-            g12[l] = M[1, 2]
-            g20[l] = M[2, 0]
-            g21[l] = M[2, 1]
-            g22[l] = M[2, 2]
-    for cam in range(n_cams):
-        V = viewmats[cam]
-        K = Ks[cam]
-        lim = fov_limits(K, width, height)
-        # 2. the projection of all 16, as vector operations
-        mx = lanes()
-        my = lanes()
-        z = lanes()
-        ca = lanes()
-        cb = lanes()
-        cc = lanes()
+            extent[l] = wp.min(3.33, wp.sqrt(2.0 * log_pos(wp.max(op[l], ALPHA_MIN) / ALPHA_MIN)))
         if use_quats != 0:
+            qw = lanes()
+            qx = lanes()
+            qy = lanes()
+            qz = lanes()
+            sx = lanes()
+            sy = lanes()
+            sz = lanes()
             for l in range(LANES):
-                Rv, mc = to_camera(V, wp.vec3(px[l], py[l], pz[l]))
-                # behind the camera the maths would divide by ~0: such Gaussians are dropped
-                zc = wp.max(mc[2], near)
-                A = jacobian(mc, zc, K, lim) * (Rv * wp.mat33(g00[l], g01[l], g02[l], g10[l], g11[l], g12[l], g20[l], g21[l], g22[l]))
-                cov2 = A * wp.transpose(A)
-                mx[l] = K[0, 0] * mc[0] / zc + K[0, 2]
-                my[l] = K[1, 1] * mc[1] / zc + K[1, 2]
-                z[l] = mc[2]
-                ca[l] = cov2[0, 0] + eps2d
-                cb[l] = cov2[0, 1]
-                cc[l] = cov2[1, 1] + eps2d
+                i = wp.min(first + l, i1 - 1)
+                q = quats[i]
+                sc = scales[i]
+                qw[l] = q[0]
+                qx[l] = q[1]
+                qy[l] = q[2]
+                qz[l] = q[3]
+                sx[l] = sc[0]
+                sy[l] = sc[1]
+                sz[l] = sc[2]
+            for l in range(LANES):
+                R = quat_to_rotmat(wp.normalize(wp.vec4(qw[l], qx[l], qy[l], qz[l])))
+                M = R * wp.diag(wp.vec3(sx[l], sy[l], sz[l]))
+                g00[l] = M[0, 0]
+                g01[l] = M[0, 1]
+                g02[l] = M[0, 2]
+                g10[l] = M[1, 0]
+                g11[l] = M[1, 1]
+                g12[l] = M[1, 2]
+                g20[l] = M[2, 0]
+                g21[l] = M[2, 1]
+                g22[l] = M[2, 2]
         else:
             for l in range(LANES):
-                Rv, mc = to_camera(V, wp.vec3(px[l], py[l], pz[l]))
-                zc = wp.max(mc[2], near)
-                J = jacobian(mc, zc, K, lim)
-                cov2 = J * (Rv * wp.mat33(g00[l], g01[l], g02[l], g10[l], g11[l], g12[l], g20[l], g21[l], g22[l]) * wp.transpose(Rv)) * wp.transpose(J)
-                mx[l] = K[0, 0] * mc[0] / zc + K[0, 2]
-                my[l] = K[1, 1] * mc[1] / zc + K[1, 2]
-                z[l] = mc[2]
-                ca[l] = cov2[0, 0] + eps2d
-                cb[l] = cov2[0, 1]
-                cc[l] = cov2[1, 1] + eps2d
-        # 3. conics and radii, still as vector operations
-        rx = lanes()
-        ry = lanes()
-        for l in range(LANES):
-            a = ca[l]
-            b = cb[l]
-            c = cc[l]
-            det = a * c - b * b
-            inv_det = 1.0 / wp.where(det > 0.0, det, 1.0)
-            ca[l] = c * inv_det
-            cb[l] = -b * inv_det
-            cc[l] = a * inv_det
-            r_x = wp.ceil(extent[l] * wp.sqrt(wp.max(a, 0.0)))
-            r_y = wp.ceil(extent[l] * wp.sqrt(wp.max(c, 0.0)))
-            # masks as 0/1 floats: `and` would be a branch in the lane loop
-            keep = wp.where(z[l] >= near, 1.0, 0.0) * wp.where(z[l] <= far, 1.0, 0.0)
-            keep = keep * wp.where(det > 0.0, 1.0, 0.0) * wp.where(op[l] >= ALPHA_MIN, 1.0, 0.0)
-            keep = keep * wp.where(mx[l] + r_x > 0.0, 1.0, 0.0) * wp.where(mx[l] - r_x < float(width), 1.0, 0.0)
-            keep = keep * wp.where(my[l] + r_y > 0.0, 1.0, 0.0) * wp.where(my[l] - r_y < float(height), 1.0, 0.0)
-            rx[l] = r_x * keep
-            ry[l] = r_y * keep
-        # 4. results, lane by lane
-        for l in range(LANES):
-            i = first + l
-            if i < i1:
-                conics[cam, i] = wp.vec3(ca[l], cb[l], cc[l])
-                means2d[cam, i] = wp.vec2(mx[l], my[l])
-                depths[cam, i] = z[l]
-                radii[cam, i] = wp.vec2i(int(rx[l]), int(ry[l]))
+                M = covars[wp.min(first + l, i1 - 1)]
+                g00[l] = M[0, 0]
+                g01[l] = M[0, 1]
+                g02[l] = M[0, 2]
+                g10[l] = M[1, 0]
+                g11[l] = M[1, 1]
+                g12[l] = M[1, 2]
+                g20[l] = M[2, 0]
+                g21[l] = M[2, 1]
+                g22[l] = M[2, 2]
+        for cam in range(n_cams):
+            V = viewmats[cam]
+            K = Ks[cam]
+            lim = fov_limits(K, width, height)
+            # 2. the projection of all 16, as vector operations
+            mx = lanes()
+            my = lanes()
+            z = lanes()
+            ca = lanes()
+            cb = lanes()
+            cc = lanes()
+            if use_quats != 0:
+                for l in range(LANES):
+                    Rv, mc = to_camera(V, wp.vec3(px[l], py[l], pz[l]))
+                    # behind the camera the maths would divide by ~0: such Gaussians are dropped
+                    zc = wp.max(mc[2], near)
+                    A = jacobian(mc, zc, K, lim) * (Rv * wp.mat33(g00[l], g01[l], g02[l], g10[l], g11[l], g12[l], g20[l], g21[l], g22[l]))
+                    cov2 = A * wp.transpose(A)
+                    mx[l] = K[0, 0] * mc[0] / zc + K[0, 2]
+                    my[l] = K[1, 1] * mc[1] / zc + K[1, 2]
+                    z[l] = mc[2]
+                    ca[l] = cov2[0, 0] + eps2d
+                    cb[l] = cov2[0, 1]
+                    cc[l] = cov2[1, 1] + eps2d
+            else:
+                for l in range(LANES):
+                    Rv, mc = to_camera(V, wp.vec3(px[l], py[l], pz[l]))
+                    zc = wp.max(mc[2], near)
+                    J = jacobian(mc, zc, K, lim)
+                    cov2 = J * (Rv * wp.mat33(g00[l], g01[l], g02[l], g10[l], g11[l], g12[l], g20[l], g21[l], g22[l]) * wp.transpose(Rv)) * wp.transpose(J)
+                    mx[l] = K[0, 0] * mc[0] / zc + K[0, 2]
+                    my[l] = K[1, 1] * mc[1] / zc + K[1, 2]
+                    z[l] = mc[2]
+                    ca[l] = cov2[0, 0] + eps2d
+                    cb[l] = cov2[0, 1]
+                    cc[l] = cov2[1, 1] + eps2d
+            # 3. conics and radii, still as vector operations
+            rx = lanes()
+            ry = lanes()
+            for l in range(LANES):
+                a = ca[l]
+                b = cb[l]
+                c = cc[l]
+                det = a * c - b * b
+                inv_det = 1.0 / wp.where(det > 0.0, det, 1.0)
+                ca[l] = c * inv_det
+                cb[l] = -b * inv_det
+                cc[l] = a * inv_det
+                r_x = wp.ceil(extent[l] * wp.sqrt(wp.max(a, 0.0)))
+                r_y = wp.ceil(extent[l] * wp.sqrt(wp.max(c, 0.0)))
+                # masks as 0/1 floats: `and` would be a branch in the lane loop
+                keep = wp.where(z[l] >= near, 1.0, 0.0) * wp.where(z[l] <= far, 1.0, 0.0)
+                keep = keep * wp.where(det > 0.0, 1.0, 0.0) * wp.where(op[l] >= ALPHA_MIN, 1.0, 0.0)
+                keep = keep * wp.where(mx[l] + r_x > 0.0, 1.0, 0.0) * wp.where(mx[l] - r_x < float(width), 1.0, 0.0)
+                keep = keep * wp.where(my[l] + r_y > 0.0, 1.0, 0.0) * wp.where(my[l] - r_y < float(height), 1.0, 0.0)
+                rx[l] = r_x * keep
+                ry[l] = r_y * keep
+            # 4. results, lane by lane
+            for l in range(LANES):
+                i = first + l
+                if i < i1:
+                    conics[cam, i] = wp.vec3(ca[l], cb[l], cc[l])
+                    means2d[cam, i] = wp.vec2(mx[l], my[l])
+                    depths[cam, i] = z[l]
+                    radii[cam, i] = wp.vec2i(int(rx[l]), int(ry[l]))
 
 
-@wp.kernel
-def project_backward(
+
+@wp.func
+def gaussian_vjp(
+    i: int,
     means: wp.array(dtype=wp.vec3),
     quats: wp.array(dtype=wp.vec4),
     scales: wp.array(dtype=wp.vec3),
@@ -285,7 +292,6 @@ def project_backward(
     height: int,
     eps2d: float,
     near: float,
-    i0: int,
     conics: wp.array2d(dtype=wp.vec3),
     radii: wp.array2d(dtype=wp.vec2i),
     v_means2d: wp.array2d(dtype=wp.vec2),
@@ -296,7 +302,7 @@ def project_backward(
     v_scales: wp.array(dtype=wp.vec3),
     v_covars: wp.array(dtype=wp.mat33),
 ):
-    i = wp.tid() + i0
+    """The projection's backward for Gaussian i, all cameras."""
     # Σ2d = A Aᵀ, A = J Rv M: dL/dA = 2 dL/dΣ2d · A and dL/dM = Σ_cams (J Rv)ᵀ dL/dA
     qn, R, s, M, cov = shape(i, use_quats, quats, scales, covars)
     v_mean = wp.vec3(0.0)
@@ -372,6 +378,41 @@ def project_backward(
         v_covars[i] = v_cov
 
 
+@wp.kernel
+def project_backward(
+    means: wp.array(dtype=wp.vec3),
+    quats: wp.array(dtype=wp.vec4),
+    scales: wp.array(dtype=wp.vec3),
+    covars: wp.array(dtype=wp.mat33),
+    use_quats: int,
+    viewmats: wp.array(dtype=wp.mat44),
+    Ks: wp.array(dtype=wp.mat33),
+    n_cams: int,
+    width: int,
+    height: int,
+    eps2d: float,
+    near: float,
+    n: int,
+    next_chunk: wp.array(dtype=wp.int32),
+    conics: wp.array2d(dtype=wp.vec3),
+    radii: wp.array2d(dtype=wp.vec2i),
+    v_means2d: wp.array2d(dtype=wp.vec2),
+    v_conics: wp.array2d(dtype=wp.vec3),
+    v_depths: wp.array2d(dtype=float),
+    v_means: wp.array(dtype=wp.vec3),
+    v_quats: wp.array(dtype=wp.vec4),
+    v_scales: wp.array(dtype=wp.vec3),
+    v_covars: wp.array(dtype=wp.mat33),
+):
+    """A CHUNK of Gaussians per task, from the shared counter next_chunk, as in
+    `project_forward`."""
+    first = next_task(next_chunk) * CHUNK
+    for i in range(first, wp.min(first + CHUNK, n)):
+        gaussian_vjp(i, means, quats, scales, covars, use_quats, viewmats, Ks, n_cams, width,
+                     height, eps2d, near, conics, radii, v_means2d, v_conics, v_depths, v_means,
+                     v_quats, v_scales, v_covars)
+
+
 def _arrays(means, quats, scales, covars):
     """Warp views of the geometry; the unused representation is an empty array."""
     use_quats = covars is None
@@ -388,6 +429,15 @@ def _arrays(means, quats, scales, covars):
     )
 
 
+def _share(run, n_gaussians, n_chunks):
+    """run(slot) on every thread from PARALLEL_MIN Gaussians, else once here; its launches
+    take their blocks from a shared counter."""
+    if n_gaussians >= _warp.PARALLEL_MIN:
+        on_all_threads(run, n_chunks)
+    elif n_gaussians:
+        run(0)
+
+
 def project(means, quats, scales, covars, opacities, viewmats, Ks, width, height, eps2d, near,
             far, out):
     """Forward projection. Torch tensors in (contiguous float32; covars [N,3,3] or None, then
@@ -399,14 +449,14 @@ def project(means, quats, scales, covars, opacities, viewmats, Ks, width, height
              view(out[2]), view(out[3], dtype=wp.vec2i))
     cams = (view(viewmats, dtype=wp.mat44), view(Ks, dtype=wp.mat33))
 
-    def run(_slot, lo, hi):
-        wp.launch(project_forward, (hi - lo + LANES - 1) // LANES,
-                  inputs=[*geo, view(opacities), *cams, C, width, height, eps2d, near,
-                          far, lo, hi],
-                  outputs=list(w_out), device=DEVICE)
+    n_chunks = (N + CHUNK - 1) // CHUNK
+    counter = torch.zeros(1, dtype=torch.int32)
+    ins = [*geo, view(opacities), *cams, C, width, height, eps2d, near, far, N, view(counter)]
 
-    if N:
-        parallel(run, N, min_items=_warp.PARALLEL_MIN)
+    def run(_slot):
+        wp.launch(project_forward, n_chunks, inputs=ins, outputs=list(w_out), device=DEVICE)
+
+    _share(run, N, n_chunks)
 
 
 def project_vjp(means, quats, scales, covars, viewmats, Ks, width, height, eps2d, near, conics,
@@ -427,12 +477,14 @@ def project_vjp(means, quats, scales, covars, viewmats, Ks, width, height, eps2d
     outs = [view(v_means, dtype=wp.vec3), view(v_quats, dtype=wp.vec4),
             view(v_scales, dtype=wp.vec3), view(v_covars, dtype=wp.mat33)]
 
-    def run(_slot, lo, hi):
-        wp.launch(project_backward, hi - lo, inputs=[*ins, lo, *tail], outputs=outs,
-                  device=DEVICE)
+    n_chunks = (N + CHUNK - 1) // CHUNK
+    counter = torch.zeros(1, dtype=torch.int32)
 
-    if N:
-        parallel(run, N, min_items=_warp.PARALLEL_MIN)
+    def run(_slot):
+        wp.launch(project_backward, n_chunks, inputs=[*ins, N, view(counter), *tail],
+                  outputs=outs, device=DEVICE)
+
+    _share(run, N, n_chunks)
     if covars is None:
         return v_means, v_quats, v_scales
     return v_means, v_covars

@@ -148,13 +148,14 @@ class _Projection(torch.autograd.Function):
         _init()
         C, N = viewmats.shape[0], means.shape[0]
         outs = (torch.empty(C, N, 2), torch.empty(C, N, 3), torch.empty(C, N),
-                torch.zeros(C, N, 2, dtype=torch.int32))
+                torch.empty(C, N, 2, dtype=torch.int32))
         geo = [t.detach().contiguous() if t is not None else None
                for t in (means, quats, scales, covars)]
         cams = (viewmats.detach().contiguous(), Ks.detach().contiguous())
         _project.project(*geo, opacities.detach().contiguous(), *cams, width, height, eps2d,
                          near, far, outs)
         ctx.geo, ctx.cams = geo, cams
+        ctx.set_materialize_grads(False)  # unused outputs get None, not zeros torch fills
         ctx.args = (width, height, eps2d, near)
         ctx.save_for_backward(outs[1], outs[3])
         ctx.mark_non_differentiable(outs[3])
@@ -165,7 +166,7 @@ class _Projection(torch.autograd.Function):
         conics, radii = (t.detach() for t in ctx.saved_tensors)
         # strided views are fine (the composite's gradients come as columns of one buffer),
         # as long as each row's components are adjacent
-        grads = [torch.zeros_like(o) if v is None else v if v.stride(-1) == 1 else v.contiguous()
+        grads = [_zeros(o.shape) if v is None else v if v.stride(-1) == 1 else v.contiguous()
                  for v, o in zip((v_means2d, v_conics, v_depths), (conics[..., :2], conics,
                                                                   conics[..., 0]))]
         vjp = _project.project_vjp(*ctx.geo, *ctx.cams, *ctx.args, conics, radii, *grads)
@@ -174,6 +175,13 @@ class _Projection(torch.autograd.Function):
             return v_means, v_quats, v_scales, None, None, None, None, None, None, None, None, None
         v_means, v_covars = vjp
         return v_means, None, None, v_covars, None, None, None, None, None, None, None, None
+
+
+def _zeros(shape) -> torch.Tensor:
+    """A float32 zero tensor from numpy: torch fills large tensors (and sums them) on its
+    OpenMP threads, which then spin for milliseconds on the core that the kernels' second
+    thread needs (100k Gaussians at 512²: projection backward 6.7 -> 3.6 ms median)."""
+    return torch.from_numpy(np.zeros(shape, dtype=np.float32))
 
 
 def _channel_groups(D: int):
@@ -199,8 +207,9 @@ class _Composite(torch.autograd.Function):
             flats.append(flat)
             packed.append(pairs)
             total += flat.numel()
+        # (torch.cat copies even one tensor, on OpenMP threads: see _zeros)
         tile_offsets = torch.cat(offsets)
-        flatten_ids = torch.cat(flats)
+        flatten_ids = torch.cat(flats) if C > 1 else flats[0]
         pairs = torch.cat(packed) if C > 1 else packed[0]
 
         # every pixel is written by its tile's task; T and the index of the last blend (from
@@ -228,6 +237,7 @@ class _Composite(torch.autograd.Function):
         ctx.save_for_backward(means2d, conics, opacities, colors, tile_offsets, flatten_ids, T,
                               last, pairs)
         ctx.dims = (width, height, tiles_x, n_tiles)
+        ctx.set_materialize_grads(False)
         ctx.mark_non_differentiable(tile_offsets, flatten_ids)
         return render, A[..., None], tile_offsets, flatten_ids
 
@@ -239,8 +249,8 @@ class _Composite(torch.autograd.Function):
         if flatten_ids.numel() == 0:
             return (torch.zeros_like(means2d), torch.zeros_like(conics),
                     torch.zeros_like(opacities), torch.zeros_like(colors), None, None, None, None)
-        v_render = torch.zeros(C, height, width, D) if v_render is None else v_render.contiguous()
-        v_alpha = (torch.zeros(C, height, width) if v_alphas is None
+        v_render = _zeros((C, height, width, D)) if v_render is None else v_render.contiguous()
+        v_alpha = (_zeros((C, height, width)) if v_alphas is None
                    else v_alphas[..., 0].contiguous())
         cols = colors.detach().contiguous()
         common = (view(tile_offsets), view(flatten_ids), view(pairs, pair_vec), view(cols.view(C * N, D)))
@@ -249,7 +259,7 @@ class _Composite(torch.autograd.Function):
         # so that zeroing and the final sum are one op each; a Gaussian's gradients share a
         # row, so a tile's update touches one cache line, not four:
         # [thread, C·N, (means2d 2, conics 3, opacity 1, colours D)]
-        buf = torch.zeros(_warp.NUM_THREADS, C * N, 6 + D)
+        buf = _zeros((_warp.NUM_THREADS, C * N, 6 + D))
         w_bufs = [(view(b[:, 0:2], dtype=wp.vec2), view(b[:, 2:5], dtype=wp.vec3),
                    view(b[:, 5]), view(b[:, 6:])) for b in buf]
         used = 1
@@ -263,7 +273,9 @@ class _Composite(torch.autograd.Function):
                                  *pixels, alpha_weight, w_bufs[slot])
 
             used = max(used, len(on_all_threads(run, C * n_tiles)))
-        total = buf[:used].sum(0) if used > 1 else buf[0]
+        for slot in range(1, used):  # into the first buffer, in numpy (see _zeros)
+            np.add(buf[0].numpy(), buf[slot].numpy(), out=buf[0].numpy())
+        total = buf[0]
         return (total[:, 0:2].reshape(C, N, 2), total[:, 2:5].reshape(C, N, 3),
                 total[:, 5].reshape(C, N), total[:, 6:].reshape(C, N, D), None, None, None, None)
 
