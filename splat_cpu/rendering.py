@@ -149,10 +149,10 @@ class _Projection(torch.autograd.Function):
         C, N = viewmats.shape[0], means.shape[0]
         outs = (torch.empty(C, N, 2), torch.empty(C, N, 3), torch.empty(C, N),
                 torch.empty(C, N, 2, dtype=torch.int32))
-        geo = [t.detach().contiguous() if t is not None else None
+        geo = [_contiguous(t) if t is not None else None
                for t in (means, quats, scales, covars)]
-        cams = (viewmats.detach().contiguous(), Ks.detach().contiguous())
-        _project.project(*geo, opacities.detach().contiguous(), *cams, width, height, eps2d,
+        cams = (_contiguous(viewmats), _contiguous(Ks))
+        _project.project(*geo, _contiguous(opacities), *cams, width, height, eps2d,
                          near, far, outs)
         ctx.geo, ctx.cams = geo, cams
         ctx.set_materialize_grads(False)  # unused outputs get None, not zeros torch fills
@@ -166,7 +166,7 @@ class _Projection(torch.autograd.Function):
         conics, radii = (t.detach() for t in ctx.saved_tensors)
         # strided views are fine (the composite's gradients come as columns of one buffer),
         # as long as each row's components are adjacent
-        grads = [_zeros(o.shape) if v is None else v if v.stride(-1) == 1 else v.contiguous()
+        grads = [_zeros(o.shape) if v is None else v if v.stride(-1) == 1 else _contiguous(v)
                  for v, o in zip((v_means2d, v_conics, v_depths), (conics[..., :2], conics,
                                                                   conics[..., 0]))]
         vjp = _project.project_vjp(*ctx.geo, *ctx.cams, *ctx.args, conics, radii, *grads)
@@ -184,6 +184,22 @@ def _zeros(shape) -> torch.Tensor:
     return torch.from_numpy(np.zeros(shape, dtype=np.float32))
 
 
+def _contiguous(t: torch.Tensor) -> torch.Tensor:
+    """t detached and contiguous, copied by numpy if need be (see _zeros)."""
+    t = t.detach()
+    return t if t.is_contiguous() else torch.from_numpy(np.ascontiguousarray(t.numpy()))
+
+
+def _cat(tensors: list) -> torch.Tensor:
+    """torch.cat in numpy, and no copy of a single tensor (torch.cat copies, on OpenMP threads:
+    see _zeros)."""
+    if len(tensors) == 1:
+        return tensors[0]
+    out = np.concatenate([t.numpy() for t in tensors])
+    # (an empty result can come with strides warp rejects)
+    return torch.from_numpy(out) if out.size else torch.empty(out.shape, dtype=tensors[0].dtype)
+
+
 def _channel_groups(D: int):
     """(first channel, count) of each group of up to 4 channels the kernels composite at once."""
     return [(j, min(4, D - j)) for j in range(0, D, 4)]
@@ -197,20 +213,17 @@ class _Composite(torch.autograd.Function):
         C, N, D = colors.shape
         tiles_x = (width + TILE - 1) // TILE
         n_tiles = tiles_x * ((height + TILE - 1) // TILE)
-        offsets, flats, packed, total = [torch.zeros(1, dtype=torch.int32)], [], [], 0
-        cols = colors.detach().contiguous()
+        offsets, flats, packed, total = [], [], [], 0
+        cols = _contiguous(colors)
         for cam in range(C):
             off, flat, pairs = bin_gaussians(means2d[cam].detach(), conics[cam].detach(),
                                              opacities[cam].detach(), cols[cam], radii[cam],
                                              depths[cam].detach(), width, height, base=cam * N)
-            offsets.append(off[1:] + total)
+            offsets.append(off if cam == 0 else off[1:] + total)
             flats.append(flat)
             packed.append(pairs)
             total += flat.numel()
-        # (torch.cat copies even one tensor, on OpenMP threads: see _zeros)
-        tile_offsets = torch.cat(offsets)
-        flatten_ids = torch.cat(flats) if C > 1 else flats[0]
-        pairs = torch.cat(packed) if C > 1 else packed[0]
+        tile_offsets, flatten_ids, pairs = _cat(offsets), _cat(flats), _cat(packed)
 
         # every pixel is written by its tile's task; T and the index of the last blend (from
         # the tile's list start, −1: none), which only the backward reads, tile by tile
@@ -249,10 +262,10 @@ class _Composite(torch.autograd.Function):
         if flatten_ids.numel() == 0:
             return (torch.zeros_like(means2d), torch.zeros_like(conics),
                     torch.zeros_like(opacities), torch.zeros_like(colors), None, None, None, None)
-        v_render = _zeros((C, height, width, D)) if v_render is None else v_render.contiguous()
+        v_render = _zeros((C, height, width, D)) if v_render is None else _contiguous(v_render)
         v_alpha = (_zeros((C, height, width)) if v_alphas is None
-                   else v_alphas[..., 0].contiguous())
-        cols = colors.detach().contiguous()
+                   else _contiguous(v_alphas[..., 0]))
+        cols = _contiguous(colors)
         common = (view(tile_offsets), view(flatten_ids), view(pairs, pair_vec), view(cols.view(C * N, D)))
         pixels = (view(T, _raster.tile_mat), view(last, _raster.tile_mat), view(v_render), view(v_alpha))
         # per-thread gradient buffers (tiles on different threads share Gaussians), one tensor
