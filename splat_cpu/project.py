@@ -111,6 +111,8 @@ lanes = wp.types.vector(length=LANES, dtype=wp.float32)
 # thread slowed down (e.g. by torch's OpenMP threads spinning on its core) takes fewer; a
 # chunk per 16 Gaussians cost more in contended atomics than the balance gained
 CHUNK = wp.constant(512)
+
+
 @wp.kernel(module="unique", module_options={**MODULE_OPTIONS, "max_unroll": 1})
 def project_forward(
     means: wp.array(dtype=wp.vec3),
@@ -220,12 +222,16 @@ def project_forward(
             ca = lanes()
             cb = lanes()
             cc = lanes()
+            # (two loops, as a branch inside one would stop it vectorising; with quats and scales
+            # Σ2d = A Aᵀ, A = J Rv M, takes fewer operations than J Rv Σ Rvᵀ Jᵀ: 1.46 -> 1.3 ms
+            # at 100k)
             if use_quats != 0:
                 for l in range(LANES):
                     Rv, mc = to_camera(V, wp.vec3(px[l], py[l], pz[l]))
                     # behind the camera the maths would divide by ~0: such Gaussians are dropped
                     zc = wp.max(mc[2], near)
-                    A = jacobian(mc, zc, K, lim) * (Rv * wp.mat33(g00[l], g01[l], g02[l], g10[l], g11[l], g12[l], g20[l], g21[l], g22[l]))
+                    M = wp.mat33(g00[l], g01[l], g02[l], g10[l], g11[l], g12[l], g20[l], g21[l], g22[l])
+                    A = jacobian(mc, zc, K, lim) * (Rv * M)
                     cov2 = A * wp.transpose(A)
                     mx[l] = K[0, 0] * mc[0] / zc + K[0, 2]
                     my[l] = K[1, 1] * mc[1] / zc + K[1, 2]
@@ -238,7 +244,8 @@ def project_forward(
                     Rv, mc = to_camera(V, wp.vec3(px[l], py[l], pz[l]))
                     zc = wp.max(mc[2], near)
                     J = jacobian(mc, zc, K, lim)
-                    cov2 = J * (Rv * wp.mat33(g00[l], g01[l], g02[l], g10[l], g11[l], g12[l], g20[l], g21[l], g22[l]) * wp.transpose(Rv)) * wp.transpose(J)
+                    cov = wp.mat33(g00[l], g01[l], g02[l], g10[l], g11[l], g12[l], g20[l], g21[l], g22[l])
+                    cov2 = J * (Rv * cov * wp.transpose(Rv)) * wp.transpose(J)
                     mx[l] = K[0, 0] * mc[0] / zc + K[0, 2]
                     my[l] = K[1, 1] * mc[1] / zc + K[1, 2]
                     z[l] = mc[2]
