@@ -136,6 +136,33 @@ def _validate(means, quats, scales, opacities, colors, viewmats, Ks, width, heig
 
 
 # ---------------------------------------------------------------------------------------------
+# the torch work around the kernels, without torch's OpenMP threads: torch runs fills, copies,
+# sums and concatenations of large tensors on them, and after each such op libgomp's worker
+# spins for milliseconds on the core that the kernels' second thread needs (measured in
+# benchmarks/RESULTS.md); numpy does the same work on the calling thread
+
+
+def _zeros(shape) -> torch.Tensor:
+    """A float32 zero tensor, from numpy."""
+    return torch.from_numpy(np.zeros(shape, dtype=np.float32))
+
+
+def _contiguous(t: torch.Tensor) -> torch.Tensor:
+    """t detached and contiguous, copied by numpy if need be."""
+    t = t.detach()
+    return t if t.is_contiguous() else torch.from_numpy(np.ascontiguousarray(t.numpy()))
+
+
+def _cat(tensors: list) -> torch.Tensor:
+    """torch.cat in numpy, and no copy of a single tensor (torch.cat copies one too)."""
+    if len(tensors) == 1:
+        return tensors[0]
+    out = np.concatenate([t.numpy() for t in tensors])
+    # (an empty result can come with strides warp rejects)
+    return torch.from_numpy(out) if out.size else torch.empty(out.shape, dtype=tensors[0].dtype)
+
+
+# ---------------------------------------------------------------------------------------------
 # autograd functions
 
 
@@ -175,29 +202,6 @@ class _Projection(torch.autograd.Function):
             return v_means, v_quats, v_scales, None, None, None, None, None, None, None, None, None
         v_means, v_covars = vjp
         return v_means, None, None, v_covars, None, None, None, None, None, None, None, None
-
-
-def _zeros(shape) -> torch.Tensor:
-    """A float32 zero tensor from numpy: torch fills large tensors (and sums them) on its
-    OpenMP threads, which then spin for milliseconds on the core that the kernels' second
-    thread needs (100k Gaussians at 512²: projection backward 6.7 -> 3.6 ms median)."""
-    return torch.from_numpy(np.zeros(shape, dtype=np.float32))
-
-
-def _contiguous(t: torch.Tensor) -> torch.Tensor:
-    """t detached and contiguous, copied by numpy if need be (see _zeros)."""
-    t = t.detach()
-    return t if t.is_contiguous() else torch.from_numpy(np.ascontiguousarray(t.numpy()))
-
-
-def _cat(tensors: list) -> torch.Tensor:
-    """torch.cat in numpy, and no copy of a single tensor (torch.cat copies, on OpenMP threads:
-    see _zeros)."""
-    if len(tensors) == 1:
-        return tensors[0]
-    out = np.concatenate([t.numpy() for t in tensors])
-    # (an empty result can come with strides warp rejects)
-    return torch.from_numpy(out) if out.size else torch.empty(out.shape, dtype=tensors[0].dtype)
 
 
 def _channel_groups(D: int):
@@ -286,7 +290,7 @@ class _Composite(torch.autograd.Function):
                                  *pixels, alpha_weight, w_bufs[slot])
 
             used = max(used, len(on_all_threads(run, C * n_tiles)))
-        for slot in range(1, used):  # into the first buffer, in numpy (see _zeros)
+        for slot in range(1, used):  # into the first buffer, in numpy (see _zeros above)
             np.add(buf[0].numpy(), buf[slot].numpy(), out=buf[0].numpy())
         total = buf[0]
         return (total[:, 0:2].reshape(C, N, 2), total[:, 2:5].reshape(C, N, 3),
