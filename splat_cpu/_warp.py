@@ -1,4 +1,5 @@
-"""Warp set-up shared by the kernel modules: device, compiler flags, the exp, threads."""
+"""Warp set-up shared by the kernel modules: device, compiler flags, torch views, exp and log,
+threads."""
 
 from __future__ import annotations
 

@@ -222,15 +222,16 @@ def project_forward(
             ca = lanes()
             cb = lanes()
             cc = lanes()
-            # (two loops, as a branch inside one would stop it vectorising; with quats and scales
-            # Σ2d = A Aᵀ, A = J Rv M, takes fewer operations than J Rv Σ Rvᵀ Jᵀ: 1.46 -> 1.3 ms
-            # at 100k)
+            # (two loops, as a branch inside one would stop it vectorising; with quats and
+            # scales Σ2d = A Aᵀ, A = J Rv M, takes fewer operations than J Rv Σ Rvᵀ Jᵀ:
+            # 1.46 -> 1.3 ms at 100k)
             if use_quats != 0:
                 for l in range(LANES):
                     Rv, mc = to_camera(V, wp.vec3(px[l], py[l], pz[l]))
                     # behind the camera the maths would divide by ~0: such Gaussians are dropped
                     zc = wp.max(mc[2], near)
-                    M = wp.mat33(g00[l], g01[l], g02[l], g10[l], g11[l], g12[l], g20[l], g21[l], g22[l])
+                    M = wp.mat33(g00[l], g01[l], g02[l], g10[l], g11[l], g12[l],
+                                 g20[l], g21[l], g22[l])
                     A = jacobian(mc, zc, K, lim) * (Rv * M)
                     cov2 = A * wp.transpose(A)
                     mx[l] = K[0, 0] * mc[0] / zc + K[0, 2]
@@ -244,7 +245,8 @@ def project_forward(
                     Rv, mc = to_camera(V, wp.vec3(px[l], py[l], pz[l]))
                     zc = wp.max(mc[2], near)
                     J = jacobian(mc, zc, K, lim)
-                    cov = wp.mat33(g00[l], g01[l], g02[l], g10[l], g11[l], g12[l], g20[l], g21[l], g22[l])
+                    cov = wp.mat33(g00[l], g01[l], g02[l], g10[l], g11[l], g12[l],
+                                   g20[l], g21[l], g22[l])
                     cov2 = J * (Rv * cov * wp.transpose(Rv)) * wp.transpose(J)
                     mx[l] = K[0, 0] * mc[0] / zc + K[0, 2]
                     my[l] = K[1, 1] * mc[1] / zc + K[1, 2]
@@ -269,8 +271,10 @@ def project_forward(
                 # masks as 0/1 floats: `and` would be a branch in the lane loop
                 keep = wp.where(z[l] >= near, 1.0, 0.0) * wp.where(z[l] <= far, 1.0, 0.0)
                 keep = keep * wp.where(det > 0.0, 1.0, 0.0) * wp.where(op[l] >= ALPHA_MIN, 1.0, 0.0)
-                keep = keep * wp.where(mx[l] + r_x > 0.0, 1.0, 0.0) * wp.where(mx[l] - r_x < float(width), 1.0, 0.0)
-                keep = keep * wp.where(my[l] + r_y > 0.0, 1.0, 0.0) * wp.where(my[l] - r_y < float(height), 1.0, 0.0)
+                keep = keep * wp.where(mx[l] + r_x > 0.0, 1.0, 0.0)
+                keep = keep * wp.where(mx[l] - r_x < float(width), 1.0, 0.0)
+                keep = keep * wp.where(my[l] + r_y > 0.0, 1.0, 0.0)
+                keep = keep * wp.where(my[l] - r_y < float(height), 1.0, 0.0)
                 rx[l] = r_x * keep
                 ry[l] = r_y * keep
             # 4. results, lane by lane

@@ -237,7 +237,8 @@ class _Composite(torch.autograd.Function):
         A = torch.empty(C, height, width)
         T = torch.empty(C * n_tiles, TILE, TILE)
         last = torch.empty(C * n_tiles, TILE, TILE)
-        common = (view(tile_offsets), view(flatten_ids), view(pairs, pair_vec), view(cols.view(C * N, D)))
+        common = (view(tile_offsets), view(flatten_ids), view(pairs, pair_vec),
+                  view(cols.view(C * N, D)))
         outs = (view(render), view(A), view(T, _raster.tile_mat), view(last, _raster.tile_mat))
         counters = torch.zeros(D, dtype=torch.int32)  # one per channel group: tiles taken
         for channels in _channel_groups(D):
@@ -272,8 +273,10 @@ class _Composite(torch.autograd.Function):
         v_alpha = (_zeros((C, height, width)) if v_alphas is None
                    else _contiguous(v_alphas[..., 0]))
         cols = _contiguous(colors)
-        common = (view(tile_offsets), view(flatten_ids), view(pairs, pair_vec), view(cols.view(C * N, D)))
-        pixels = (view(T, _raster.tile_mat), view(last, _raster.tile_mat), view(v_render), view(v_alpha))
+        common = (view(tile_offsets), view(flatten_ids), view(pairs, pair_vec),
+                  view(cols.view(C * N, D)))
+        pixels = (view(T, _raster.tile_mat), view(last, _raster.tile_mat), view(v_render),
+                  view(v_alpha))
         # per-thread gradient buffers (tiles on different threads share Gaussians), one tensor
         # so that zeroing and the final sum are one op each; a Gaussian's gradients share a
         # row, so a tile's update touches one cache line, not four:

@@ -226,7 +226,8 @@ def count_tiles(
         for l in range(wp.min(LANES, k1 - kb)):
             k = kb + l
             i = order[k]
-            v = pair_vec(mx[l], my[l], qa[l], qb[l], qc[l], thr[l], op[l], hy[l], 0.0, 0.0, 0.0, 0.0)
+            v = pair_vec(mx[l], my[l], qa[l], qb[l], qc[l], thr[l], op[l], hy[l],
+                         0.0, 0.0, 0.0, 0.0)
             for c in range(wp.min(colors.shape[1], 4)):
                 v[8 + c] = colors[i, c]
             splats[k] = v
@@ -350,8 +351,10 @@ def bin_gaussians(means2d, conics, opacities, colors, radii, depths, width, heig
 
         def count(slot, _lo, _hi):
             wp.launch(count_tiles, 1,
-                      inputs=[*gathered, cuts[slot], cuts[slot + 1], slot, firsts[slot], firsts[slot + 1]],
-                      outputs=[w_splats, w_n_tiles_of, w_tile_of, w_counts, w_n_pairs], device=DEVICE)
+                      inputs=[*gathered, cuts[slot], cuts[slot + 1], slot, firsts[slot],
+                              firsts[slot + 1]],
+                      outputs=[w_splats, w_n_tiles_of, w_tile_of, w_counts, w_n_pairs],
+                      device=DEVICE)
 
         parallel(count, n_threads, min_items=1)
         found = n_pairs.tolist()
@@ -361,7 +364,8 @@ def bin_gaussians(means2d, conics, opacities, colors, radii, depths, width, heig
         counts.zero_()
     # 3.
     cursors = torch.empty(n_threads, n_tiles, dtype=torch.int32)
-    wp.launch(tile_starts, 1, inputs=[w_counts], outputs=[view(offsets), view(cursors)], device=DEVICE)
+    wp.launch(tile_starts, 1, inputs=[w_counts], outputs=[view(offsets), view(cursors)],
+              device=DEVICE)
     flatten_ids = torch.empty(int(offsets[-1]), dtype=torch.int32)
     pairs = torch.empty(len(flatten_ids), PAIR)
     # 4.
@@ -369,7 +373,8 @@ def bin_gaussians(means2d, conics, opacities, colors, radii, depths, width, heig
     outs = [view(cursors), view(flatten_ids), view(pairs, dtype=pair_vec)]
 
     def emit(slot, _lo, _hi):
-        wp.launch(emit_pairs, 1, inputs=[*emitted, cuts[slot], cuts[slot + 1], slot, firsts[slot], base],
+        wp.launch(emit_pairs, 1,
+                  inputs=[*emitted, cuts[slot], cuts[slot + 1], slot, firsts[slot], base],
                   outputs=outs, device=DEVICE)
 
     parallel(emit, n_threads, min_items=1)
