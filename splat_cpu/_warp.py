@@ -95,6 +95,11 @@ def exp_neg(s: float):
     return p * pow2_neg(k)
 
 
+# the vector lanes of kernels that take several Gaussians at a time
+LANES = 16
+lanes = wp.types.vector(length=LANES, dtype=wp.float32)
+
+
 @wp.func
 def log_pos(x: float):
     """ln x for a positive normal float, to ~1e-7 relative, as code clang can vectorise (libm's
@@ -116,8 +121,8 @@ def log_pos(x: float):
     return ef * 0.6931471805599453 + 2.0 * u * p
 
 
-# Launches split between threads: warp releases the GIL while a CPU kernel runs, so disjoint
-# ranges of tasks run on separate cores. Measured on the 2-vCPU machines: see
+# Launches split between threads: warp releases the GIL while a CPU kernel runs, so launches
+# from several threads run on separate cores. Measured on the 2-vCPU machines: see
 # benchmarks/RESULTS.md. SPLAT_CPU_THREADS overrides the count.
 NUM_THREADS = max(1, min(int(os.environ.get("SPLAT_CPU_THREADS", os.cpu_count() or 1)), 16))
 # per-Gaussian launches with fewer items run on the calling thread alone: handing work to
@@ -127,26 +132,20 @@ _pool: ThreadPoolExecutor | None = None
 
 
 def on_all_threads(fn, n_items: int) -> list:
-    """Run fn(slot) on up to NUM_THREADS threads (at most one per item); returns the slots.
-    For kernels that take their tasks from a shared counter (`next_task`): the threads stay
-    busy until the work runs out, however unevenly it is spread."""
-    return parallel(lambda slot, _lo, _hi: fn(slot), n_items, min_items=2)
-
-
-def parallel(fn, n_items: int, min_items: int = 256) -> list:
-    """Run fn(slot, lo, hi) over NUM_THREADS equal contiguous ranges of [0, n_items); returns
-    the slots used (0, 1, ...)."""
+    """Run fn(slot) on up to NUM_THREADS threads (at most one per item), the calling thread
+    taking slot 0 itself (one hand-off fewer); returns the slots used (0, 1, ...). For
+    kernels that take their tasks from a shared counter (`next_task`), which keeps the threads
+    busy until the work runs out however unevenly it is spread, and for one-task launches
+    that each own a slot's range."""
     global _pool
-    n = min(NUM_THREADS, n_items) if n_items >= min_items else 1
+    n = max(1, min(NUM_THREADS, n_items))
     if n == 1:
-        fn(0, 0, n_items)
+        fn(0)
         return [0]
-    cuts = [n_items * j // n for j in range(n + 1)]
     if _pool is None:
         _pool = ThreadPoolExecutor(NUM_THREADS - 1, thread_name_prefix="splat_cpu")
-    # the calling thread takes the first range itself: one hand-off fewer
-    futures = [_pool.submit(fn, j, cuts[j], cuts[j + 1]) for j in range(1, n)]
-    fn(0, cuts[0], cuts[1])
+    futures = [_pool.submit(fn, j) for j in range(1, n)]
+    fn(0)
     for f in futures:
         f.result()
     return list(range(n))

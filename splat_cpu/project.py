@@ -16,7 +16,8 @@ import torch
 import warp as wp
 
 from . import _warp
-from ._warp import DEVICE, MODULE_OPTIONS, log_pos, next_task, on_all_threads, view
+from ._warp import (DEVICE, LANES, MODULE_OPTIONS, lanes, log_pos, next_task, on_all_threads,
+                    view)
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -105,8 +106,6 @@ def jacobian(mc: wp.vec3, z: float, K: wp.mat33, lim: wp.vec4):
     return mat23(K[0, 0] / z, 0.0, -K[0, 0] * jx / (z * z), 0.0, K[1, 1] / z, -K[1, 1] * jy / (z * z))
 
 
-LANES = 16
-lanes = wp.types.vector(length=LANES, dtype=wp.float32)
 # Gaussians per task in both directions: the threads take chunks from a shared counter, so a
 # thread slowed down (e.g. by torch's OpenMP threads spinning on its core) takes fewer; a
 # chunk per 16 Gaussians cost more in contended atomics than the balance gained
@@ -288,107 +287,6 @@ def project_forward(
 
 
 
-@wp.func
-def gaussian_vjp(
-    i: int,
-    means: wp.array(dtype=wp.vec3),
-    quats: wp.array(dtype=wp.vec4),
-    scales: wp.array(dtype=wp.vec3),
-    covars: wp.array(dtype=wp.mat33),
-    use_quats: int,
-    viewmats: wp.array(dtype=wp.mat44),
-    Ks: wp.array(dtype=wp.mat33),
-    n_cams: int,
-    width: int,
-    height: int,
-    eps2d: float,
-    near: float,
-    conics: wp.array2d(dtype=wp.vec3),
-    radii: wp.array2d(dtype=wp.vec2i),
-    v_means2d: wp.array2d(dtype=wp.vec2),
-    v_conics: wp.array2d(dtype=wp.vec3),
-    v_depths: wp.array2d(dtype=float),
-    v_means: wp.array(dtype=wp.vec3),
-    v_quats: wp.array(dtype=wp.vec4),
-    v_scales: wp.array(dtype=wp.vec3),
-    v_covars: wp.array(dtype=wp.mat33),
-):
-    """The projection's backward for Gaussian i, all cameras."""
-    # Σ2d = A Aᵀ, A = J Rv M: dL/dA = 2 dL/dΣ2d · A and dL/dM = Σ_cams (J Rv)ᵀ dL/dA
-    qn, R, s, M, cov = shape(i, use_quats, quats, scales, covars)
-    v_mean = wp.vec3(0.0)
-    v_cov = wp.mat33(0.0)
-    v_M = wp.mat33(0.0)
-    for cam in range(n_cams):
-        r = radii[cam, i]
-        # dropped Gaussians reach no pixel: their adjoints are zero
-        if r[0] > 0:
-            V = viewmats[cam]
-            K = Ks[cam]
-            fx = K[0, 0]
-            fy = K[1, 1]
-            Rv, mc = to_camera(V, means[i])
-            z = mc[2]
-            lim = fov_limits(K, width, height)
-            J = jacobian(mc, z, K, lim)
-
-            # conic = Σ2d⁻¹ (upper triangle; the off-diagonal stored once)
-            q = conics[cam, i]
-            inv = wp.mat22(q[0], q[1], q[1], q[2])
-            vq = v_conics[cam, i]
-            Vq = wp.mat22(vq[0], 0.5 * vq[1], 0.5 * vq[1], vq[2])
-            v_cov2 = -(inv * Vq * inv)
-            # Σ2d = J Σc Jᵀ (+ eps2d, constant), Σc = Rv Σ Rvᵀ
-            v_J = mat23(0.0)
-            if use_quats != 0:
-                B = Rv * M
-                v_A = 2.0 * (v_cov2 * (J * B))
-                v_J = v_A * wp.transpose(B)
-                v_M += wp.transpose(Rv) * (wp.transpose(J) * v_A)
-            else:
-                v_J = 2.0 * (v_cov2 * J * (Rv * cov * wp.transpose(Rv)))
-                v_cov += wp.transpose(Rv) * (wp.transpose(J) * v_cov2 * J) * Rv
-
-            # μ2d = K μc / z, depth = z
-            vm = v_means2d[cam, i]
-            rz = 1.0 / z
-            rz2 = rz * rz
-            v_mc = wp.vec3(
-                fx * rz * vm[0],
-                fy * rz * vm[1],
-                -(fx * mc[0] * vm[0] + fy * mc[1] * vm[1]) * rz2 + v_depths[cam, i],
-            )
-            # J(μc): the clamped coordinates depend on z only, through jx = z·lim
-            jx = mc[0] * rz
-            jy = mc[1] * rz
-            v_mc[2] += -fx * rz2 * v_J[0, 0] - fy * rz2 * v_J[1, 1]
-            if jx <= lim[0] and jx >= -lim[1]:
-                v_mc[0] += -fx * rz2 * v_J[0, 2]
-                v_mc[2] += 2.0 * fx * mc[0] * rz2 * rz * v_J[0, 2]
-            else:
-                v_mc[2] += fx * wp.clamp(jx, -lim[1], lim[0]) * rz2 * v_J[0, 2]
-            if jy <= lim[2] and jy >= -lim[3]:
-                v_mc[1] += -fy * rz2 * v_J[1, 2]
-                v_mc[2] += 2.0 * fy * mc[1] * rz2 * rz * v_J[1, 2]
-            else:
-                v_mc[2] += fy * wp.clamp(jy, -lim[3], lim[2]) * rz2 * v_J[1, 2]
-            # μc = Rv μ + tv
-            v_mean += wp.transpose(Rv) * v_mc
-    v_means[i] = v_mean
-    if use_quats != 0:
-        # M = R(q̂) diag(s)
-        v_scales[i] = wp.vec3(
-            v_M[0, 0] * R[0, 0] + v_M[1, 0] * R[1, 0] + v_M[2, 0] * R[2, 0],
-            v_M[0, 1] * R[0, 1] + v_M[1, 1] * R[1, 1] + v_M[2, 1] * R[2, 1],
-            v_M[0, 2] * R[0, 2] + v_M[1, 2] * R[1, 2] + v_M[2, 2] * R[2, 2],
-        )
-        v_qn = rotmat_vjp(qn, v_M * wp.diag(s))
-        # q̂ = q/|q|: remove the radial part
-        v_quats[i] = (v_qn - qn * wp.dot(qn, v_qn)) / wp.length(quats[i])
-    else:
-        v_covars[i] = v_cov
-
-
 @wp.kernel
 def project_backward(
     means: wp.array(dtype=wp.vec3),
@@ -416,12 +314,82 @@ def project_backward(
     v_covars: wp.array(dtype=wp.mat33),
 ):
     """A CHUNK of Gaussians per task, from the shared counter next_chunk, as in
-    `project_forward`."""
+    `project_forward`; each Gaussian's backward for all cameras."""
     first = next_task(next_chunk) * CHUNK
     for i in range(first, wp.min(first + CHUNK, n)):
-        gaussian_vjp(i, means, quats, scales, covars, use_quats, viewmats, Ks, n_cams, width,
-                     height, eps2d, near, conics, radii, v_means2d, v_conics, v_depths, v_means,
-                     v_quats, v_scales, v_covars)
+        # Σ2d = A Aᵀ, A = J Rv M: dL/dA = 2 dL/dΣ2d · A and dL/dM = Σ_cams (J Rv)ᵀ dL/dA
+        qn, R, s, M, cov = shape(i, use_quats, quats, scales, covars)
+        v_mean = wp.vec3(0.0)
+        v_cov = wp.mat33(0.0)
+        v_M = wp.mat33(0.0)
+        for cam in range(n_cams):
+            r = radii[cam, i]
+            # dropped Gaussians reach no pixel: their adjoints are zero
+            if r[0] > 0:
+                V = viewmats[cam]
+                K = Ks[cam]
+                fx = K[0, 0]
+                fy = K[1, 1]
+                Rv, mc = to_camera(V, means[i])
+                z = mc[2]
+                lim = fov_limits(K, width, height)
+                J = jacobian(mc, z, K, lim)
+
+                # conic = Σ2d⁻¹ (upper triangle; the off-diagonal stored once)
+                q = conics[cam, i]
+                inv = wp.mat22(q[0], q[1], q[1], q[2])
+                vq = v_conics[cam, i]
+                Vq = wp.mat22(vq[0], 0.5 * vq[1], 0.5 * vq[1], vq[2])
+                v_cov2 = -(inv * Vq * inv)
+                # Σ2d = J Σc Jᵀ (+ eps2d, constant), Σc = Rv Σ Rvᵀ
+                v_J = mat23(0.0)
+                if use_quats != 0:
+                    B = Rv * M
+                    v_A = 2.0 * (v_cov2 * (J * B))
+                    v_J = v_A * wp.transpose(B)
+                    v_M += wp.transpose(Rv) * (wp.transpose(J) * v_A)
+                else:
+                    v_J = 2.0 * (v_cov2 * J * (Rv * cov * wp.transpose(Rv)))
+                    v_cov += wp.transpose(Rv) * (wp.transpose(J) * v_cov2 * J) * Rv
+
+                # μ2d = K μc / z, depth = z
+                vm = v_means2d[cam, i]
+                rz = 1.0 / z
+                rz2 = rz * rz
+                v_mc = wp.vec3(
+                    fx * rz * vm[0],
+                    fy * rz * vm[1],
+                    -(fx * mc[0] * vm[0] + fy * mc[1] * vm[1]) * rz2 + v_depths[cam, i],
+                )
+                # J(μc): the clamped coordinates depend on z only, through jx = z·lim
+                jx = mc[0] * rz
+                jy = mc[1] * rz
+                v_mc[2] += -fx * rz2 * v_J[0, 0] - fy * rz2 * v_J[1, 1]
+                if jx <= lim[0] and jx >= -lim[1]:
+                    v_mc[0] += -fx * rz2 * v_J[0, 2]
+                    v_mc[2] += 2.0 * fx * mc[0] * rz2 * rz * v_J[0, 2]
+                else:
+                    v_mc[2] += fx * wp.clamp(jx, -lim[1], lim[0]) * rz2 * v_J[0, 2]
+                if jy <= lim[2] and jy >= -lim[3]:
+                    v_mc[1] += -fy * rz2 * v_J[1, 2]
+                    v_mc[2] += 2.0 * fy * mc[1] * rz2 * rz * v_J[1, 2]
+                else:
+                    v_mc[2] += fy * wp.clamp(jy, -lim[3], lim[2]) * rz2 * v_J[1, 2]
+                # μc = Rv μ + tv
+                v_mean += wp.transpose(Rv) * v_mc
+        v_means[i] = v_mean
+        if use_quats != 0:
+            # M = R(q̂) diag(s)
+            v_scales[i] = wp.vec3(
+                v_M[0, 0] * R[0, 0] + v_M[1, 0] * R[1, 0] + v_M[2, 0] * R[2, 0],
+                v_M[0, 1] * R[0, 1] + v_M[1, 1] * R[1, 1] + v_M[2, 1] * R[2, 1],
+                v_M[0, 2] * R[0, 2] + v_M[1, 2] * R[1, 2] + v_M[2, 2] * R[2, 2],
+            )
+            v_qn = rotmat_vjp(qn, v_M * wp.diag(s))
+            # q̂ = q/|q|: remove the radial part
+            v_quats[i] = (v_qn - qn * wp.dot(qn, v_qn)) / wp.length(quats[i])
+        else:
+            v_covars[i] = v_cov
 
 
 def _arrays(means, quats, scales, covars):

@@ -4,9 +4,8 @@ Per call: validation -> EWA projection of every Gaussian for every camera (`proj
 per-camera tile lists in depth order (`tiles`) -> tile compositing (`raster`) -> background
 and expected depth (torch). Kernels run on all cores: the projection's and the compositing's
 launches run on every thread and take chunks of Gaussians or tiles from a shared counter
-(`_warp.on_all_threads`); the binning splits the depth order into one range per thread
-(`_warp.parallel`). The torch work around them avoids torch's OpenMP threads (see below).
-Two `torch.autograd.Function`s join the kernels to torch: projection and compositing, so
+(`_warp.on_all_threads`); the binning gives each thread one range of the depth order. The
+torch work around them avoids torch's OpenMP threads (see below). Two `torch.autograd.Function`s join the kernels to torch: projection and compositing, so
 `meta["means2d"]` is a real graph node and `.retain_grad()` on it gives the screen-space
 gradients that 3DGS densification reads, as with gsplat.
 """

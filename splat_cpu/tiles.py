@@ -20,7 +20,7 @@ import torch
 import warp as wp
 
 from . import _warp
-from ._warp import DEVICE, MODULE_OPTIONS, log_pos, parallel, view
+from ._warp import DEVICE, LANES, MODULE_OPTIONS, lanes, log_pos, on_all_threads, view
 
 wp.set_module_options(MODULE_OPTIONS)
 
@@ -154,10 +154,6 @@ def tile_starts(
             cursors[s, t] = total
             total += counts[s, t]
     offsets[counts.shape[1]] = total
-
-
-LANES = 16
-lanes = wp.types.vector(length=LANES, dtype=wp.float32)
 
 
 @wp.kernel(module="unique", module_options={**MODULE_OPTIONS, "max_unroll": 1})
@@ -349,14 +345,14 @@ def bin_gaussians(means2d, conics, opacities, colors, radii, depths, width, heig
         tile_of = torch.empty(firsts[-1], dtype=torch.int32)
         w_tile_of, w_n_pairs = view(tile_of), view(n_pairs)
 
-        def count(slot, _lo, _hi):
+        def count(slot):
             wp.launch(count_tiles, 1,
                       inputs=[*gathered, cuts[slot], cuts[slot + 1], slot, firsts[slot],
                               firsts[slot + 1]],
                       outputs=[w_splats, w_n_tiles_of, w_tile_of, w_counts, w_n_pairs],
                       device=DEVICE)
 
-        parallel(count, n_threads, min_items=1)
+        on_all_threads(count, n_threads)
         found = n_pairs.tolist()
         if all(f <= r for f, r in zip(found, room)):
             break
@@ -372,10 +368,10 @@ def bin_gaussians(means2d, conics, opacities, colors, radii, depths, width, heig
     emitted = [w_order, w_splats, w_n_tiles_of, w_tile_of]
     outs = [view(cursors), view(flatten_ids), view(pairs, dtype=pair_vec)]
 
-    def emit(slot, _lo, _hi):
+    def emit(slot):
         wp.launch(emit_pairs, 1,
                   inputs=[*emitted, cuts[slot], cuts[slot + 1], slot, firsts[slot], base],
                   outputs=outs, device=DEVICE)
 
-    parallel(emit, n_threads, min_items=1)
+    on_all_threads(emit, n_threads)
     return offsets, flatten_ids, pairs
