@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from bridge.errors import UserError
 from bridge.rotations import axis_angle_to_matrix
 from bridge.safe_pickle import SafeUnpickler, UnsafePickleError
 from bridge.skeleton import NUM_JOINTS, PARENTS, forward_kinematics
@@ -34,7 +35,7 @@ ASSET = Path(__file__).resolve().parent / "assets" / "default_body.npz"
 SEGMENT_NAMES = ("skin", "hair", "upper_clothing", "lower_clothing", "shoes")
 
 
-class BodyModelError(ValueError):
+class BodyModelError(UserError):
     """A body model file or argument is not what a body model needs."""
 
 

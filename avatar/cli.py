@@ -190,10 +190,12 @@ def _info(args) -> int:
 
 
 def _convert(args) -> int:
+    from bridge.formats import save_motion
+
     motion = _load(args)
     if args.fps:
         motion = motion.resample(args.fps)
-    motion.save(args.output)
+    save_motion(motion, args.output, inputs=[args.input])
     print(f"wrote {args.output}: {motion.num_frames} frames at {motion.fps:g} fps"
           + (f" ('{motion.text}')" if motion.text else ""))
     return 0
@@ -207,7 +209,9 @@ def _body(args):
 
 def _mesh(args) -> int:
     from avatar.export import save_meshes
+    from bridge.outputs import check_not_input
 
+    check_not_input(args.out, [args.input, None if args.body == "default" else args.body])
     motion = _load(args)
     written = save_meshes(motion, _body(args), args.out, args.frame)
     where = written[0] if len(written) == 1 else f"{args.out} ({len(written)} frames)"
@@ -233,8 +237,9 @@ def _avatar(args):
 def _render_to(args, motion, avatar) -> int:
     from avatar.render import render_motion
 
+    inputs = [getattr(args, "input", None), None if getattr(args, "avatar", "default") == "default" else args.avatar]
     frames = render_motion(motion, avatar, args.out, size=args.size, fps=args.fps, camera=args.camera,
-                           background=args.background, exr=args.exr)
+                           background=args.background, exr=args.exr, inputs=inputs)
     print(f"wrote {args.out}: {frames} frames at {args.fps:g} fps, {args.size}x{args.size}")
     return 0
 
@@ -343,21 +348,19 @@ def _eval(args) -> int:
 def _export_ply(args) -> int:
     from avatar.fit import export_ply, load_avatar
     from bridge.motion import MotionFormatError
+    from bridge.outputs import check_file_target
 
+    check_file_target(args.output, [args.avatar])
     model = load_avatar(args.avatar)
     if args.frame is not None and not 0 <= args.frame < len(model.training_poses):
         raise MotionFormatError(f"--frame {args.frame}: the avatar has training frames 0..{len(model.training_poses) - 1}")
-    if not Path(args.output).parent.exists():
-        raise MotionFormatError(f"{args.output}: folder {Path(args.output).parent} does not exist")
     export_ply(model, args.output, args.frame)
     print(f"wrote {args.output}: {model.num_gaussians} Gaussians")
     return 0
 
 
 def main(argv: list[str] | None = None) -> int:
-    from avatar.body import BodyModelError
-    from bridge.motion import MotionFormatError
-    from bridge.safe_pickle import UnsafePickleError
+    from bridge.errors import UserError
 
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -366,7 +369,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return args.run(args)
-    except (MotionFormatError, BodyModelError, UnsafePickleError, FileNotFoundError, PermissionError) as e:
+    except (UserError, FileNotFoundError, PermissionError) as e:
         print(f"motion2avatar {args.verb}: error: {e}", file=sys.stderr)
         return 2
 

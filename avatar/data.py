@@ -54,6 +54,12 @@ class MultiViewDataset:
     scale: float = 1.0
     background: tuple = (0.0, 0.0, 0.0)
 
+    def input_files(self) -> list[Path]:
+        """Every file of the dataset this selection reads: outputs must not be one of them."""
+        files = [p for pair in self.images.values() for p in pair]
+        files += [self.root / "annots.npy", self.root / "cam_params.json"]
+        return files + sorted((self.root / "params").glob("*.npy")) + sorted((self.root / "models").glob("*.npz"))
+
     def load(self, cam: int, frame: int):
         """(image (H, W, 3) float32 in [0, 1] with the background replaced, mask (H, W) bool)."""
         import cv2

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from bridge.formats import atomic_output
+from bridge.outputs import MARKER, atomic_output, check_file_target, check_folder_target
 from bridge.motion import Motion, MotionFormatError
 
 from .body import BodyModel
@@ -99,12 +100,13 @@ def save_meshes(motion: Motion, body: BodyModel, out, frame: int | None = None) 
         raise MotionFormatError(f"--frame {frame}: the motion has frames 0..{T - 1}")
     frames = [frame if frame is not None else 0] if single or frame is not None else list(range(T))
     if single:
-        if not out.parent.exists():
-            raise MotionFormatError(f"{out}: folder {out.parent} does not exist")
+        check_file_target(out)
         targets = {frames[0]: out}
     else:
+        check_folder_target(out, lambda name: re.match(r"^\d{6}\.ply$", name) is not None)
         try:
-            out.mkdir(parents=True, exist_ok=True)
+            out.mkdir(exist_ok=True)
+            (out / MARKER).write_text("meshes written by motion2avatar mesh\n")
         except OSError as e:
             raise MotionFormatError(f"{out}: cannot create the output folder ({e})") from None
         targets = {t: out / f"{t:06d}.ply" for t in frames}

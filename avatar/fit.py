@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from bridge.formats import atomic_output
+from bridge.outputs import atomic_output, check_file_target
 
 from .body import BodyModel
 from .data import MultiViewDataset
@@ -74,10 +74,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
     backward), the optimiser step, neighbours and densification."""
     from tqdm import tqdm
 
-    out = Path(out)
-    if not out.parent.exists():
-        from bridge.motion import MotionFormatError
-        raise MotionFormatError(f"{out}: folder {out.parent} does not exist")
+    out = check_file_target(out, dataset.input_files())  # before training, not after
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     betas = dataset.betas[0] if body.num_betas and dataset.betas.shape[1] else None

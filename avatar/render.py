@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import math
 import os
-import shutil
-import tempfile
+import re
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from bridge.formats import publish
+from bridge import outputs
 from bridge.motion import Motion, MotionFormatError
 from bridge.skeleton import forward_kinematics
 from bridge.rotations import axis_angle_to_matrix
@@ -107,11 +106,20 @@ def camera_path(kind: str, joints: np.ndarray, fps: float):
 # --------------------------------------------------------------------------------- writers
 
 
+FRAME_NAME = re.compile(r"^\d{6}\.(png|exr)$")  # what a folder of frames holds (besides the marker)
+
+
+def is_frame(name: str) -> bool:
+    return FRAME_NAME.match(name) is not None
+
+
 class FrameWriter:
     """Writes RGB(A) uint8 frames to .mp4 / .webm (OpenCV) or a folder of PNGs (+ EXRs),
-    under a temporary name until `close()`; `abort()` removes everything written."""
+    under a temporary name until `close()`; `abort()` removes everything written. A folder
+    output must be new, empty, or one this writer made before (`bridge.outputs`); `inputs`
+    are paths the output must not be."""
 
-    def __init__(self, out, size: int, fps: float, exr: bool = False, total: int = 0):
+    def __init__(self, out, size: int, fps: float, exr: bool = False, total: int = 0, inputs=()):
         # FFmpeg's note that the VP9 tag is not WebM's own is noise here
         os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
         os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
@@ -124,33 +132,29 @@ class FrameWriter:
             raise MotionFormatError(
                 f"{out}: unknown output extension '{self.out.suffix}'; use .mp4, .webm, .png (a contact "
                 "sheet), or a folder for PNG frames")
-        parent = self.out.parent
-        if not parent.exists():
-            raise MotionFormatError(f"{out}: folder {parent} does not exist")
-        if not os.access(parent, os.W_OK):
-            raise MotionFormatError(f"{out}: folder {parent} is not writable")
         if exr and suffix:
             raise MotionFormatError("--exr writes frames into a folder: give a folder as OUT")
+        if suffix:
+            outputs.check_file_target(self.out, inputs)
+        else:
+            outputs.check_folder_target(self.out, is_frame, inputs)
+        outputs.sweep_temporaries(self.out)
         self.video = None
         self.count = 0
         self.sheet = None
+        self.tmp = outputs.temp_path(self.out, suffix)
         if suffix == ".png":
-            fd, tmp = tempfile.mkstemp(prefix=f".{self.out.name}.", suffix=".tmp.png", dir=parent)
-            os.close(fd)
-            self.tmp = Path(tmp)
             picks = np.linspace(0, max(total - 1, 0), min(SHEET_FRAMES, max(total, 1))).round()
             self.sheet = {int(i): None for i in picks}
         elif suffix:
-            fd, tmp = tempfile.mkstemp(prefix=f".{self.out.name}.", suffix=".tmp" + suffix, dir=parent)
-            os.close(fd)
-            self.tmp = Path(tmp)
             self.video = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*VIDEO_FORMATS[suffix]),
                                          float(fps), (size, size))
             if not self.video.isOpened():
                 self.abort()
                 raise MotionFormatError(f"{out}: this OpenCV cannot encode {suffix} video")
         else:
-            self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", suffix=".tmp", dir=parent))
+            self.tmp.mkdir()
+            (self.tmp / outputs.MARKER).write_text("frames written by motion2avatar render\n")
 
     def write(self, rgba: np.ndarray, layer: np.ndarray | None = None, depth: np.ndarray | None = None) -> None:
         """rgba: (H, W, 4) float in [0, 1], straight alpha, as the PNG / video frame;
@@ -192,22 +196,14 @@ class FrameWriter:
             rows = [np.concatenate(tiles[i:i + cols] + [np.full_like(tiles[0], 255)] * (cols - len(tiles[i:i + cols])), 1)
                     for i in range(0, len(tiles), cols)]
             cv2.imwrite(str(self.tmp), cv2.cvtColor(np.concatenate(rows, 0), cv2.COLOR_RGB2BGR))
-            publish(self.tmp, self.out)
         elif self.video is not None:
             self.video.release()
-            publish(self.tmp, self.out)
-        else:
-            if self.out.exists():
-                shutil.rmtree(self.out) if self.out.is_dir() else self.out.unlink()
-            publish(self.tmp, self.out)
+        outputs.publish(self.tmp, self.out, is_frame)
 
     def abort(self) -> None:
         if self.video is not None and self.sheet is None:
             self.video.release()
-        if self.tmp.is_dir():
-            shutil.rmtree(self.tmp, ignore_errors=True)
-        elif self.tmp.exists():
-            self.tmp.unlink()
+        outputs.remove(self.tmp)
 
 
 # --------------------------------------------------------------------------------- render
@@ -234,11 +230,12 @@ def shadow_gaussians(joints: np.ndarray, floor: float):
 
 def render_motion(motion: Motion, avatar, out, *, size: int = 512, fps: float = 30.0,
                   camera: str = "front", background: str = "white", exr: bool = False,
-                  progress: bool = True, timings: dict | None = None) -> int:
+                  progress: bool = True, timings: dict | None = None, inputs=()) -> int:
     """Render `motion` on `avatar` to `out` (.mp4, .webm, a folder of PNG frames with alpha,
     plus EXR frames with `exr`, or a .png contact sheet of 8 frames), retimed to `fps`.
     `avatar`: anything with `.body` and `.frame(poses (24, 3), trans (3,), camera centre (3,))`
     returning means, covariances, colours and opacities (the default avatar, a fitted one).
+    `inputs`: paths the output must not be (the motion and avatar files).
     Returns the number of frames rendered. `timings`, if given, accumulates seconds spent
     posing, rasterizing and encoding."""
     import time
@@ -264,7 +261,7 @@ def render_motion(motion: Motion, avatar, out, *, size: int = 512, fps: float = 
     shadow_color = torch.tensor([[0.1, 0.1, 0.12]])
     poses = torch.as_tensor(motion.poses, dtype=torch.float32)
     trans_t = torch.as_tensor(trans, dtype=torch.float32)
-    writer = FrameWriter(out, size, fps, exr=exr, total=motion.num_frames)
+    writer = FrameWriter(out, size, fps, exr=exr, total=motion.num_frames, inputs=inputs)
     try:
         with torch.no_grad():
             clock = {"pose": 0.0, "raster": 0.0, "encode": 0.0} if timings is None else timings

@@ -19,15 +19,13 @@ root rotation is zero and without translation; cameras map world x to R x + T/10
 from __future__ import annotations
 
 import math
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 import warp as wp
 
-from bridge.formats import publish
+from bridge.outputs import atomic_folder, check_folder_target
 from bridge.motion import Motion, MotionFormatError
 from bridge.rotations import axis_angle_to_matrix
 
@@ -114,10 +112,7 @@ def write_synthetic(out, motion: Motion, *, cameras: int = 8, size: int = 512, f
     from tqdm import tqdm
 
     out = Path(out)
-    if not out.parent.exists():
-        raise MotionFormatError(f"{out}: folder {out.parent} does not exist")
-    if out.exists():
-        raise MotionFormatError(f"{out}: already exists; choose a new folder")
+    check_folder_target(out)  # new or empty: fail before the rendering, not after
     if cameras < 1 or size < 16:
         raise MotionFormatError(f"--cameras must be >= 1 and --size >= 16, got {cameras} and {size}")
     body = BodyModel.default()
@@ -140,8 +135,7 @@ def write_synthetic(out, motion: Motion, *, cameras: int = 8, size: int = 512, f
     posed_pts = wp.array(rest.numpy(), dtype=wp.vec3, device=DEVICE)
     posed_mesh = wp.Mesh(points=posed_pts, indices=wp.array(faces.astype(np.int32).ravel(), dtype=int, device=DEVICE))
     light = wp.vec3(*(np.array([0.4, 0.8, 0.45]) / np.linalg.norm([0.4, 0.8, 0.45])))
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
-    try:
+    with atomic_folder(out) as tmp:
         for c in range(cameras):
             (tmp / f"Camera_B{c + 1}").mkdir()
             (tmp / "mask_cihp" / f"Camera_B{c + 1}").mkdir(parents=True)
@@ -180,8 +174,4 @@ def write_synthetic(out, motion: Motion, *, cameras: int = 8, size: int = 512, f
             np.save(tmp / "vertices" / f"{t}.npy", world.astype(np.float32))
         np.save(tmp / "annots.npy", {"cams": {"K": list(K), "D": [np.zeros((5, 1)) for _ in range(cameras)],
                                               "R": list(R), "T": list(T_mm[..., None])}, "ims": ims})
-        publish(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out

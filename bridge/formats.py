@@ -26,22 +26,20 @@ Pickled inputs are read with :mod:`bridge.safe_pickle`. Every error names the fi
 
 from __future__ import annotations
 
-import contextlib
 import inspect
-import os
 import pickle
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from bridge.motion import Motion, MotionFormatError, check_array
+from bridge.outputs import atomic_output
 from bridge.rotations import axis_angle_to_matrix, matrix_to_axis_angle, rot6d_to_axis_angle
 from bridge.kit import KIT_FPS, KIT_JOINTS, kit_to_smpl_joints
 from bridge.safe_pickle import UnsafePickleError, load_npy, load_pickle
 from bridge.skeleton import NUM_JOINTS
 
-__all__ = ["load_motion", "save_motion", "describe", "FORMATS", "change_frame", "atomic_output", "publish"]
+__all__ = ["load_motion", "save_motion", "describe", "FORMATS", "change_frame"]
 
 FORMATS = ("mdm_results", "mdm_smpl", "rot6d", "humanml3d", "joints", "amass", "aistpp", "bvh")
 WRITERS = {".npz": "amass", ".pkl": "aistpp", ".bvh": "bvh"}
@@ -50,31 +48,6 @@ _JOINT_COUNTS = (KIT_JOINTS, 22, NUM_JOINTS)  # position formats: KIT-ML, HumanM
 # AMASS and SMPL-H tools are Z up; ours is Y up. A proper rotation (not HumanML3D's axis swap,
 # which mirrors): (x, y, z)_zup -> (x, z, -y)_yup.
 Z_UP_TO_Y_UP = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
-
-
-def publish(tmp, path) -> None:
-    """Move a finished temporary file or folder to ``path``, with the permissions a file created
-    there directly would have (``mkstemp``/``mkdtemp`` make them private to the owner)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    os.chmod(tmp, (0o777 if os.path.isdir(tmp) else 0o666) & ~mask)
-    os.replace(tmp, path)
-
-
-@contextlib.contextmanager
-def atomic_output(path):
-    """Yield a temporary path beside ``path``; rename it to ``path`` only if the block succeeds."""
-    path = Path(path)
-    if not path.parent.exists():
-        raise MotionFormatError(f"{path}: folder {path.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        publish(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def change_frame(motion: Motion, R: np.ndarray) -> Motion:
@@ -384,8 +357,9 @@ def _write_bvh(motion: Motion, path: Path):
 _WRITERS = {"amass": _write_amass, "aistpp": _write_aistpp, "bvh": _write_bvh}
 
 
-def save_motion(motion: Motion, path, format: str | None = None) -> None:
-    """Write ``motion`` as AMASS ``.npz``, AIST++ ``.pkl`` or ``.bvh`` (by extension), atomically."""
+def save_motion(motion: Motion, path, format: str | None = None, inputs=()) -> None:
+    """Write ``motion`` as AMASS ``.npz``, AIST++ ``.pkl`` or ``.bvh`` (by extension), atomically;
+    ``inputs``: paths the output must not be (see :mod:`bridge.outputs`)."""
     path = Path(path)
     fmt = format or WRITERS.get(path.suffix.lower())
     if fmt not in _WRITERS:
@@ -393,6 +367,6 @@ def save_motion(motion: Motion, path, format: str | None = None) -> None:
                                 ".pkl (AIST++) or .bvh")
     if motion.num_frames == 0:
         raise MotionFormatError(f"{path}: the motion has no frames")
-    with atomic_output(path) as tmp:
+    with atomic_output(path, inputs) as tmp:
         _WRITERS[fmt](motion, tmp)
 

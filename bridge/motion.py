@@ -7,11 +7,12 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
+from bridge.errors import UserError
 from bridge.rotations import axis_angle_to_quat, quat_to_axis_angle
 from bridge.skeleton import NEUTRAL_REST_JOINTS, NUM_JOINTS, pose_joints
 
 
-class MotionFormatError(ValueError):
+class MotionFormatError(UserError):
     """A motion file or array is not what its format promises (names file, key, expected, found)."""
 
 

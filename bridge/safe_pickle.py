@@ -16,10 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
+from bridge.errors import UserError
+
 __all__ = ["SafeUnpickler", "UnsafePickleError", "load_pickle", "load_npy"]
 
 
-class UnsafePickleError(pickle.UnpicklingError):
+class UnsafePickleError(UserError, pickle.UnpicklingError):
     """A pickle asked for a global that is not on the allow-list."""
 
 

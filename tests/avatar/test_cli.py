@@ -53,3 +53,56 @@ def test_convert_user_errors_exit_2(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["convert", "a", "b", "--fps", "-3"])
     assert e.value.code == 2
+
+
+FAST = ["--size", "32", "--gaussians", "1000", "--fps", "2"]
+
+
+@pytest.fixture
+def two_frames(tmp_path):
+    import numpy as np
+
+    from bridge.skeleton import NEUTRAL_REST_JOINTS
+
+    path = tmp_path / "m.npy"
+    np.save(path, NEUTRAL_REST_JOINTS[None, :22] + np.linspace(0, 0.1, 2)[:, None, None])
+    return path
+
+
+def test_render_never_deletes_user_files(tmp_path, two_frames, capsys, monkeypatch):
+    """#16: rendering into a folder holding user files, the current folder, or onto a file."""
+    v = tmp_path / "v"
+    v.mkdir()
+    (v / "thesis.txt").write_text("keep")
+    motion = v / "m.npy"
+    motion.write_bytes(two_frames.read_bytes())
+    assert main(["render", str(motion), "--out", str(v)] + FAST) == 2
+    assert "did not write" in capsys.readouterr().err
+    monkeypatch.chdir(v)
+    assert main(["render", "m.npy", "--out", "."] + FAST) == 2
+    readme = tmp_path / "README"
+    readme.write_text("notes")
+    assert main(["render", str(two_frames), "--out", str(readme)] + FAST) == 2
+    assert sorted(p.name for p in v.iterdir()) == ["m.npy", "thesis.txt"]
+    assert (v / "thesis.txt").read_text() == "keep" and readme.read_text() == "notes"
+    # a folder of frames rendered earlier is ours to replace; a video never replaces a folder
+    frames = tmp_path / "frames"
+    assert main(["render", str(two_frames), "--out", str(frames)] + FAST) == 0
+    assert main(["render", str(two_frames), "--out", str(frames)] + FAST) == 0
+    assert sorted(p.name for p in frames.iterdir()) == [".motion2avatar", "000000.png"]
+    (tmp_path / "clip.mp4").mkdir()
+    assert main(["render", str(two_frames), "--out", str(tmp_path / "clip.mp4")] + FAST) == 2
+    assert not [p for p in tmp_path.rglob(".*") if p.name != ".motion2avatar"]
+
+
+def test_outputs_on_top_of_inputs_are_refused(tmp_path, two_frames, capsys):
+    bvh = tmp_path / "x.bvh"
+    assert main(["convert", str(two_frames), str(bvh)]) == 0
+    before = bvh.read_bytes()
+    assert main(["convert", str(bvh), str(bvh)]) == 2
+    assert "is the input" in capsys.readouterr().err
+    assert bvh.read_bytes() == before
+    assert main(["render", str(two_frames), "--out", str(two_frames)] + FAST) == 2
+    assert main(["mesh", str(bvh), "--out", str(tmp_path / "meshes")]) == 0
+    (tmp_path / "meshes" / "notes.txt").write_text("mine")
+    assert main(["mesh", str(bvh), "--out", str(tmp_path / "meshes")]) == 2

@@ -113,8 +113,10 @@ def test_bad_datasets(tmp_path, zju):
         load_zju(broken, pelvis=np.zeros(3))
 
 
-def test_synth_refuses_existing_folder(tmp_path):
-    from bridge.motion import MotionFormatError
+def test_synth_refuses_a_folder_holding_other_files(tmp_path):
+    from bridge.errors import OutputError
 
-    with pytest.raises(MotionFormatError, match="already exists"):
+    (tmp_path / "keep.txt").write_text("keep")
+    with pytest.raises(OutputError, match="did not write"):
         write_synthetic(tmp_path, procedural_walk(seconds=0.2), frames=1, progress=False)
+    assert [p.name for p in tmp_path.iterdir()] == ["keep.txt"]

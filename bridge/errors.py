@@ -1,0 +1,17 @@
+"""The project's user-error types. The CLI answers every `UserError` with exit status 2 and its
+message (one line naming the file, key or argument); anything else is a bug and shows a
+traceback."""
+
+from __future__ import annotations
+
+
+class UserError(ValueError):
+    """Bad input from the user: a file, key, argument or output path that cannot be used."""
+
+
+class UsageError(UserError):
+    """A command-line flag or option value that cannot be used."""
+
+
+class OutputError(UserError):
+    """An output path that would replace or delete something this tool did not write."""
