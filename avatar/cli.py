@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -63,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     render = verbs.add_parser(
         "render", help="render a motion on an avatar to .mp4, .webm or PNG frames",
         description="Render any motion this tool reads on a Gaussian avatar, on the CPU. OUT by "
-                    "extension: .mp4 (mp4v), .webm (VP9, plays in browsers), .png (a contact sheet "
+                    "extension: .mp4 (H.264), .webm (VP9), .png (a contact sheet "
                     "of 8 frames), or a folder of PNG frames with alpha (add --exr for EXR frames: "
                     "linear premultiplied RGBA + Z depth).")
     render.add_argument("input", metavar="MOTION", help="motion file")
@@ -104,24 +105,31 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--out", required=True, metavar="AVATAR", help="avatar file to write (.pt)")
     _body_option(fit)
     fit.add_argument("--iters", type=int, default=2000, help="iterations (default 2000)")
-    fit.add_argument("--size", type=int, default=256, help="image width used for fitting (default 256)")
-    fit.add_argument("--gaussians", type=int, default=20_000, help="number of Gaussians (default 20000)")
+    fit.add_argument("--size", type=int, help=f"image width used for fitting (default: the images' own, at "
+                     f"most {FIT_MAX_SIZE})")
+    fit.add_argument("--gaussians", type=int, default=20_000,
+                     help="Gaussians at the start; densification may grow them to 3x (default 20000)")
+    fit.add_argument("--model", choices=("lean", "3dgs-avatar"), default="lean",
+                     help="lean: per-Gaussian colour and skinning, no networks (default); 3dgs-avatar: "
+                          "skinning, non-rigid and colour networks as in 3DGS-Avatar")
     fit.add_argument("--train-cams", metavar="LIST", help="cameras to fit on, e.g. 1,7,13,19 (default all)")
     fit.add_argument("--frames", metavar="A:B:C", help="frames to fit on, a Python slice (default all)")
-    fit.add_argument("--dssim", type=float, default=0.0, help="weight of a D-SSIM loss term (default 0)")
+    fit.add_argument("--dssim", type=_weight, default=0.2, help="weight of the D-SSIM loss term (default 0.2)")
     fit.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
     fit.set_defaults(run=_fit)
 
     ev = verbs.add_parser(
         "eval", help="PSNR and SSIM of a fitted avatar on dataset views (JSON)",
-        description="Render a fitted avatar at dataset cameras and frames and print PSNR and SSIM "
-                    "(full image and inside the mask) as JSON; --save writes target | render images. "
-                    "Every frame is rendered with the last training frame's latent, as for unseen poses.")
+        description="Render a fitted avatar at dataset cameras and frames and print PSNR and SSIM as "
+                    "JSON: over the full image (psnr, ssim), inside the subject's mask (psnr_masked, "
+                    "ssim_masked) and over the subject's box (psnr_crop, ssim_crop); --save writes "
+                    "target | render images. Every frame is rendered as an unseen pose (with the last "
+                    "training frame's latent, for the 3dgs-avatar model).")
     ev.add_argument("avatar", metavar="AVATAR")
     ev.add_argument("data", metavar="DATA")
     ev.add_argument("--cams", metavar="LIST", help="cameras (default all)")
     ev.add_argument("--frames", metavar="A:B:C", help="frames (default all)")
-    ev.add_argument("--size", type=int, default=256, help="image width (default 256)")
+    ev.add_argument("--size", type=int, help="image width (default: the dataset's own)")
     ev.add_argument("--save", metavar="DIR", help="folder for target | render images")
     ev.set_defaults(run=_eval)
 
@@ -146,12 +154,27 @@ def _render_options(p: argparse.ArgumentParser, camera: str) -> None:
     p.add_argument("--background", default="white", metavar="COLOUR",
                    help="white, black, #rrggbb or transparent (PNG frames only) (default white)")
     p.add_argument("--exr", action="store_true", help="also write EXR frames (OUT must be a folder)")
+    p.add_argument("--quality", type=int, metavar="CRF",
+                   help="video quality as the encoder's CRF, lower is better (default 20 for .mp4, 32 for .webm)")
     p.add_argument("--gaussians", type=int, default=40_000, help="Gaussians on the default avatar (default 40000)")
 
 
 def _body_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--body", default="default", metavar="default|PATH",
                    help="body model: the embedded default body, or an SMPL .pkl/.npz you own")
+
+
+FIT_MAX_SIZE = 512  # fitting above the evaluation size costs time for little
+
+
+def _weight(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return value
 
 
 def _positive(text: str) -> float:
@@ -239,7 +262,7 @@ def _render_to(args, motion, avatar) -> int:
 
     inputs = [getattr(args, "input", None), None if getattr(args, "avatar", "default") == "default" else args.avatar]
     frames = render_motion(motion, avatar, args.out, size=args.size, fps=args.fps, camera=args.camera,
-                           background=args.background, exr=args.exr, inputs=inputs)
+                           background=args.background, exr=args.exr, inputs=inputs, quality=args.quality)
     print(f"wrote {args.out}: {frames} frames at {args.fps:g} fps, {args.size}x{args.size}")
     return 0
 
@@ -276,8 +299,9 @@ def _cam_list(text):
     return None if not text else [t.strip() for t in text.split(",") if t.strip()]
 
 
-def _dataset(path, cams, frames_text, size, body):
+def _dataset(path, cams, frames_text, size, body, max_size=None):
     from avatar.data import load_dataset
+    from bridge.errors import UsageError
     from bridge.motion import MotionFormatError
 
     frames = None
@@ -291,7 +315,10 @@ def _dataset(path, cams, frames_text, size, body):
             cams = [int(c) - 1 for c in cams]  # ZJU cameras are numbered from 1 (Camera_B1)
         except ValueError:
             raise MotionFormatError(f"--cams: ZJU-MoCap cameras are numbers, got {cams}") from None
-    return load_dataset(path, pelvis=body.rest_joints[0].numpy(), size=size, cameras=cams, frames=frames)
+    if size is not None and not 16 <= size <= 8192:
+        raise UsageError(f"--size: expected 16 to 8192 pixels, got {size}")
+    return load_dataset(path, pelvis=body.rest_joints[0].numpy(), size=size, max_size=max_size, cameras=cams,
+                        frames=frames)
 
 
 def _fit(args) -> int:
@@ -299,12 +326,13 @@ def _fit(args) -> int:
     from avatar.fit import fit, save_curve_png
     from bridge.motion import MotionFormatError
 
-    if args.iters < 1 or args.gaussians < 100 or args.size < 16:
-        raise MotionFormatError("--iters, --gaussians and --size must be at least 1, 100 and 16")
+    if args.iters < 1 or args.gaussians < 100:
+        raise MotionFormatError("--iters and --gaussians must be at least 1 and 100")
     body = BodyModel.default() if args.body == "default" else BodyModel.from_smpl(args.body)
-    ds = _dataset(args.data, _cam_list(args.train_cams), args.frames, args.size, body)
+    ds = _dataset(args.data, _cam_list(args.train_cams), args.frames, args.size, body, max_size=FIT_MAX_SIZE)
     model = fit(ds, body, args.out, iterations=args.iters, num_gaussians=args.gaussians, resume=args.resume,
-                dssim=args.dssim, body_source=args.body if args.body == "default" else str(Path(args.body).resolve()))
+                dssim=args.dssim, model=args.model,
+                body_source=args.body if args.body == "default" else str(Path(args.body).resolve()))
     curve = Path(str(args.out) + ".curve.png")
     save_curve_png(model.curve, curve)
     last = model.curve[-1] if model.curve else (0, float("nan"), float("nan"))
@@ -314,34 +342,12 @@ def _fit(args) -> int:
 
 
 def _eval(args) -> int:
-    import numpy as np
-    import torch
-
-    from avatar.fit import load_avatar, render
-    from avatar.losses import psnr, ssim
+    from avatar.evaluate import evaluate
+    from avatar.fit import load_avatar
 
     model = load_avatar(args.avatar)
     ds = _dataset(args.data, _cam_list(args.cams), args.frames, args.size, model.body)
-    results = []
-    if args.save:
-        Path(args.save).mkdir(parents=True, exist_ok=True)
-    with torch.no_grad():
-        for c in range(len(ds.cameras)):
-            for f in range(len(ds.frames)):
-                img, _, _ = render(model, ds, c, f, frame_latent=None)
-                target, mask = ds.load(c, f)
-                t, m = torch.from_numpy(target), torch.from_numpy(mask)
-                results.append((psnr(img, t), psnr(img, t, m), float(ssim(img, t)), float(ssim(img, t, m))))
-                if args.save:
-                    import cv2
-
-                    pair = np.concatenate([target, img.clamp(0, 1).numpy()], 1)
-                    cv2.imwrite(str(Path(args.save) / f"{ds.cameras[c].name}_{ds.frames[f]:06d}.png"),
-                                cv2.cvtColor((pair * 255 + 0.5).astype(np.uint8), cv2.COLOR_RGB2BGR))
-    r = np.array(results)
-    print(json.dumps({"views": len(results), "psnr": round(float(r[:, 0].mean()), 3),
-                      "psnr_masked": round(float(r[:, 1].mean()), 3), "ssim": round(float(r[:, 2].mean()), 4),
-                      "ssim_masked": round(float(r[:, 3].mean()), 4)}))
+    print(json.dumps(evaluate(model, ds, frame_latent=None, save=args.save, progress=sys.stderr.isatty())))
     return 0
 
 

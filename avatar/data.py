@@ -107,6 +107,15 @@ def _image_size(path):
     return img.shape[1], img.shape[0]
 
 
+def _output_size(w0: int, h0: int, size, max_size):
+    """(scale, (width, height)): `size` is the output width (None: the images' own, reduced to
+    `max_size` when wider); the height keeps the aspect."""
+    if size is None:
+        size = w0 if max_size is None else min(w0, max_size)
+    scale = size / w0
+    return scale, (int(size), max(1, round(h0 * scale)))
+
+
 def _select(items, wanted, what, path):
     """`wanted`: None (all), a slice of the items, or a list of them."""
     if wanted is None:
@@ -119,10 +128,10 @@ def _select(items, wanted, what, path):
     return list(wanted)
 
 
-def load_zju(root, *, pelvis, cameras=None, frames=None, size=None, background=(0.0, 0.0, 0.0)):
+def load_zju(root, *, pelvis, cameras=None, frames=None, size=None, max_size=None, background=(0.0, 0.0, 0.0)):
     """ZJU-MoCap's raw layout. `pelvis`: rest pelvis (3,) of the body that will be posed;
     cameras: 0-based indices; frames: indices into annots' `ims` (a list or a slice); size:
-    output width (the height follows the aspect)."""
+    output width (the height follows the aspect; None: the images' own, at most `max_size`)."""
     root = Path(root)
     annots_path = root / "annots.npy"
     if not annots_path.exists():
@@ -139,6 +148,11 @@ def load_zju(root, *, pelvis, cameras=None, frames=None, size=None, background=(
     for i, entry in enumerate(ims):
         if len(entry["ims"]) != n_cams:
             raise DatasetError(f"{annots_path}: ims[{i}] lists {len(entry['ims'])} images for {n_cams} cameras")
+    if cameras is not None and not isinstance(cameras, slice):
+        outside = [c + 1 for c in cameras if not 0 <= c < n_cams]
+        if outside:  # users number ZJU's cameras from 1, as its folders do
+            raise DatasetError(f"{root}: cameras {outside} not in the dataset (it has cameras 1 to {n_cams}, "
+                               f"Camera_B1 to Camera_B{n_cams})")
     cam_ids = _select(range(n_cams), cameras, "cameras", root)
     frame_ids = _select(range(len(ims)), frames, "frames", root)
     if not frame_ids:
@@ -146,9 +160,7 @@ def load_zju(root, *, pelvis, cameras=None, frames=None, size=None, background=(
     first = root / ims[frame_ids[0]]["ims"][cam_ids[0]]
     if not first.exists():
         raise DatasetError(f"{first}: image listed in annots.npy is missing")
-    w0, h0 = _image_size(first)
-    scale = 1.0 if size is None else size / w0
-    out_size = (w0, h0) if size is None else (size, round(h0 * scale))
+    scale, out_size = _output_size(*_image_size(first), size, max_size)
     camera_list = [_camera(f"Camera_B{c + 1}", Ks[c], Ds[c], Rs[c], np.asarray(Ts[c]) / 1000.0, out_size, scale)
                    for c in cam_ids]
     images, poses, trans, betas = {}, [], [], []
@@ -181,7 +193,7 @@ def load_zju(root, *, pelvis, cameras=None, frames=None, size=None, background=(
                             np.array(betas), images, scale, tuple(background))
 
 
-def load_arah(root, *, cameras=None, frames=None, size=None, background=(0.0, 0.0, 0.0)):
+def load_arah(root, *, cameras=None, frames=None, size=None, max_size=None, background=(0.0, 0.0, 0.0)):
     """The 3DGS-Avatar/ARAH preprocessed layout. cameras: names from cam_params.json; frames:
     the numbers in models/%06d.npz (a list, or a slice of the sorted ones)."""
     root = Path(root)
@@ -203,9 +215,7 @@ def load_arah(root, *, cameras=None, frames=None, size=None, background=(0.0, 0.
     first = root / cam_names[0] / f"{frame_ids[0]:06d}.jpg"
     if not first.exists():
         raise DatasetError(f"{first}: missing")
-    w0, h0 = _image_size(first)
-    scale = 1.0 if size is None else size / w0
-    out_size = (w0, h0) if size is None else (size, round(h0 * scale))
+    scale, out_size = _output_size(*_image_size(first), size, max_size)
     camera_list = []
     for n in cam_names:
         c = cams.get(n)

@@ -1,19 +1,28 @@
 """Fitting a Gaussian avatar to multi-view frames, on the CPU.
 
-One random (camera, frame) image per iteration: pose the avatar with the frame's SMPL
-parameters, rasterize it with splat_cpu at the camera, and step Adam on
-    L = rgb·L1 + mask·|alpha − mask| + skinning·MSE(w, body weights) + isopos·AIAP(xyz)
-        + isocov·AIAP(cov)
-with 3DGS-Avatar's weights (rgb 1, mask 0.1, isopos 1, isocov 100; skinning 10, then 0.1
-after the first tenth of the budget, where 3DGS-Avatar switches after 1k iterations), plus
-an optional dssim·(1 − SSIM) (weight 0 by default). The non-rigid deformer is switched on
-after the first third. Neighbours for the isometry losses are recomputed from the canonical
-centres every KNN_EVERY iterations (scipy cKDTree: about 10 ms for 15-20k points, 0.1 ms per
-iteration amortised).
-Checkpoints are written atomically every `checkpoint_every` iterations and at the end;
-`resume` continues from one.
+Each iteration takes one training frame and up to `VIEWS_PER_ITERATION` of its cameras: the
+avatar is posed once (the posing depends on the frame, not the camera) and rasterized at every
+view in one call, each view drawing only the subject's box (the mask's bounding box plus a
+margin, at the image's own resolution) through a shifted principal point. Adam steps on
 
-Densification and pruning follow 3DGS (`model.densify`); their statistics restart on resume.
+    L = rgb·L1 + dssim·(1 − SSIM) + mask·|alpha − mask| + isopos·AIAP(xyz) + isocov·AIAP(cov)
+        [+ skinning·MSE(w, body weights) for the 3DGS-Avatar-style model]
+
+over those crops, with 3DGS-Avatar's weights (rgb 1, mask 0.1, isopos 1, isocov 100; skinning
+10, then 0.1 after the first tenth of the budget) and 3DGS's D-SSIM weight 0.2 (on one of the
+iteration's views, at random: its image-sized autograd on every view cost as much as the rest
+of the iteration). The centres'
+learning rate decays exponentially to a hundredth, as in 3DGS. The 3DGS-Avatar-style model's
+non-rigid deformer is switched on after the first third. Neighbours for the isometry losses
+are recomputed from the canonical centres every KNN_EVERY iterations.
+
+Models (`model=`): "lean" (the default; `model.lean`: per-Gaussian SH colour and skinning, no
+networks, colours initialised from the first training frames) and "3dgs-avatar"
+(`model.avatar`: skinning, non-rigid and colour networks).
+
+Checkpoints are written atomically every `checkpoint_every` iterations and at the end;
+`resume` continues from one. Densification and pruning follow 3DGS (`model.densify`); their
+statistics restart on resume.
 """
 
 from __future__ import annotations
@@ -25,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from bridge.errors import UserError
 from bridge.outputs import atomic_output, check_file_target
 
 from .body import BodyModel
@@ -32,95 +42,190 @@ from .data import MultiViewDataset
 from .losses import as_isometric_as_possible, cov6, knn, mask_l1, psnr, rgb_l1, skinning_mse, ssim
 from .model.avatar import GaussianAvatarModel
 from .model.densify import DensityControl
+from .model.lean import LeanAvatarModel
 from .model.skinning import surface_samples
 from .surface import face_areas
 
+MODELS = {LeanAvatarModel.KIND: LeanAvatarModel, GaussianAvatarModel.KIND: GaussianAvatarModel}
 KNN_EVERY = 100
+VIEWS_PER_ITERATION = 4
 WEIGHTS = {"rgb": 1.0, "mask": 0.1, "isopos": 1.0, "isocov": 100.0}
+CROP_MARGIN = 0.08  # of the subject box's larger side, on each side
 
 
-def render(model: GaussianAvatarModel, dataset: MultiViewDataset, cam: int, frame: int,
-           non_rigid: bool = True, frame_latent: int | None = -1, with_meta: bool = False):
-    """(image (H, W, 3), alpha (H, W), posed dict[, rasterizer meta]) of the avatar at a
-    dataset camera and frame."""
+def subject_box(mask: np.ndarray, margin: float = CROP_MARGIN) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1), end exclusive: the mask's bounding box grown by `margin` of its larger
+    side plus 4 pixels, inside the image. An empty mask gives the whole image."""
+    ys, xs = np.nonzero(mask)
+    H, W = mask.shape
+    if not len(xs):
+        return 0, 0, W, H
+    pad = int(margin * max(xs.max() - xs.min(), ys.max() - ys.min())) + 4
+    return (max(int(xs.min()) - pad, 0), max(int(ys.min()) - pad, 0),
+            min(int(xs.max()) + 1 + pad, W), min(int(ys.max()) + 1 + pad, H))
+
+
+def camera_centre(viewmat: torch.Tensor) -> torch.Tensor:
+    return -(viewmat[..., :3, :3].transpose(-1, -2) @ viewmat[..., :3, 3:])[..., 0]
+
+
+def rasterize(model, posed: dict, viewmats: torch.Tensor, Ks: torch.Tensor, width: int, height: int,
+              background, render_mode: str = "RGB"):
+    """Posed Gaussians at C cameras (viewmats (C, 4, 4), Ks (C, 3, 3)) in one rasterizer call:
+    (images (C, H, W, 3 or 4), alpha (C, H, W), meta)."""
     import splat_cpu
 
-    c = dataset.cameras[cam]
-    V = torch.from_numpy(c.viewmat).float()
-    centre = -(V[:3, :3].T @ V[:3, 3])
+    colors = model.colors(posed, camera_centre(viewmats))
+    bg = None if background is None else torch.tensor(background, dtype=torch.float32).expand(len(viewmats), 3)
+    img, alpha, meta = splat_cpu.rasterization(posed["means"], None, None, posed["opacities"], colors, viewmats,
+                                               Ks, width, height, backgrounds=bg, covars=posed["covars"],
+                                               render_mode=render_mode)
+    return img, alpha[..., 0], meta
+
+
+def _pose(model, dataset: MultiViewDataset, frame: int, frame_latent, non_rigid: bool = True):
     latent = frame if frame_latent == -1 else frame_latent
-    posed = model.pose(torch.from_numpy(dataset.poses[frame]).float(),
-                       torch.from_numpy(dataset.trans[frame]).float(), centre, latent, non_rigid)
-    bg = torch.tensor([dataset.background], dtype=torch.float32)
-    img, alpha, meta = splat_cpu.rasterization(
-        posed["means"], None, None, posed["opacities"], posed["colors"], V[None],
-        torch.from_numpy(c.K).float()[None], c.size[0], c.size[1], backgrounds=bg,
-        covars=posed["covars"])
+    return model.pose(torch.from_numpy(dataset.poses[frame]).float(),
+                      torch.from_numpy(dataset.trans[frame]).float(), latent, non_rigid)
+
+
+def render(model, dataset: MultiViewDataset, cam: int, frame: int, non_rigid: bool = True,
+           frame_latent: int | None = -1, with_meta: bool = False):
+    """(image (H, W, 3), alpha (H, W), posed dict[, rasterizer meta]) of the avatar at a dataset
+    camera and frame, over the whole image. frame_latent: -1 the frame's own, None the last."""
+    c = dataset.cameras[cam]
+    posed = _pose(model, dataset, frame, frame_latent, non_rigid)
+    img, alpha, meta = rasterize(model, posed, torch.from_numpy(c.viewmat).float()[None],
+                                 torch.from_numpy(c.K).float()[None], c.size[0], c.size[1], dataset.background)
     if with_meta:
-        return img[0], alpha[0, ..., 0], posed, meta
-    return img[0], alpha[0, ..., 0], posed
+        return img[0], alpha[0], posed, meta
+    return img[0], alpha[0], posed
+
+
+class TrainingViews:
+    """The training images, loaded once, with each view's subject box; `batch` cuts one frame's
+    views to a common box size and shifts each camera's principal point to its box."""
+
+    def __init__(self, dataset: MultiViewDataset):
+        self.dataset = dataset
+        self.cache = {}
+
+    def get(self, cam: int, frame: int):
+        if (cam, frame) not in self.cache:
+            image, mask = self.dataset.load(cam, frame)
+            self.cache[(cam, frame)] = (torch.from_numpy(image), torch.from_numpy(mask), subject_box(mask))
+        return self.cache[(cam, frame)]
+
+    def batch(self, cams, frame: int):
+        """(targets (C, H, W, 3), masks (C, H, W), viewmats (C, 4, 4), Ks (C, 3, 3), W, H)."""
+        views = [self.get(c, frame) for c in cams]
+        W = max(b[2] - b[0] for _, _, b in views)
+        H = max(b[3] - b[1] for _, _, b in views)
+        targets, masks, Vs, Ks = [], [], [], []
+        for c, (image, mask, (x0, y0, x1, y1)) in zip(cams, views):
+            h, w = mask.shape
+            x0 = min(max(x0 - (W - (x1 - x0)) // 2, 0), w - W)  # grow to the common size, inside the image
+            y0 = min(max(y0 - (H - (y1 - y0)) // 2, 0), h - H)
+            targets.append(image[y0:y0 + H, x0:x0 + W])
+            masks.append(mask[y0:y0 + H, x0:x0 + W])
+            cam = self.dataset.cameras[c]
+            K = cam.K.copy()
+            K[0, 2] -= x0
+            K[1, 2] -= y0
+            Vs.append(torch.from_numpy(cam.viewmat).float())
+            Ks.append(torch.from_numpy(K).float())
+        return torch.stack(targets), torch.stack(masks), torch.stack(Vs), torch.stack(Ks), W, H
+
+
+def initial_colors(model, dataset: MultiViewDataset, views: TrainingViews, frames: int = 4) -> torch.Tensor:
+    """(N, 3) start colours: each Gaussian's pixel in the training views where it is the visible
+    surface (its depth within 3 cm of an opaque render's depth, inside the mask), averaged over
+    views and a few frames spread over the training set; the mean subject colour elsewhere."""
+    n = model.num_gaussians
+    total, count = torch.zeros(n, 3), torch.zeros(n)
+    mean_colour, pixels = torch.zeros(3), 0
+    with torch.no_grad():
+        for f in np.linspace(0, len(dataset.frames) - 1, min(frames, len(dataset.frames))).round().astype(int):
+            posed = _pose(model, dataset, int(f), -1, non_rigid=False)
+            opaque = dict(posed, opacities=torch.full_like(posed["opacities"], 0.95))
+            for c in range(len(dataset.cameras)):
+                image, mask, _ = views.get(c, int(f))
+                cam = dataset.cameras[c]
+                V, K = torch.from_numpy(cam.viewmat).float(), torch.from_numpy(cam.K).float()
+                depth, _, _ = rasterize(model, opaque, V[None], K[None], cam.size[0], cam.size[1], None, "ED")
+                depth = depth[0, ..., 0]
+                p = posed["means"] @ V[:3, :3].T + V[:3, 3]
+                uv = (p[:, :2] / p[:, 2:].clamp(min=1e-6)) @ K[:2, :2].T + K[:2, 2]
+                x, y = uv[:, 0].floor().long(), uv[:, 1].floor().long()
+                inside = (p[:, 2] > 0) & (x >= 0) & (y >= 0) & (x < cam.size[0]) & (y < cam.size[1])
+                x, y = x.clamp(0, cam.size[0] - 1), y.clamp(0, cam.size[1] - 1)
+                seen = inside & mask[y, x] & ((p[:, 2] - depth[y, x]).abs() < 0.03)
+                total[seen] += image[y[seen], x[seen]]
+                count[seen] += 1
+                mean_colour += image[mask].sum(0)
+                pixels += int(mask.sum())
+    fallback = mean_colour / max(pixels, 1)
+    return torch.where(count[:, None] > 0, total / count.clamp(min=1)[:, None], fallback)
 
 
 def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 2000,
         num_gaussians: int = 20_000, lr: float = 1e-3, seed: int = 0, resume: bool = False,
         checkpoint_every: int = 500, progress: bool = True, log=None,
-        body_source: str = "default", densify: bool = True,
-        timings: dict | None = None, encoding: str = "frequency",
-        dssim: float = 0.0) -> GaussianAvatarModel:
-    """Fit and save to `out` (a .pt file holding the model state, its configuration, the body
-    it was fitted on (`body_source`: "default" or an SMPL file's path), the training poses and
-    the training curve). Returns the model. `timings`, if given, accumulates seconds spent on
-    data, networks (posing, colour, losses: forward and backward), rasterizing (forward and
-    backward), the optimiser step, neighbours and densification."""
+        body_source: str = "default", densify: bool = True, model: str = "lean",
+        timings: dict | None = None, encoding: str = "frequency", dssim: float = 0.2,
+        views_per_iteration: int = VIEWS_PER_ITERATION):
+    """Fit and save to `out` (a .pt file holding the model's kind, state and configuration, the
+    body it was fitted on (`body_source`: "default" or an SMPL file's path), the training poses
+    and the training curve). Returns the model. `timings`, if given, accumulates seconds spent
+    on data, posing, rasterizing (colours included), the losses, the backward pass, the
+    optimiser step, neighbours and densification. `log`, if given, is called after every
+    iteration as log(iteration, {loss name: value}, masked PSNR of the crops, model)."""
     from tqdm import tqdm
 
+    if model not in MODELS:
+        raise UserError(f"--model: expected one of {', '.join(MODELS)}, got {model!r}")
     out = check_file_target(out, dataset.input_files())  # before training, not after
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     betas = dataset.betas[0] if body.num_betas and dataset.betas.shape[1] else None
-    state = None
-    if resume and out.exists():
-        state = torch.load(out, weights_only=True)
+    state = _load_checkpoint(out, model) if resume and out.exists() else None
     n_now = num_gaussians if state is None else state["model"]["xyz"].shape[0]
-    model = GaussianAvatarModel(body, n_now, len(dataset.frames), seed,
-                                betas=None if betas is None else betas[: body.num_betas], encoding=encoding)
+    net = MODELS[model](body, n_now, len(dataset.frames), seed,
+                        betas=None if betas is None else betas[: body.num_betas], encoding=encoding)
+    views = TrainingViews(dataset)
     if state is not None:
-        model.load_state_dict(state["model"])
-    groups = [
-        {"params": [model.xyz], "lr": 1.6e-4},
-        {"params": [model.log_scales], "lr": 5e-3},
-        {"params": [model.quats], "lr": 1e-3},
-        {"params": [model.opacity_logits], "lr": 5e-2},
-        {"params": [model.features], "lr": 2.5e-3},
-        {"params": list(model.skinning.parameters()) + list(model.non_rigid.parameters())
-         + list(model.color.parameters()) + list(model.latents.parameters())
-         + (list(model.hashgrid.parameters()) if model.hashgrid is not None else []), "lr": lr},
-    ]
-    opt = torch.optim.Adam(groups, eps=1e-15)
+        net.load_state_dict(state["model"])
+    elif model == "lean":
+        net.set_base_colors(initial_colors(net, dataset, views))
+    opt = torch.optim.Adam(net.param_groups(lr), eps=1e-15)
+    xyz_group = next(g for g in opt.param_groups if g.get("name") == "xyz")
+    xyz_lr = xyz_group["lr"]
     start, curve = 0, []
     if state is not None:
         opt.load_state_dict(state["optimizer"])
         start, curve = state["iteration"], state["curve"]
         rng = np.random.default_rng(seed + start)
-    density = DensityControl(model, iterations, max_gaussians=3 * num_gaussians) if densify else None
-    v = model.body.shape(None if model.betas is None else model.betas[None])[0][0].double().numpy()
-    faces, body_weights = model.body.faces.numpy(), model.body.weights.numpy()
-    areas = face_areas(v, faces)  # the skinning loss samples this surface every iteration
+    density = DensityControl(net, iterations, max_gaussians=3 * num_gaussians) if densify else None
+    skin_prior = model == GaussianAvatarModel.KIND
+    if skin_prior:
+        v = net.body.shape(None if net.betas is None else net.betas[None])[0][0].double().numpy()
+        faces, body_weights = net.body.faces.numpy(), net.body.weights.numpy()
+        areas = face_areas(v, faces)  # the skinning loss samples this surface every iteration
     warmup = iterations // 3
     skin_switch = max(iterations // 10, 1)
-    neighbours = knn(model.xyz, 5)
-    pairs = [(c, f) for c in range(len(dataset.cameras)) for f in range(len(dataset.frames))]
-    cache = {}
+    neighbours = knn(net.xyz, 5)
+    n_cams, n_frames = len(dataset.cameras), len(dataset.frames)
+    k_views = max(1, min(views_per_iteration, n_cams))
 
     def config():
-        return {"num_gaussians": num_gaussians, "num_frames": len(dataset.frames), "seed": seed,
-                "betas": None if model.betas is None else model.betas.tolist(), "body": body_source,
+        return {"model": model, "num_gaussians": num_gaussians, "num_frames": n_frames, "seed": seed,
+                "betas": None if net.betas is None else net.betas.tolist(), "body": body_source,
                 "poses": dataset.poses.tolist(), "trans": dataset.trans.tolist(), "iterations": iterations,
                 "encoding": encoding}
 
     bar = tqdm(range(start, iterations), initial=start, total=iterations, desc="fit", unit="it",
                disable=not progress)
-    t0 = time.perf_counter()
+    t0 = time.perf_counter() - (0.0 if state is None else state.get("seconds", 0.0))
     clock = {} if timings is None else timings
 
     def tick(key, t_prev):
@@ -130,88 +235,125 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
 
     for it in bar:
         t = time.perf_counter()
-        cam, frame = pairs[rng.integers(len(pairs))]
-        if (cam, frame) not in cache:
-            image, mask = dataset.load(cam, frame)
-            cache[(cam, frame)] = (torch.from_numpy(image), torch.from_numpy(mask))
-        target, mask = cache[(cam, frame)]
+        frame = int(rng.integers(n_frames))
+        cams = sorted(rng.choice(n_cams, size=k_views, replace=False).tolist())
+        target, mask, Vs, Ks, W, H = views.batch(cams, frame)
+        xyz_group["lr"] = xyz_lr * 0.01 ** (it / max(iterations - 1, 1))
         t = tick("data", t)
         if it % KNN_EVERY == 0 and it > start:
-            neighbours = knn(model.xyz, 5)
+            neighbours = knn(net.xyz, 5)
         t = tick("neighbours", t)
-        img, alpha, posed, meta = render(model, dataset, cam, frame, non_rigid=it >= warmup, with_meta=True)
+        posed = _pose(net, dataset, frame, -1, non_rigid=it >= warmup)
+        t = tick("pose", t)
+        img, alpha, meta = rasterize(net, posed, Vs, Ks, W, H, dataset.background)
         meta["means2d"].retain_grad()
-        pts, w_target = surface_samples(v, faces, body_weights, 1024, rng, areas)
+        t = tick("raster", t)
         losses = {
             "rgb": rgb_l1(img, target),
             "mask": mask_l1(alpha, mask),
-            "skinning": skinning_mse(model.skinning(pts), w_target),
             "isopos": as_isometric_as_possible(posed["xyz_canonical"], posed["xyz_deformed"], neighbours),
             "isocov": as_isometric_as_possible(cov6(posed["cov_canonical"]), cov6(posed["cov_deformed"]),
                                                neighbours),
         }
-        if dssim > 0:
-            losses["dssim"] = 1.0 - ssim(img, target)
+        if skin_prior:
+            pts, w_target = surface_samples(v, faces, body_weights, 1024, rng, areas)
+            losses["skinning"] = skinning_mse(net.skinning(pts), w_target)
+        if dssim > 0:  # on one of the views: SSIM's image-sized autograd on all would lead the cost
+            k = int(rng.integers(len(cams)))
+            losses["dssim"] = 1.0 - ssim(img[k], target[k])
         weights = dict(WEIGHTS, skinning=10.0 if it < skin_switch else 0.1, dssim=dssim)
         loss = sum(weights[k] * v_ for k, v_ in losses.items())
-        t = tick("forward", t)
+        t = tick("losses", t)
         opt.zero_grad()
         loss.backward()
         t = tick("backward", t)
         if density is not None:
-            density.observe(meta["means2d"], meta["radii"], dataset.cameras[cam].size[0])
+            # the loss is a mean over the views: scale by their count as gsplat does
+            density.observe(meta["means2d"], meta["radii"], W * len(cams))
         opt.step()
         with torch.no_grad():
-            model.quats.data /= model.quats.data.norm(dim=-1, keepdim=True)
+            net.quats.data /= net.quats.data.norm(dim=-1, keepdim=True)
         t = tick("step", t)
         if density is not None and density.step(it, opt):
-            neighbours = knn(model.xyz, 5)
+            neighbours = knn(net.xyz, 5)
         t = tick("densify", t)
-        p = psnr(img.detach(), target)
+        with torch.no_grad():
+            p = psnr(img, target, mask[..., None].expand_as(target))
         curve.append((it, loss.item(), p))
-        bar.set_postfix(loss=f"{loss.item():.4f}", psnr=f"{p:.1f}")
+        bar.set_postfix(loss=f"{loss.item():.4f}", psnr_masked=f"{p:.1f}", gaussians=net.num_gaussians)
         if log is not None:
-            log(it, {k: x.item() for k, x in losses.items()}, p)
+            log(it, {k: x.item() for k, x in losses.items()}, p, net)
         if (it + 1) % checkpoint_every == 0 or it + 1 == iterations:
             with atomic_output(out) as tmp:  # an interrupted save leaves the last checkpoint intact
-                torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "iteration": it + 1,
+                torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(), "iteration": it + 1,
                             "curve": curve, "config": config(), "seconds": time.perf_counter() - t0}, tmp)
-    model.curve = curve
-    return model
+    net.curve = curve
+    return net
+
+
+def _load_checkpoint(path: Path, model: str) -> dict:
+    state = _read_avatar_file(path)
+    found = state["config"].get("model", GaussianAvatarModel.KIND)
+    if found != model:
+        raise UserError(f"{path}: the checkpoint holds a {found!r} avatar, not {model!r}; "
+                        f"pass --model {found} to resume it")
+    return state
 
 
 class FittedAvatar:
     """A fitted model as the renderer takes it: unseen poses use the last frame latent."""
 
-    def __init__(self, model: GaussianAvatarModel):
+    def __init__(self, model):
         self.model = model
         self.body = model.body
 
     def frame(self, poses, trans, cam_centre):
         with torch.no_grad():
-            p = self.model.pose(poses, trans, cam_centre, None, non_rigid=True)
-        return p["means"], p["covars"], p["colors"], p["opacities"]
+            p = self.model.pose(poses, trans, None, non_rigid=True)
+            colors = self.model.colors(p, cam_centre[None])[0]
+        return p["means"], p["covars"], colors, p["opacities"]
 
 
-def load_avatar(path, body: BodyModel | None = None) -> GaussianAvatarModel:
-    """A fitted avatar saved by `fit` (on the default body unless `body` is given)."""
-    from bridge.motion import MotionFormatError
-
+def _read_avatar_file(path) -> dict:
     path = Path(path)
     if not path.exists():
-        raise MotionFormatError(f"{path}: no such avatar file")
+        raise UserError(f"{path}: no such avatar file")
+    if path.is_dir():
+        raise UserError(f"{path}: is a folder, not an avatar file")
     try:
         state = torch.load(path, weights_only=True)
-    except Exception as e:  # noqa: BLE001 - any failure means: not one of our avatar files
-        raise MotionFormatError(f"{path}: not an avatar written by 'motion2avatar fit' ({e})") from None
-    if not isinstance(state, dict) or "config" not in state or "model" not in state:
-        raise MotionFormatError(f"{path}: not an avatar written by 'motion2avatar fit'")
+    except Exception:  # noqa: BLE001 - any failure means: not one of our avatar files
+        # torch's own message suggests weights_only=False, which would run the file's code: never say it
+        raise UserError(f"{path}: not an avatar written by 'motion2avatar fit' (unreadable, truncated, "
+                        "or holding objects other than tensors)") from None
+    if (not isinstance(state, dict) or not isinstance(state.get("config"), dict)
+            or not isinstance(state.get("model"), dict) or "xyz" not in state["model"]):
+        raise UserError(f"{path}: not an avatar written by 'motion2avatar fit' (expected its 'model' and "
+                        "'config' entries)")
+    return state
+
+
+def load_avatar(path, body: BodyModel | None = None):
+    """A fitted avatar saved by `fit` (on the body it records unless `body` is given): a
+    `LeanAvatarModel` or a `GaussianAvatarModel`, as the file's config says (files from before
+    the lean model hold the latter)."""
+    state = _read_avatar_file(path)
     cfg = state["config"]
+    kind = cfg.get("model", GaussianAvatarModel.KIND)
+    if kind not in MODELS:
+        raise UserError(f"{path}: unknown avatar model {kind!r} (this version reads {', '.join(MODELS)})")
     if body is None:
         body = BodyModel.default() if cfg.get("body", "default") == "default" else BodyModel.from_smpl(cfg["body"])
-    model = GaussianAvatarModel(body, state["model"]["xyz"].shape[0], cfg["num_frames"], cfg["seed"],
-                                betas=cfg["betas"], encoding=cfg.get("encoding", "frequency"))
-    model.load_state_dict(state["model"])
+    try:
+        model = MODELS[kind](body, state["model"]["xyz"].shape[0], cfg["num_frames"], cfg["seed"],
+                             betas=cfg["betas"], encoding=cfg.get("encoding", "frequency"))
+        model.load_state_dict(state["model"])
+    except (KeyError, RuntimeError, ValueError, TypeError, IndexError, AttributeError) as e:
+        raise UserError(f"{path}: an avatar file whose contents do not fit a {kind!r} model "
+                        f"({str(e).splitlines()[0][:200]})") from None
+    for name, value in model.state_dict().items():
+        if value.is_floating_point() and not torch.isfinite(value).all():
+            raise UserError(f"{path}: the avatar's {name!r} holds NaN or infinite values")
     model.training_poses = np.asarray(cfg.get("poses", np.zeros((1, 24, 3))))
     model.training_trans = np.asarray(cfg.get("trans", np.zeros((1, 3))))
     model.curve = state.get("curve", [])
@@ -238,7 +380,7 @@ def save_curve_png(curve, path) -> None:
     cv2.imwrite(str(path), img)
 
 
-def export_ply(model: GaussianAvatarModel, path, frame: int | None = None) -> None:
+def export_ply(model, path, frame: int | None = None) -> None:
     """The standard 3DGS .ply (x, y, z, nx, ny, nz, f_dc_0..2, opacity logit, log scales,
     rot w,x,y,z) that splat viewers open: canonical, or posed as training frame `frame`.
     Colours are evaluated for a view from the front (+Z) and stored as degree-0 SH."""
@@ -252,14 +394,15 @@ def export_ply(model: GaussianAvatarModel, path, frame: int | None = None) -> No
         else:
             poses = torch.from_numpy(model.training_poses[frame]).float()
             trans = torch.from_numpy(model.training_trans[frame]).float()
-        p = model.pose(poses, trans, torch.tensor([0.0, 0.0, 10.0]), None, non_rigid=True)
+        p = model.pose(poses, trans, None, non_rigid=True)
+        colors = model.colors(p, torch.tensor([[0.0, 0.0, 10.0]]))[0]
         cov = p["covars"].double()
         evals, evecs = torch.linalg.eigh(cov)
         evecs = evecs * torch.sign(torch.linalg.det(evecs))[:, None, None]  # proper rotations
         quats = matrix_to_quat(evecs).float().numpy()
         log_s = (0.5 * torch.log(evals.clamp(min=1e-18))).float().numpy()
         xyz = p["means"].numpy()
-        dc = ((p["colors"] - 0.5) / C0).numpy()
+        dc = ((colors - 0.5) / C0).numpy()
         op = p["opacities"].clamp(1e-6, 1 - 1e-6)
         logit = torch.log(op / (1 - op)).numpy()
     names = (["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2", "opacity"]

@@ -47,35 +47,44 @@ def as_isometric_as_possible(canonical: torch.Tensor, deformed: torch.Tensor,
                              neighbours: torch.Tensor) -> torch.Tensor:
     """AIAP: L1 between each point's distances to its canonical neighbours before and after
     deformation. (N, C) points (C = 3 for positions, 6 for covariances), (N, k) neighbours."""
-    d_can = (canonical[:, None] - canonical[neighbours]).norm(dim=-1)
-    d_def = (deformed[:, None] - deformed[neighbours]).norm(dim=-1)
-    return (d_can - d_def).abs().mean()
+    # index_select's backward is an index_add, several times faster than advanced indexing's
+    # accumulating index_put on these sizes
+    flat = neighbours.reshape(-1)
+
+    def spread(x):
+        return (x[:, None] - x.index_select(0, flat).view(*neighbours.shape, x.shape[-1])).norm(dim=-1)
+
+    return (spread(canonical) - spread(deformed)).abs().mean()
 
 
 def _window(size: int = 11, sigma: float = 1.5) -> torch.Tensor:
+    """The 1-D Gaussian whose outer product with itself is SSIM's 2-D window."""
     x = torch.arange(size, dtype=torch.float32) - size // 2
     g = torch.exp(-x ** 2 / (2 * sigma ** 2))
-    g = g / g.sum()
-    return (g[:, None] * g[None])[None, None]
+    return g / g.sum()
 
 
 def ssim(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-    """Mean SSIM of two images (H, W, C) in [0, 1] (Wang et al. 2004; Gaussian window 11,
-    σ 1.5, C1 = 0.01², C2 = 0.03², zero padding as 3DGS computes it); over `mask`'s pixels
-    (H, W) if given."""
+    """Mean SSIM of two images (H, W, C) or batches (B, H, W, C) in [0, 1] (Wang et al. 2004;
+    Gaussian window 11, σ 1.5, C1 = 0.01², C2 = 0.03², zero padding as 3DGS computes it); over
+    `mask`'s pixels ((H, W) or (B, H, W)) if given.
+
+    The window is separable, so the five local moments are blurred in one pass of a 1×11 and
+    one of an 11×1 depthwise convolution: 5.5× fewer operations than the 11×11 window, and
+    one call instead of five (the fit's SSIM term went from about 40 % of an iteration)."""
     C = a.shape[-1]
-    x, y = a.permute(2, 0, 1)[None], b.permute(2, 0, 1)[None]
-    w = _window().to(a.dtype).expand(C, 1, 11, 11)
-
-    def blur(t):
-        return F.conv2d(t, w, padding=5, groups=C)
-
-    mx, my = blur(x), blur(y)
-    sxx, syy, sxy = blur(x * x) - mx ** 2, blur(y * y) - my ** 2, blur(x * y) - mx * my
+    x, y = a.reshape(-1, *a.shape[-3:]).permute(0, 3, 1, 2), b.reshape(-1, *b.shape[-3:]).permute(0, 3, 1, 2)
+    g = _window().to(a.dtype)
+    moments = torch.cat([x, y, x * x, y * y, x * y], 1)  # (B, 5C, H, W)
+    k = moments.shape[1]
+    blurred = F.conv2d(F.conv2d(moments, g.view(1, 1, 1, 11).expand(k, 1, 1, 11), padding=(0, 5), groups=k),
+                       g.view(1, 1, 11, 1).expand(k, 1, 11, 1), padding=(5, 0), groups=k)
+    mx, my, exx, eyy, exy = blurred.split(C, 1)
+    sxx, syy, sxy = exx - mx ** 2, eyy - my ** 2, exy - mx * my
     c1, c2 = 0.01 ** 2, 0.03 ** 2
     s = ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx ** 2 + my ** 2 + c1) * (sxx + syy + c2))
     if mask is not None:
-        return s[0].mean(0)[mask].mean()
+        return s.mean(1)[mask.reshape(-1, *mask.shape[-2:])].mean()
     return s.mean()
 
 

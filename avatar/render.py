@@ -9,23 +9,19 @@ name only once complete (temporary name beside it, renamed at the end, removed o
 from __future__ import annotations
 
 import math
-import os
-import re
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from bridge import outputs
 from bridge.motion import Motion, MotionFormatError
 from bridge.skeleton import forward_kinematics
 from bridge.rotations import axis_angle_to_matrix
 
 from .export import body_trans
+from .writers import frame_writer
 
 CAMERAS = ("front", "side", "orbit", "follow")
-VIDEO_FORMATS = {".mp4": "mp4v", ".webm": "VP90"}
-SHEET_FRAMES = 8  # a .png output is a contact sheet of this many frames, evenly spaced
 FOCAL = 1.2  # focal length in units of the image size (about 45° field of view)
 
 
@@ -103,109 +99,6 @@ def camera_path(kind: str, joints: np.ndarray, fps: float):
                      for a in angles])
 
 
-# --------------------------------------------------------------------------------- writers
-
-
-FRAME_NAME = re.compile(r"^\d{6}\.(png|exr)$")  # what a folder of frames holds (besides the marker)
-
-
-def is_frame(name: str) -> bool:
-    return FRAME_NAME.match(name) is not None
-
-
-class FrameWriter:
-    """Writes RGB(A) uint8 frames to .mp4 / .webm (OpenCV) or a folder of PNGs (+ EXRs),
-    under a temporary name until `close()`; `abort()` removes everything written. A folder
-    output must be new, empty, or one this writer made before (`bridge.outputs`); `inputs`
-    are paths the output must not be."""
-
-    def __init__(self, out, size: int, fps: float, exr: bool = False, total: int = 0, inputs=()):
-        # FFmpeg's note that the VP9 tag is not WebM's own is noise here
-        os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
-        os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
-        import cv2
-
-        self.out = Path(out)
-        self.exr = exr
-        suffix = self.out.suffix.lower()
-        if suffix and suffix not in VIDEO_FORMATS and suffix != ".png":
-            raise MotionFormatError(
-                f"{out}: unknown output extension '{self.out.suffix}'; use .mp4, .webm, .png (a contact "
-                "sheet), or a folder for PNG frames")
-        if exr and suffix:
-            raise MotionFormatError("--exr writes frames into a folder: give a folder as OUT")
-        if suffix:
-            outputs.check_file_target(self.out, inputs)
-        else:
-            outputs.check_folder_target(self.out, is_frame, inputs)
-        outputs.sweep_temporaries(self.out)
-        self.video = None
-        self.count = 0
-        self.sheet = None
-        self.tmp = outputs.temp_path(self.out, suffix)
-        if suffix == ".png":
-            picks = np.linspace(0, max(total - 1, 0), min(SHEET_FRAMES, max(total, 1))).round()
-            self.sheet = {int(i): None for i in picks}
-        elif suffix:
-            self.video = cv2.VideoWriter(str(self.tmp), cv2.VideoWriter_fourcc(*VIDEO_FORMATS[suffix]),
-                                         float(fps), (size, size))
-            if not self.video.isOpened():
-                self.abort()
-                raise MotionFormatError(f"{out}: this OpenCV cannot encode {suffix} video")
-        else:
-            self.tmp.mkdir()
-            (self.tmp / outputs.MARKER).write_text("frames written by motion2avatar render\n")
-
-    def write(self, rgba: np.ndarray, layer: np.ndarray | None = None, depth: np.ndarray | None = None) -> None:
-        """rgba: (H, W, 4) float in [0, 1], straight alpha, as the PNG / video frame;
-        layer: the avatar alone, straight RGBA, and depth (H, W) metres, for EXR."""
-        import cv2
-
-        rgb8 = (np.clip(rgba[..., :3], 0, 1) * 255 + 0.5).astype(np.uint8)
-        if self.sheet is not None:
-            if self.count in self.sheet:
-                self.sheet[self.count] = rgb8
-        elif self.video is not None:
-            self.video.write(cv2.cvtColor(rgb8, cv2.COLOR_RGB2BGR))
-        else:
-            a8 = (np.clip(rgba[..., 3:], 0, 1) * 255 + 0.5).astype(np.uint8)
-            cv2.imwrite(str(self.tmp / f"{self.count:06d}.png"),
-                        cv2.cvtColor(np.concatenate([rgb8, a8], -1), cv2.COLOR_RGBA2BGRA))
-            if self.exr:
-                self._write_exr(layer, depth)
-        self.count += 1
-
-    def _write_exr(self, rgba, depth):
-        import OpenEXR
-
-        # linear, premultiplied RGBA and camera depth, as compositors expect
-        a = rgba[..., 3].astype(np.float32)
-        c = np.clip(rgba[..., :3], 0, 1)
-        lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
-        channels = {"R": lin[..., 0] * a, "G": lin[..., 1] * a, "B": lin[..., 2] * a, "A": a,
-                    "Z": (depth if depth is not None else np.zeros_like(a)).astype(np.float32)}
-        header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-        OpenEXR.File(header, channels).write(str(self.tmp / f"{self.count:06d}.exr"))
-
-    def close(self) -> None:
-        if self.sheet is not None:
-            import cv2
-
-            tiles = [im for im in self.sheet.values() if im is not None]
-            cols = min(4, len(tiles))
-            rows = [np.concatenate(tiles[i:i + cols] + [np.full_like(tiles[0], 255)] * (cols - len(tiles[i:i + cols])), 1)
-                    for i in range(0, len(tiles), cols)]
-            cv2.imwrite(str(self.tmp), cv2.cvtColor(np.concatenate(rows, 0), cv2.COLOR_RGB2BGR))
-        elif self.video is not None:
-            self.video.release()
-        outputs.publish(self.tmp, self.out, is_frame)
-
-    def abort(self) -> None:
-        if self.video is not None and self.sheet is None:
-            self.video.release()
-        outputs.remove(self.tmp)
-
-
 # --------------------------------------------------------------------------------- render
 
 
@@ -230,12 +123,13 @@ def shadow_gaussians(joints: np.ndarray, floor: float):
 
 def render_motion(motion: Motion, avatar, out, *, size: int = 512, fps: float = 30.0,
                   camera: str = "front", background: str = "white", exr: bool = False,
-                  progress: bool = True, timings: dict | None = None, inputs=()) -> int:
+                  progress: bool = True, timings: dict | None = None, inputs=(), quality: int | None = None) -> int:
     """Render `motion` on `avatar` to `out` (.mp4, .webm, a folder of PNG frames with alpha,
     plus EXR frames with `exr`, or a .png contact sheet of 8 frames), retimed to `fps`.
     `avatar`: anything with `.body` and `.frame(poses (24, 3), trans (3,), camera centre (3,))`
     returning means, covariances, colours and opacities (the default avatar, a fitted one).
-    `inputs`: paths the output must not be (the motion and avatar files).
+    `inputs`: paths the output must not be (the motion and avatar files); `quality`: the
+    video's CRF (`avatar.writers`).
     Returns the number of frames rendered. `timings`, if given, accumulates seconds spent
     posing, rasterizing and encoding."""
     import time
@@ -261,7 +155,7 @@ def render_motion(motion: Motion, avatar, out, *, size: int = 512, fps: float = 
     shadow_color = torch.tensor([[0.1, 0.1, 0.12]])
     poses = torch.as_tensor(motion.poses, dtype=torch.float32)
     trans_t = torch.as_tensor(trans, dtype=torch.float32)
-    writer = FrameWriter(out, size, fps, exr=exr, total=motion.num_frames, inputs=inputs)
+    writer = frame_writer(out, size, fps, exr=exr, total=motion.num_frames, inputs=inputs, quality=quality)
     try:
         with torch.no_grad():
             clock = {"pose": 0.0, "raster": 0.0, "encode": 0.0} if timings is None else timings

@@ -3,8 +3,11 @@
 A subject (the default body, optionally "clothed": pushed out along its normals by a smooth
 offset so its surface is not the template's) is posed by a motion and rendered from cameras on
 a circle by a triangle-mesh ray caster (warp's BVH mesh queries, independent of splat_cpu),
-with a procedural high-frequency texture fixed to the body and Lambert shading. Masks are
-exact. Files written, as ZJU-MoCap's raw release lays them out:
+with a procedural texture fixed to the body (stripes, checks, a small block print: hard edges
+a few pixels wide) and Lambert shading, 3×3 rays a pixel. Framed like ZJU-MoCap: the subject
+stays on its spot at the ring's centre (the motion's horizontal travel is removed) and takes
+about 70 % of the frame's height. Masks mark the pixels the subject covers at least half of.
+Files written, as ZJU-MoCap's raw release lays them out:
 
     annots.npy                        {"cams": {"K", "D", "R", "T" (mm)}, "ims": [{"ims": [...]}]}
     Camera_B{c}/{t:06d}.jpg           images (quality 95)
@@ -29,20 +32,44 @@ from bridge.outputs import atomic_folder, check_folder_target
 from bridge.motion import Motion, MotionFormatError
 from bridge.rotations import axis_angle_to_matrix
 
-from splat_cpu._warp import DEVICE  # also quiets warp's start-up banner, as in the rasterizer
+from splat_cpu import init_warp  # importing splat_cpu also quiets warp's start-up banner
 
 from .body import BodyModel
 from .surface import vertex_normals
 
 wp.set_module_options({"enable_backward": False})
+DEVICE = "cpu"
 
 
 @wp.func
-def texture(p: wp.vec3):
-    """A pattern in the body's rest-pose coordinates: 3 cm checks under finer stripes."""
-    c = wp.sin(p[0] * 105.0) * wp.sin(p[1] * 105.0) * wp.sin(p[2] * 105.0)
-    s = wp.sin((p[0] + 0.7 * p[1] - 0.4 * p[2]) * 310.0)
-    return 0.62 + 0.25 * wp.where(c > 0.0, 1.0, -1.0) + 0.08 * s
+def cell_hash(i: int, j: int):
+    """A pseudo-random value in [0, 1) per integer cell."""
+    h = (i * 73856093) ^ (j * 19349663)
+    h = (h ^ (h >> 13)) * 1274126177
+    return float((h >> 8) & 65535) / 65536.0
+
+
+@wp.func
+def texture(p: wp.vec3, segment: int):
+    """A pattern in the body's rest-pose coordinates, by segment: 2.5 cm horizontal stripes on
+    the shirt with a 1.5 cm block print on the chest, 4 cm checks with pinstripes on the
+    trousers, fine low-contrast stripes in the hair, gentle variation on skin and shoes. Hard
+    edges everywhere but on the skin: detail at the scale of a few pixels."""
+    if segment == 2:  # upper clothing
+        if p[2] > 0.04 and wp.abs(p[0]) < 0.11 and p[1] > 0.0 and p[1] < 0.2:  # chest print
+            v = cell_hash(int(wp.floor(p[0] / 0.015)), int(wp.floor(p[1] / 0.015)))
+            return wp.where(v > 0.5, 0.15, 1.0)
+        return wp.where(wp.sin(p[1] * 6.2831853 / 0.025) > 0.0, 1.0, 0.3)
+    if segment == 3:  # lower clothing
+        c = wp.sin(p[0] * 78.5) * wp.sin(p[1] * 78.5) * wp.sin(p[2] * 78.5)
+        pin = wp.where(wp.abs(wp.sin(p[0] * 6.2831853 / 0.012)) > 0.92, 0.6, 1.0)
+        return wp.where(c > 0.0, 1.0, 0.4) * pin
+    if segment == 1:  # hair
+        return 0.8 + 0.2 * wp.where(wp.sin((p[0] + p[2]) * 900.0) > 0.0, 1.0, 0.0)
+    return 0.9 + 0.1 * wp.sin(p[0] * 40.0) * wp.sin(p[1] * 40.0)
+
+
+SUPERSAMPLE = 3  # rays per pixel along each axis: the images are anti-aliased, as a camera's are
 
 
 @wp.kernel
@@ -50,6 +77,7 @@ def ray_cast(
     posed: wp.uint64,
     rest: wp.uint64,
     colors: wp.array(dtype=wp.vec3),  # per face
+    segments: wp.array(dtype=int),  # per face
     cam_R: wp.mat33,  # world-to-camera rotation
     cam_c: wp.vec3,  # camera centre, world
     fx: float, fy: float, cx: float, cy: float,
@@ -58,20 +86,28 @@ def ray_cast(
     mask: wp.array2d(dtype=wp.uint8),
 ):
     y, x = wp.tid()
-    d_cam = wp.vec3((float(x) + 0.5 - cx) / fx, (float(y) + 0.5 - cy) / fy, 1.0)
-    d = wp.normalize(wp.transpose(cam_R) * d_cam)
-    q = wp.mesh_query_ray(posed, cam_c, d, 100.0)
-    if q.result:
-        p_rest = wp.mesh_eval_position(rest, q.face, q.u, q.v)
-        n = q.normal
-        if wp.dot(n, d) > 0.0:
-            n = -n
-        shade = 0.35 + 0.65 * wp.max(wp.dot(n, light), 0.0)
-        image[y, x] = colors[q.face] * (texture(p_rest) * shade)
-        mask[y, x] = wp.uint8(255)
-    else:
-        image[y, x] = wp.vec3(0.5, 0.5, 0.5)
-        mask[y, x] = wp.uint8(0)
+    background = wp.vec3(0.5, 0.5, 0.5)
+    total = wp.vec3(0.0, 0.0, 0.0)
+    hits = int(0)
+    for sy in range(SUPERSAMPLE):
+        for sx in range(SUPERSAMPLE):
+            u = float(x) + (float(sx) + 0.5) / float(SUPERSAMPLE)
+            v = float(y) + (float(sy) + 0.5) / float(SUPERSAMPLE)
+            d = wp.normalize(wp.transpose(cam_R) * wp.vec3((u - cx) / fx, (v - cy) / fy, 1.0))
+            q = wp.mesh_query_ray(posed, cam_c, d, 100.0)
+            if q.result:
+                p_rest = wp.mesh_eval_position(rest, q.face, q.u, q.v)
+                n = q.normal
+                if wp.dot(n, d) > 0.0:
+                    n = -n
+                shade = 0.35 + 0.65 * wp.max(wp.dot(n, light), 0.0)
+                total += colors[q.face] * (texture(p_rest, segments[q.face]) * shade)
+                hits += 1
+            else:
+                total += background
+    image[y, x] = total / float(SUPERSAMPLE * SUPERSAMPLE)
+    # the mask marks pixels the subject covers at least half of, as a segmentation would
+    mask[y, x] = wp.where(2 * hits >= SUPERSAMPLE * SUPERSAMPLE, wp.uint8(255), wp.uint8(0))
 
 
 SEGMENT_COLORS = np.array([[0.95, 0.75, 0.62], [0.30, 0.20, 0.14], [0.85, 0.25, 0.20],
@@ -88,9 +124,13 @@ def clothing_offset(body: BodyModel, amount: float = 0.015) -> np.ndarray:
     return n * (amount * wave * clothed)[:, None]
 
 
-def ring_cameras(n: int, size: int, radius: float = 3.0, height: float = 0.3, target_y: float = 0.0):
-    """n cameras on a circle around the origin, looking at (0, target_y, 0): K (n,3,3),
-    R (n,3,3) world-to-camera, centres (n,3)."""
+def ring_cameras(n: int, size: int, radius: float = 3.0, height: float = 0.3, target_y: float = 0.0,
+                 subject_height: float = 1.7, fill: float = 0.72):
+    """n cameras on a circle around the origin, looking at (0, target_y, 0), with the focal
+    length at which a standing subject of `subject_height` metres at the centre takes `fill`
+    of the frame's height (ZJU-MoCap's framing): K (n,3,3), R (n,3,3) world-to-camera,
+    centres (n,3)."""
+    f = fill * size * radius / subject_height
     from .render import look_at
 
     Ks, Rs, cs = [], [], []
@@ -98,7 +138,7 @@ def ring_cameras(n: int, size: int, radius: float = 3.0, height: float = 0.3, ta
         a = 2 * math.pi * i / n
         c = np.array([radius * math.sin(a), target_y + height, radius * math.cos(a)])
         V = look_at(c, [0.0, target_y, 0.0])
-        Ks.append([[1.1 * size, 0, size / 2], [0, 1.1 * size, size / 2], [0, 0, 1]])
+        Ks.append([[f, 0, size / 2], [0, f, size / 2], [0, 0, 1]])
         Rs.append(V[:3, :3])
         cs.append(c)
     return np.array(Ks, float), np.array(Rs), np.array(cs)
@@ -111,6 +151,7 @@ def write_synthetic(out, motion: Motion, *, cameras: int = 8, size: int = 512, f
     import cv2
     from tqdm import tqdm
 
+    init_warp()
     out = Path(out)
     check_folder_target(out)  # new or empty: fail before the rendering, not after
     if cameras < 1 or size < 16:
@@ -121,15 +162,18 @@ def write_synthetic(out, motion: Motion, *, cameras: int = 8, size: int = 512, f
         raise MotionFormatError("the motion has no frames")
     poses = torch.as_tensor(motion.poses[:T], dtype=torch.float32)
     trans = np.asarray(motion.trans[:T], dtype=np.float64).copy()
-    trans[:, [0, 2]] -= trans[:, [0, 2]].mean(0)  # keep the subject inside the ring
+    trans[:, [0, 2]] = 0.0  # the subject stays on its spot at the ring's centre, as ZJU-MoCap's do
     offset = torch.from_numpy(clothing_offset(body) if clothing else np.zeros((body.num_vertices, 3))).float()
     # skin the clothed surface with the body's transforms
     rest = body.v_template + offset
-    K, R, centres = ring_cameras(cameras, size, target_y=float(body.rest_joints[0, 1]))
+    lo, hi = float(body.v_template[:, 1].min()), float(body.v_template[:, 1].max())
+    K, R, centres = ring_cameras(cameras, size, target_y=(lo + hi) / 2 + float(trans[:, 1].mean()),
+                                 subject_height=hi - lo)
     T_mm = np.einsum("nij,nj->ni", -R, centres) * 1000.0
     faces = body.faces.numpy()
     face_seg = body.segments.numpy()[faces[:, 0]]
     face_colors = wp.array(SEGMENT_COLORS[face_seg], dtype=wp.vec3, device=DEVICE)
+    face_segments = wp.array(face_seg.astype(np.int32), dtype=int, device=DEVICE)
     rest_mesh = wp.Mesh(points=wp.array(rest.numpy(), dtype=wp.vec3, device=DEVICE),
                         indices=wp.array(faces.astype(np.int32).ravel(), dtype=int, device=DEVICE))
     posed_pts = wp.array(rest.numpy(), dtype=wp.vec3, device=DEVICE)
@@ -157,7 +201,7 @@ def write_synthetic(out, motion: Motion, *, cameras: int = 8, size: int = 512, f
             names = []
             for c in range(cameras):
                 wp.launch(ray_cast, (size, size), device=DEVICE, inputs=[
-                    posed_mesh.id, rest_mesh.id, face_colors, wp.mat33(*R[c].ravel()),
+                    posed_mesh.id, rest_mesh.id, face_colors, face_segments, wp.mat33(*R[c].ravel()),
                     wp.vec3(*centres[c]), float(K[c, 0, 0]), float(K[c, 1, 1]), float(K[c, 0, 2]),
                     float(K[c, 1, 2]), light], outputs=[image, mask])
                 rgb = (np.clip(image.numpy(), 0, 1) * 255 + 0.5).astype(np.uint8)

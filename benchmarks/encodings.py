@@ -1,8 +1,8 @@
 """The non-rigid deformer's position encoding: frequency (default) against a torch hash grid.
 
 Prints JSON lines: the encoding's forward + backward time on 20,000 points; and, per
-encoding, a short fit (`--iters`, default 600; the non-rigid deformer is on for its last two
-thirds) on the data of benchmarks/fit.py with held-out view and pose PSNR.
+encoding, a short fit of the 3dgs-avatar model (`--iters`, default 600; the non-rigid deformer is on
+for its last two thirds) on the data of benchmarks/fit.py with held-out view and frame PSNR.
 
 Run: python benchmarks/encodings.py
 """
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import torch
 
-from fit import evaluate, synthetic_split
+from fit import synthetic_split
 from timing import best
 
 
@@ -26,6 +26,7 @@ def main():
     ap.add_argument("--iters", type=int, default=600)
     args = ap.parse_args()
     from avatar.body import BodyModel
+    from avatar.evaluate import evaluate
     from avatar.fit import fit
     from avatar.model.avatar import HashGridEncoding, frequency_encoding
 
@@ -38,16 +39,15 @@ def main():
 
     body = BodyModel.default()
     with tempfile.TemporaryDirectory() as tmp:
-        train, views, poses = synthetic_split(tmp, body)
+        train, views, frames, _ = synthetic_split(tmp, body)
         for name in ("frequency", "hashgrid"):
             t = time.perf_counter()
             model = fit(train, body, Path(tmp) / f"{name}.pt", iterations=args.iters, progress=False,
-                        encoding=name)
+                        encoding=name, model="3dgs-avatar")
             wall = time.perf_counter() - t
             print(json.dumps({"bench": "encoding_fit", "encoding": name, "iterations": args.iters,
                               "wall_s": round(wall, 1),
-                              "views": evaluate(model, views, [0, 1], range(10), lambda f: f * 3),
-                              "poses": evaluate(model, poses, range(4), range(10), lambda f: None)}), flush=True)
+                              "views": evaluate(model, views), "frames": evaluate(model, frames)}), flush=True)
 
 
 if __name__ == "__main__":

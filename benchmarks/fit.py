@@ -1,12 +1,18 @@
 """Fitting quality and speed on synthetic data (the issue's protocol).
 
-`motion2avatar synth`-style data at 256²: 6 cameras on a ring (4 train, 2 held out), 40
-frames of the built-in walk (30 train, 10 held out). Fits for `--iters` iterations (default
-3000) and prints JSON lines: the fit's wall time and it/s, and PSNR / SSIM (full image and
-inside the mask) on held-out views (held-out cameras, training frames) and held-out poses
-(training cameras, unseen frames; their latent is the last training one).
+`avatar.synth` data at 512² (the subject about 70 % of the frame's height, stripes, checks
+and a small print): 8 cameras on a ring; the avatar is fitted on 4 of them, evenly spaced
+(0°, 90°, 180°, 270°), and 30 frames of the built-in walk (done on the spot), and evaluated
+on the 4 cameras between them, at 512², on
+- held-out views: the training frames (every third);
+- held-out frames: frames 30–39 of the same walk;
+- an unseen motion: MDM's "A person throws a ball" (`../shared/fixtures`, sample 0, through
+  our IK), 10 frames spread over it (rendered as above); skipped without ../shared.
+Prints JSON lines: the fit's wall time, it/s and where the time goes; masked PSNR against
+wall time every `--curve-every` iterations (on 4 held-out views, eval time excluded); and
+the three splits' PSNR / SSIM (full image, masked, subject box) for each `--model`.
 
-Run: python benchmarks/fit.py [--iters N] [--gaussians N]
+Run: python benchmarks/fit.py [--iters N] [--gaussians N] [--model lean 3dgs-avatar]
 """
 
 from __future__ import annotations
@@ -20,87 +26,91 @@ from pathlib import Path
 import numpy as np
 import torch
 
-
-def evaluate(model, ds, cams, frames, latent):
-    from avatar.fit import render
-    from avatar.losses import psnr, ssim
-
-    rows = []
-    with torch.no_grad():
-        for c in cams:
-            for f in frames:
-                img, _, _ = render(model, ds, c, f, frame_latent=latent(f))
-                t, m = (torch.from_numpy(x) for x in ds.load(c, f))
-                rows.append((psnr(img, t), psnr(img, t, m), float(ssim(img, t)), float(ssim(img, t, m))))
-    r = np.array(rows)
-    return {"psnr": round(float(r[:, 0].mean()), 2), "psnr_masked": round(float(r[:, 1].mean()), 2),
-            "ssim": round(float(r[:, 2].mean()), 4), "ssim_masked": round(float(r[:, 3].mean()), 4)}
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "mdm_humanml3d_results.npy"
+TRAIN_CAMS, TEST_CAMS = [0, 2, 4, 6], [1, 3, 5, 7]
 
 
-def rasterizer_ms(model, ds, repeat=10):
-    """Forward + backward of splat_cpu alone on the final avatar's posed Gaussians (one view):
-    the rasterizer's share of an iteration; the rest is networks, losses and bookkeeping."""
-    import splat_cpu
-
-    c = ds.cameras[0]
-    V = torch.from_numpy(c.viewmat).float()
-    with torch.no_grad():
-        p = model.pose(torch.from_numpy(ds.poses[0]).float(), torch.from_numpy(ds.trans[0]).float(),
-                       -(V[:3, :3].T @ V[:3, 3]), 0)
-    args = [p["means"], p["opacities"], p["colors"], p["covars"]]
-    best = float("inf")
-    for _ in range(repeat):
-        leaves = [a.clone().requires_grad_() for a in args]
-        t = time.perf_counter()
-        img, alpha, _ = splat_cpu.rasterization(leaves[0], None, None, leaves[1], leaves[2], V[None],
-                                                torch.from_numpy(c.K).float()[None], c.size[0], c.size[1],
-                                                covars=leaves[3])
-        (img.sum() + alpha.sum()).backward()
-        best = min(best, time.perf_counter() - t)
-    return round(1e3 * best, 1)
-
-
-def synthetic_split(tmp, body):
-    """The protocol's data in `tmp`: (train, held-out views, held-out poses) datasets."""
+def synthetic_split(tmp, body, size=512):
+    """The protocol's datasets in `tmp` (written there unless already present): train,
+    held-out views, held-out frames, unseen motion (None without ../shared)."""
     from avatar.data import load_zju
     from avatar.demo import procedural_walk
     from avatar.synth import write_synthetic
+    from bridge.formats import load_motion
 
     root = Path(tmp) / "subject"
-    write_synthetic(root, procedural_walk(seconds=40 / 15, fps=15.0), cameras=6, size=256, frames=40,
-                    progress=False)
+    if not root.exists():
+        write_synthetic(root, procedural_walk(seconds=40 / 15, fps=15.0), cameras=8, size=size, frames=40,
+                        progress=False)
     pelvis = body.rest_joints[0].numpy()
-    return (load_zju(root, pelvis=pelvis, cameras=[0, 1, 3, 4], frames=list(range(30))),
-            load_zju(root, pelvis=pelvis, cameras=[2, 5], frames=list(range(0, 30, 3))),
-            load_zju(root, pelvis=pelvis, cameras=[0, 1, 3, 4], frames=list(range(30, 40))))
+    out = [load_zju(root, pelvis=pelvis, cameras=TRAIN_CAMS, frames=list(range(30))),
+           load_zju(root, pelvis=pelvis, cameras=TEST_CAMS, frames=list(range(0, 30, 3))),
+           load_zju(root, pelvis=pelvis, cameras=TEST_CAMS, frames=list(range(30, 40)))]
+    if SHARED.exists():
+        throw = load_motion(SHARED, sample=0, rest_joints=body.rest_joints.numpy())
+        throw = throw.resample(throw.fps * 9.5 / (throw.num_frames - 1))  # 10 frames over the whole throw
+        unseen = Path(tmp) / "unseen"
+        if not unseen.exists():
+            write_synthetic(unseen, throw, cameras=8, size=size, frames=10, progress=False)
+        out.append(load_zju(unseen, pelvis=pelvis, cameras=TEST_CAMS))
+    else:
+        out.append(None)
+    return out
 
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--iters", type=int, default=3000)
+    ap.add_argument("--iters", type=int, default=2000)
     ap.add_argument("--gaussians", type=int, default=20_000)
+    ap.add_argument("--model", nargs="+", default=["lean", "3dgs-avatar"])
+    ap.add_argument("--curve-every", type=int, default=250)
+    ap.add_argument("--data", help="keep the synthetic data in this folder and reuse it (default: a temporary one)")
     args = ap.parse_args()
     from avatar.body import BodyModel
-    from avatar.fit import fit
+    from avatar.evaluate import evaluate, view_metrics
+    from avatar.fit import fit, render
 
     body = BodyModel.default()
     with tempfile.TemporaryDirectory() as tmp:
-        train, views, poses = synthetic_split(tmp, body)
+        if args.data:
+            Path(args.data).mkdir(exist_ok=True)
         t = time.perf_counter()
-        timings = {}
-        model = fit(train, body, Path(tmp) / "avatar.pt", iterations=args.iters, num_gaussians=args.gaussians,
-                    progress=False, timings=timings)
-        wall = time.perf_counter() - t
-        raster_ms = rasterizer_ms(model, train)
-        print(json.dumps({"bench": "fit", "iterations": args.iters, "gaussians_start": args.gaussians,
-                          "gaussians_end": model.num_gaussians, "wall_s": round(wall, 1),
-                          "it_per_s": round(args.iters / wall, 2),
-                          **{f"{k}_ms_per_it": round(1e3 * v / args.iters, 1) for k, v in timings.items()},
-                          "rasterizer_fwd_bwd_ms_final_avatar": raster_ms}), flush=True)
-        print(json.dumps({"bench": "fit_eval", "held_out": "views (cameras 3, 6; training frames)",
-                          **evaluate(model, views, [0, 1], range(10), lambda f: f * 3)}), flush=True)
-        print(json.dumps({"bench": "fit_eval", "held_out": "poses (frames 30-39; training cameras)",
-                          **evaluate(model, poses, range(4), range(10), lambda f: None)}), flush=True)
+        train, views, frames, unseen = synthetic_split(args.data or tmp, body)
+        print(json.dumps({"bench": "fit_data", "synth_s": round(time.perf_counter() - t, 1)}), flush=True)
+        probe = [(c, f) for c, f in zip(range(4), (0, 3, 6, 9))]
+        for kind in args.model:
+            curve, spent = [], [0.0]
+
+            def log(it, losses, p, model):
+                if (it + 1) % args.curve_every and it + 1 != args.iters:
+                    return
+                t_eval = time.perf_counter()
+                elapsed = t_eval - t0 - spent[0]
+                with torch.no_grad():
+                    ps = []
+                    for c, f in probe:
+                        img = render(model, views, c, f, frame_latent=None)[0].clamp(0, 1)
+                        target, mask = views.load(c, f)
+                        ps.append(view_metrics(img, torch.from_numpy(target), torch.from_numpy(mask))["psnr_masked"])
+                spent[0] += time.perf_counter() - t_eval
+                curve.append((it + 1, round(elapsed, 1), round(float(np.mean(ps)), 2)))
+
+            timings = {}
+            t0 = time.perf_counter()
+            model = fit(train, body, Path(tmp) / f"{kind}.pt", iterations=args.iters, num_gaussians=args.gaussians,
+                        progress=False, timings=timings, model=kind, log=log)
+            wall = time.perf_counter() - t0 - spent[0]
+            print(json.dumps({"bench": "fit", "model": kind, "iterations": args.iters,
+                              "gaussians_start": args.gaussians, "gaussians_end": model.num_gaussians,
+                              "wall_s": round(wall, 1), "it_per_s": round(args.iters / wall, 2),
+                              **{f"{k}_ms_per_it": round(1e3 * v / args.iters, 1) for k, v in timings.items()}}),
+                  flush=True)
+            print(json.dumps({"bench": "fit_curve", "model": kind,
+                              "iteration_wall_s_psnr_masked": [list(c) for c in curve]}), flush=True)
+            for name, ds in (("held-out views", views), ("held-out frames 30-39", frames), ("unseen motion", unseen)):
+                if ds is not None:
+                    print(json.dumps({"bench": "fit_eval", "model": kind, "split": name,
+                                      **evaluate(model, ds, frame_latent=None)}), flush=True)
 
 
 if __name__ == "__main__":

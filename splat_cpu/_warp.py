@@ -4,6 +4,8 @@ threads."""
 from __future__ import annotations
 
 import os
+import sys
+import tempfile
 from concurrent.futures import ThreadPoolExecutor
 
 import warp as wp
@@ -29,11 +31,29 @@ MODULE_OPTIONS = {
 _initialised = False
 
 
+CUDA_NOTICE = "Could not find or load the NVIDIA CUDA driver"
+
+
 def init() -> None:
+    """wp.init(), without the notice warp's native library prints on every machine that has no
+    NVIDIA driver (it writes to file descriptor 2 directly, so it is caught there); anything
+    else warp prints while starting is passed on."""
     global _initialised
-    if not _initialised:
-        wp.init()
-        _initialised = True
+    if _initialised:
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as caught:
+        os.dup2(caught.fileno(), 2)
+        try:
+            wp.init()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        caught.seek(0)
+        text = caught.read().decode("utf-8", "replace")
+    sys.stderr.write("".join(line for line in text.splitlines(keepends=True) if CUDA_NOTICE not in line))
+    _initialised = True
 
 
 def view(t, dtype=None):

@@ -28,11 +28,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from bridge.rotations import axis_angle_to_matrix, quat_to_matrix
+from bridge.rotations import axis_angle_to_matrix
 from splat_cpu.sh import sh_bases
 
 from ..body import BodyModel
 from ..surface import sample_surface
+from .common import blend_skinning, canonical_directions
 from .skinning import SkinningField
 
 
@@ -86,12 +87,14 @@ def mlp(d_in: int, d_out: int, width: int, depth: int) -> nn.Sequential:
 
 
 class GaussianAvatarModel(nn.Module):
+    KIND = "3dgs-avatar"
+    PER_GAUSSIAN = ("xyz", "log_scales", "quats", "opacity_logits", "features")
     FEATURE = 32
     NR_FEATURE = 16
     LATENT = 16
 
     def __init__(self, body: BodyModel, num_gaussians: int = 20_000, num_frames: int = 1,
-                 seed: int = 0, betas=None, encoding: str = "frequency"):
+                 seed: int = 0, betas=None, encoding: str = "frequency", **_):
         super().__init__()
         self.body = body
         self.betas = None if betas is None else torch.as_tensor(betas, dtype=torch.float32)
@@ -131,16 +134,28 @@ class GaussianAvatarModel(nn.Module):
     def num_gaussians(self) -> int:
         return self.xyz.shape[0]
 
+    def param_groups(self, lr: float = 1e-3) -> list[dict]:
+        """Adam groups: 3DGS's rates for the Gaussians, `lr` for the networks and latents."""
+        nets = (list(self.skinning.parameters()) + list(self.non_rigid.parameters()) + list(self.color.parameters())
+                + list(self.latents.parameters()) + (list(self.hashgrid.parameters()) if self.hashgrid is not None else []))
+        return [
+            {"params": [self.xyz], "lr": 1.6e-4, "name": "xyz"},
+            {"params": [self.log_scales], "lr": 5e-3},
+            {"params": [self.quats], "lr": 1e-3},
+            {"params": [self.opacity_logits], "lr": 5e-2},
+            {"params": [self.features], "lr": 2.5e-3},
+            {"params": nets, "lr": lr},
+        ]
+
     def normalized(self, x):
         return 2 * (x - self.lo) / (self.hi - self.lo) - 1
 
-    def pose(self, poses: torch.Tensor, trans: torch.Tensor, cam_centre: torch.Tensor,
-             frame: int | None, non_rigid: bool = True):
-        """Posed means (N, 3), covariances (N, 3, 3), colours (N, 3), opacities (N,), and the
-        canonical/deformed centres and covariances the isometry losses compare.
+    def pose(self, poses: torch.Tensor, trans: torch.Tensor, frame: int | None = None, non_rigid: bool = True):
+        """Posed means (N, 3), covariances (N, 3, 3), opacities (N,), the posing rotations M,
+        and the canonical/deformed centres and covariances the isometry losses compare.
 
-        poses (24, 3) axis-angle, trans (3,), cam_centre (3,) world; frame: index of the
-        training frame's latent (None: the last one)."""
+        poses (24, 3) axis-angle, trans (3,); frame: index of the training frame's latent
+        (None: the last one), used by `colors`."""
         R_pose = axis_angle_to_matrix(poses)
         code = (R_pose[1:] - torch.eye(3)).reshape(1, -1)
         xyz, log_s, q = self.xyz, self.log_scales, self.quats
@@ -153,26 +168,23 @@ class GaussianAvatarModel(nn.Module):
             log_s = log_s + h[:, 3:6]
             q = q + h[:, 6:10]
             nr_feat = h[:, 10:]
-        rot = quat_to_matrix(q / q.norm(dim=-1, keepdim=True))
-        scales = torch.exp(log_s)
-        cov_can = (rot * scales[:, None, :] ** 2) @ rot.transpose(-1, -2)
         w = self.skinning(self.xyz)  # weights from the undeformed canonical position
         A = self.body.forward(poses[None], None, None if self.betas is None else self.betas[None]).transforms[0]
-        T = torch.einsum("nj,jrc->nrc", w, A[:, :3, :])
-        means = (T[..., :3] @ xyz[..., None])[..., 0] + T[..., 3] + trans
-        L = T[..., :3] @ (rot * scales[:, None, :])
-        cov = L @ L.transpose(-1, -2)
-        # view direction in canonical space: the inverse of the posing rotation (≈ Tᵀ)
-        d = means - cam_centre
-        d = d / d.norm(dim=-1, keepdim=True).clamp(min=1e-8)
-        d_can = (T[..., :3].transpose(-1, -2) @ d[..., None])[..., 0]
-        d_can = d_can / d_can.norm(dim=-1, keepdim=True).clamp(min=1e-8)
+        means, cov, M, cov_can = blend_skinning(w, A, xyz, q, log_s, trans)
         idx = self.latents.num_embeddings - 1 if frame is None else min(frame, self.latents.num_embeddings - 1)
-        latent = self.latents.weight[idx].expand(self.num_gaussians, -1)
-        colors = torch.sigmoid(self.color(torch.cat([self.features, sh_bases(3, d_can), nr_feat, latent], -1)))
         return {
-            "means": means, "covars": cov, "colors": colors,
-            "opacities": torch.sigmoid(self.opacity_logits),
+            "means": means, "covars": cov, "opacities": torch.sigmoid(self.opacity_logits), "M": M,
             "xyz_canonical": self.xyz, "xyz_deformed": means, "cov_canonical": cov_can, "cov_deformed": cov,
-            "weights": w,
+            "weights": w, "nr_feat": nr_feat, "latent": idx,
         }
+
+    def colors(self, posed: dict, centres: torch.Tensor) -> torch.Tensor:
+        """(C, N, 3) colours seen from camera centres (C, 3): the colour MLP of the feature,
+        the canonical view direction's SH basis, the non-rigid feature and the frame latent."""
+        d = canonical_directions(posed["means"], posed["M"], centres)
+        n, C = self.num_gaussians, len(centres)
+        latent = self.latents.weight[posed["latent"]].expand(n, -1)
+        fixed = torch.cat([self.features, posed["nr_feat"], latent], -1)
+        x = torch.cat([fixed[None].expand(C, -1, -1)[..., :self.FEATURE], sh_bases(3, d),
+                       fixed[None, :, self.FEATURE:].expand(C, -1, -1)], -1)
+        return torch.sigmoid(self.color(x))

@@ -22,7 +22,6 @@ GRAD_THRESHOLD = 0.0002
 PRUNE_OPACITY = 0.005
 RESET_OPACITY = 0.01
 PERCENT_DENSE = 0.01
-PER_GAUSSIAN = ("xyz", "log_scales", "quats", "opacity_logits", "features")
 
 
 class DensityControl:
@@ -88,9 +87,10 @@ class DensityControl:
                 keep[order] = True
                 clone &= keep
                 split &= keep
-            new = {k: [] for k in PER_GAUSSIAN}
+            per_gaussian = m.PER_GAUSSIAN  # the model's per-Gaussian parameters, xyz and log_scales first
+            new = {k: [] for k in per_gaussian}
             if clone.any():
-                for k in PER_GAUSSIAN:
+                for k in per_gaussian:
                     new[k].append(getattr(m, k)[clone])
             if split.any():
                 R = quat_to_matrix(m.quats[split] / m.quats[split].norm(dim=-1, keepdim=True))
@@ -99,10 +99,10 @@ class DensityControl:
                     offset = (R @ (torch.randn_like(s) * s)[..., None])[..., 0]
                     new["xyz"].append(m.xyz[split] + offset)
                     new["log_scales"].append(torch.log(s / 1.6))
-                    for k in ("quats", "opacity_logits", "features"):
+                    for k in per_gaussian[2:]:
                         new[k].append(getattr(m, k)[split])
             keep = ~split & (torch.sigmoid(m.opacity_logits) >= PRUNE_OPACITY)
-            tensors = {k: torch.cat([getattr(m, k)[keep]] + new[k]) for k in PER_GAUSSIAN}
+            tensors = {k: torch.cat([getattr(m, k)[keep]] + new[k]) for k in per_gaussian}
             n_new = tensors["xyz"].shape[0] - int(keep.sum())
         self._replace(optimizer, tensors, keep, n_new)
         self._reset_stats()
@@ -111,7 +111,7 @@ class DensityControl:
         """Swap in the new per-Gaussian parameters, carrying Adam's moments for the kept ones
         (new ones start from zero, as in 3DGS)."""
         m = self.model
-        for k in PER_GAUSSIAN:
+        for k in m.PER_GAUSSIAN:
             old = getattr(m, k)
             param = torch.nn.Parameter(tensors[k].contiguous())
             for group in optimizer.param_groups:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -9,7 +10,7 @@ from avatar.body import BodyModel
 from avatar.cli import main
 from avatar.data import load_zju
 from avatar.demo import procedural_walk
-from avatar.fit import export_ply, fit, load_avatar, mean_psnr, render
+from avatar.fit import MODELS, export_ply, fit, load_avatar, mean_psnr, render
 from avatar.model.avatar import GaussianAvatarModel
 from avatar.synth import write_synthetic
 
@@ -28,31 +29,68 @@ def data(tmp_path_factory, body):
     return root, load_zju(root, pelvis=body.rest_joints[0].numpy())
 
 
-def test_gaussian_lbs_matches_body_lbs_at_vertices(body):
-    model = GaussianAvatarModel(body, num_gaussians=200, num_frames=1)
+@pytest.mark.parametrize("kind", ["lean", "3dgs-avatar"])
+def test_gaussian_lbs_matches_body_lbs_at_vertices(body, kind):
+    model = MODELS[kind](body, num_gaussians=200, num_frames=1)
     idx = torch.arange(0, body.num_vertices, body.num_vertices // 200)[:200]
     with torch.no_grad():
         model.xyz.copy_(body.v_template[idx])
-    class BodyWeights(torch.nn.Module):  # the body's own weights at those vertices
-        def forward(self, x):
-            return body.weights[idx]
+    if kind == "lean":
+        with torch.no_grad():
+            model.skin_logits.copy_(torch.log(body.weights[idx].clamp(min=1e-12)))
+    else:
+        class BodyWeights(torch.nn.Module):  # the body's own weights at those vertices
+            def forward(self, x):
+                return body.weights[idx]
 
-    model.skinning = BodyWeights()
+        model.skinning = BodyWeights()
     poses = torch.randn(24, 3, generator=torch.Generator().manual_seed(0)) * 0.4
     trans = torch.tensor([0.2, -0.1, 0.3])
-    posed = model.pose(poses, trans, torch.zeros(3), 0, non_rigid=False)
+    posed = model.pose(poses, trans, 0, non_rigid=False)
     ref = body.forward(poses[None], trans[None]).vertices[0, idx]
     torch.testing.assert_close(posed["means"], ref, atol=1e-5, rtol=0)
 
 
-def test_tiny_fit_learns_checkpoints_and_resumes(tmp_path, data, body):
+def test_lean_skinning_starts_as_the_bodys(body):
+    """Gaussians sampled on the surface start with the body's weights blended at their point."""
+    model = MODELS["lean"](body, num_gaussians=500, num_frames=1)
+    w = model.skinning_weights().detach()
+    torch.testing.assert_close(w.sum(-1), torch.ones(500))
+    d = torch.cdist(model.xyz.detach(), body.v_template)
+    near = d.min(1).values < 3e-3  # samples close to a vertex carry about its weights
+    assert near.sum() > 5
+    err = (w[near] - body.weights[d[near].argmin(1)]).abs().sum(-1)
+    assert float(err.median()) < 0.15
+
+
+def test_subject_box_and_crop_batch(data):
+    from avatar.fit import TrainingViews, subject_box
+
+    mask = np.zeros((40, 60), bool)
+    mask[10:20, 30:35] = True
+    assert subject_box(mask, margin=0.0) == (26, 6, 39, 24)
+    assert subject_box(np.zeros((4, 5), bool)) == (0, 0, 5, 4)
+    _, ds = data
+    views = TrainingViews(ds)
+    targets, masks, Vs, Ks, W, H = views.batch([0, 1], 0)
+    assert targets.shape == (2, H, W, 3) and masks.shape == (2, H, W)
+    for k, c in enumerate([0, 1]):
+        full, fmask = ds.load(c, 0)
+        assert fmask.sum() == masks[k].sum()  # the crop holds the whole subject
+        x0, y0 = int(ds.cameras[c].K[0, 2] - Ks[k, 0, 2]), int(ds.cameras[c].K[1, 2] - Ks[k, 1, 2])
+        assert np.array_equal(full[y0:y0 + H, x0:x0 + W], targets[k].numpy())
+
+
+@pytest.mark.parametrize("kind", ["lean", "3dgs-avatar"])
+def test_tiny_fit_learns_checkpoints_and_resumes(tmp_path, data, body, kind):
     root, ds = data
     before = mean_psnr(GaussianAvatarModel(body, 3000, 2), ds, [0, 1], [0, 1])
     out = tmp_path / "avatar.pt"
-    fit(ds, body, out, iterations=60, num_gaussians=3000, checkpoint_every=30, progress=False)
+    fit(ds, body, out, iterations=60, num_gaussians=3000, checkpoint_every=30, progress=False, model=kind)
     model = load_avatar(out)
-    assert len(model.curve) == 60
-    fit(ds, body, out, iterations=100, num_gaussians=3000, checkpoint_every=30, resume=True, progress=False)
+    assert model.KIND == kind and len(model.curve) == 60
+    fit(ds, body, out, iterations=100, num_gaussians=3000, checkpoint_every=30, resume=True, progress=False,
+        model=kind)
     model = load_avatar(out)
     assert [c[0] for c in model.curve] == list(range(100))  # continued from 60, not restarted
     after = mean_psnr(model, ds, [0, 1], [0, 1])
@@ -76,6 +114,8 @@ def test_fit_eval_export_verbs(tmp_path, data, capsys):
     out = tmp_path / "a.pt"
     args = ["fit", str(root), "--out", str(out), "--iters", "5", "--size", "32", "--gaussians", "1000",
             "--dssim", "0.2"]
+    assert main(args + ["--train-cams", "0,1"]) == 2
+    assert "cameras [0] not in the dataset (it has cameras 1 to 2" in capsys.readouterr().err
     assert main(args + ["--train-cams", "1"]) == 0
     assert (tmp_path / "a.pt.curve.png").exists()
     capsys.readouterr()
@@ -114,3 +154,43 @@ def test_density_control_keeps_optimizer_in_step(body):
         for p in group["params"]:
             st = opt.state[p]
             assert st["exp_avg"].shape == p.shape and st["exp_avg_sq"].shape == p.shape
+
+
+def test_avatar_files_old_and_broken(tmp_path, data, body, capsys):
+    """Files from before the lean model load as the 3DGS-Avatar-style model; damaged ones,
+    foreign ones and pickles are refused with one line and exit 2."""
+    root, ds = data
+    out = tmp_path / "old.pt"
+    fit(ds, body, out, iterations=2, num_gaussians=500, progress=False, model="3dgs-avatar", densify=False)
+    state = torch.load(out, weights_only=True)
+    del state["config"]["model"]
+    torch.save(state, out)
+    assert load_avatar(out).KIND == "3dgs-avatar"
+    cases = {}
+    bad = {k: v for k, v in state.items()}
+    bad["model"] = dict(state["model"], xyz=torch.full_like(state["model"]["xyz"], float("nan")))
+    cases["nan.pt"] = (bad, "NaN")
+    bad = dict(state, model={k: v for k, v in state["model"].items() if k != "quats"})
+    cases["missing.pt"] = (bad, "do not fit")
+    bad = dict(state, model=dict(state["model"], quats=torch.zeros(3, 4)))
+    cases["shape.pt"] = (bad, "do not fit")
+    bad = dict(state, config=dict(state["config"], model="nerf"))
+    cases["kind.pt"] = (bad, "unknown avatar model")
+    cases["foreign.pt"] = ({"weights": torch.zeros(3)}, "not an avatar")
+    for name, (obj, message) in cases.items():
+        torch.save(obj, tmp_path / name)
+    (tmp_path / "cut.pt").write_bytes(out.read_bytes()[:500])
+    cases["cut.pt"] = (None, "not an avatar")
+
+    class Evil:
+        def __reduce__(self):
+            return (print, ("ran code",))
+
+    torch.save({"config": {}, "model": {"xyz": Evil()}}, tmp_path / "evil.pt")
+    cases["evil.pt"] = (None, "not an avatar")
+    for name, (_, message) in cases.items():
+        assert main(["export-ply", str(tmp_path / name), str(tmp_path / "x.ply")]) == 2, name
+        err = capsys.readouterr().err
+        assert message in err and "weights_only=False" not in err and "Traceback" not in err, (name, err)
+    assert "ran code" not in capsys.readouterr().out
+    assert not (tmp_path / "x.ply").exists()

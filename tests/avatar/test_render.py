@@ -119,3 +119,19 @@ def test_render_verb_and_user_errors(tmp_path, capsys):
     np.save(tmp_path / "empty.npy", np.zeros((0, 22, 3)))
     assert main(["render", str(tmp_path / "empty.npy"), "--out", str(tmp_path / "e.mp4")]) == 2
     assert "empty.npy: joints_to_smpl: joints: expected at least one frame" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("ext, codec", [(".mp4", "h264"), (".webm", "vp9")])
+def test_videos_play_in_browsers(tmp_path, avatar, walk, ext, codec):
+    """H.264 in MP4 with its index first (faststart), VP9 in WebM, both 4:2:0; odd sizes padded."""
+    av = pytest.importorskip("av")
+    out = tmp_path / f"walk{ext}"
+    render_motion(walk, avatar, out, size=33, fps=30.0, progress=False)
+    with av.open(str(out)) as f:
+        s = f.streams.video[0]
+        assert s.codec_context.name == codec and s.codec_context.pix_fmt == "yuv420p"
+        assert (s.codec_context.width, s.codec_context.height) == (34, 34)
+        assert sum(1 for _ in f.decode(s)) == 3
+    if ext == ".mp4":
+        data = out.read_bytes()
+        assert data.index(b"moov") < data.index(b"mdat")

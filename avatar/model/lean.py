@@ -1,0 +1,93 @@
+"""The default fitted avatar: colour and skinning stored per Gaussian, no networks.
+
+After GauHuman (Hu et al., CVPR 2024) and GART (Lei et al., CVPR 2024), which fit in minutes
+on a GPU by dropping 3DGS-Avatar's per-Gaussian MLPs. Each canonical Gaussian on the body holds:
+
+- geometry as 3DGS holds it: centre, log-scales, unit quaternion, opacity logit; initialised
+  as discs in the body surface's tangent plane;
+- colour as spherical-harmonic coefficients (degree `SH_DEGREE`), evaluated per camera with
+  the view direction taken back into canonical space;
+- skinning as 24 logits, initialised to the log of the body's own weights at the Gaussian's
+  surface point, so softmax(logits) starts as the body's LBS and training corrects it.
+
+Posing a frame is a softmax and a blend of 24 transforms per Gaussian: there is no pose- or
+frame-dependent term, so unseen motions get exactly the appearance the training frames gave.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from splat_cpu.sh import sh_bases
+
+from ..body import BodyModel
+from .common import blend_skinning, canonical_directions, surface_gaussians
+
+SH_DEGREE = 1
+
+
+class LeanAvatarModel(nn.Module):
+    KIND = "lean"
+    PER_GAUSSIAN = ("xyz", "log_scales", "quats", "opacity_logits", "sh", "skin_logits")
+
+    def __init__(self, body: BodyModel, num_gaussians: int = 20_000, num_frames: int = 1, seed: int = 0,
+                 betas=None, **_):
+        super().__init__()
+        self.body = body
+        self.betas = None if betas is None else torch.as_tensor(betas, dtype=torch.float32)
+        v = body.shape(None if self.betas is None else self.betas[None])[0][0].double().numpy()
+        g = surface_gaussians(v, body.faces.numpy(), body.weights.double().numpy(), num_gaussians, seed, flat=True)
+        self.xyz = nn.Parameter(g["xyz"])
+        self.log_scales = nn.Parameter(g["log_scales"])
+        self.quats = nn.Parameter(g["quats"])
+        self.opacity_logits = nn.Parameter(torch.full((num_gaussians,), math.log(0.1 / 0.9)))
+        self.sh = nn.Parameter(torch.zeros(num_gaussians, (SH_DEGREE + 1) ** 2, 3))
+        self.skin_logits = nn.Parameter(torch.log(g["weights"].clamp(min=1e-6)))
+        self.num_frames = num_frames
+
+    @property
+    def num_gaussians(self) -> int:
+        return self.xyz.shape[0]
+
+    def param_groups(self, lr: float = 1e-3) -> list[dict]:
+        """Adam groups with 3DGS's learning rates (SH beyond degree 0 at a twentieth)."""
+        return [
+            {"params": [self.xyz], "lr": 1.6e-4, "name": "xyz"},
+            {"params": [self.log_scales], "lr": 5e-3},
+            {"params": [self.quats], "lr": 1e-3},
+            {"params": [self.opacity_logits], "lr": 5e-2},
+            {"params": [self.sh], "lr": 2.5e-3},
+            {"params": [self.skin_logits], "lr": lr},
+        ]
+
+    def skinning_weights(self) -> torch.Tensor:
+        return torch.softmax(self.skin_logits, dim=-1)
+
+    def pose(self, poses: torch.Tensor, trans: torch.Tensor, frame: int | None = None, non_rigid: bool = True):
+        """Posed Gaussians for SMPL poses (24, 3) axis-angle and trans (3,): a dict of means
+        (N, 3), covars (N, 3, 3), opacities (N,), the posing rotations M (N, 3, 3), and the
+        canonical / deformed centres and covariances the isometry losses compare. `frame` and
+        `non_rigid` are accepted for the interface's sake: nothing here depends on them."""
+        A = self.body.forward(poses[None], None, None if self.betas is None else self.betas[None]).transforms[0]
+        w = self.skinning_weights()
+        means, cov, M, cov_can = blend_skinning(w, A, self.xyz, self.quats, self.log_scales, trans)
+        return {"means": means, "covars": cov, "opacities": torch.sigmoid(self.opacity_logits), "M": M,
+                "xyz_canonical": self.xyz, "xyz_deformed": means, "cov_canonical": cov_can, "cov_deformed": cov,
+                "weights": w}
+
+    def colors(self, posed: dict, centres: torch.Tensor) -> torch.Tensor:
+        """(C, N, 3) colours seen from camera centres (C, 3): gsplat's SH rule, Σ basis·coeffs
+        + 0.5 clamped at 0, with canonical view directions."""
+        d = canonical_directions(posed["means"], posed["M"], centres)
+        return torch.clamp_min((sh_bases(SH_DEGREE, d)[..., None] * self.sh[None]).sum(-2) + 0.5, 0.0)
+
+    def set_base_colors(self, rgb: torch.Tensor) -> None:
+        """Start the colours at `rgb` (N, 3) in [0, 1], without view dependence."""
+        from splat_cpu.sh import C0
+
+        with torch.no_grad():
+            self.sh.zero_()
+            self.sh[:, 0] = (rgb - 0.5) / C0

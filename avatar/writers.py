@@ -1,0 +1,178 @@
+"""Frame writers, one per output kind: H.264 .mp4 and VP9 .webm (PyAV's FFmpeg), a .png contact
+sheet, and a folder of PNG frames with alpha (+ EXR frames). Each writes under a temporary name
+beside its target (`bridge.outputs`) until `close()`; `abort()` removes everything written.
+
+`frame_writer(out, ...)` picks the writer from OUT's extension and checks the target before any
+frame is rendered: a file output never replaces a folder, a folder output must be new, empty or
+one of ours, and no output may be one of the verb's inputs.
+"""
+
+from __future__ import annotations
+
+import re
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+from bridge import outputs
+from bridge.errors import UsageError
+
+SHEET_FRAMES = 8  # a .png output is a contact sheet of this many frames, evenly spaced
+FRAME_NAME = re.compile(r"^\d{6}\.(png|exr)$")  # what a folder of frames holds (besides the marker)
+# codec, pixel format, options: H.264 for players everywhere (browsers, QuickTime, chat tools);
+# VP9 in WebM for browsers. CRF picks the quality; faststart puts the index first for streaming.
+VIDEO = {
+    ".mp4": ("libx264", "yuv420p", {"crf": "20", "preset": "veryfast"}),
+    ".webm": ("libvpx-vp9", "yuv420p", {"crf": "32", "b": "0", "deadline": "realtime", "cpu-used": "8",
+                                         "row-mt": "1"}),
+}
+
+
+def is_frame(name: str) -> bool:
+    return FRAME_NAME.match(name) is not None
+
+
+def _rgb8(rgba: np.ndarray) -> np.ndarray:
+    return (np.clip(rgba[..., :3], 0, 1) * 255 + 0.5).astype(np.uint8)
+
+
+class VideoWriter:
+    """H.264 (.mp4) or VP9 (.webm), 8-bit 4:2:0; odd sizes are padded by a repeated edge row or
+    column (4:2:0 needs even ones)."""
+
+    def __init__(self, out: Path, size: int, fps: float, quality: int | None = None):
+        import av
+
+        codec, pix_fmt, options = VIDEO[out.suffix.lower()]
+        options = dict(options)
+        if quality is not None:
+            options["crf"] = str(quality)
+        self.out, self.tmp = out, outputs.temp_path(out, out.suffix)
+        self.count = 0
+        mp4 = out.suffix.lower() == ".mp4"
+        self.container = av.open(str(self.tmp), mode="w", format="mp4" if mp4 else "webm",
+                                 options={"movflags": "+faststart"} if mp4 else {})
+        try:
+            rate = Fraction(fps).limit_denominator(1001)
+            self.stream = self.container.add_stream(codec, rate=rate, options=options)
+            self.stream.width = self.stream.height = size + size % 2
+            self.stream.pix_fmt = pix_fmt
+        except Exception as e:  # noqa: BLE001 - the codec refused the settings
+            self.abort()
+            raise UsageError(f"{out}: cannot encode {out.suffix} at {size}x{size}, {fps:g} fps ({e})") from None
+
+    def write(self, rgba, layer=None, depth=None) -> None:
+        import av
+
+        rgb = _rgb8(rgba)
+        if rgb.shape[0] % 2:
+            rgb = np.pad(rgb, ((0, 1), (0, 1), (0, 0)), mode="edge")
+        for packet in self.stream.encode(av.VideoFrame.from_ndarray(rgb, format="rgb24")):
+            self.container.mux(packet)
+        self.count += 1
+
+    def close(self) -> None:
+        for packet in self.stream.encode():
+            self.container.mux(packet)
+        self.container.close()
+        outputs.publish(self.tmp, self.out)
+
+    def abort(self) -> None:
+        try:
+            self.container.close()
+        except Exception:  # noqa: BLE001 - closing a half-written file may fail; it is removed anyway
+            pass
+        outputs.remove(self.tmp)
+
+
+class SheetWriter:
+    """A .png contact sheet of `SHEET_FRAMES` frames evenly spaced over `total`, 4 a row."""
+
+    def __init__(self, out: Path, total: int):
+        self.out, self.tmp = out, outputs.temp_path(out, ".png")
+        picks = np.linspace(0, max(total - 1, 0), min(SHEET_FRAMES, max(total, 1))).round()
+        self.tiles = {int(i): None for i in picks}
+        self.count = 0
+
+    def write(self, rgba, layer=None, depth=None) -> None:
+        if self.count in self.tiles:
+            self.tiles[self.count] = _rgb8(rgba)
+        self.count += 1
+
+    def close(self) -> None:
+        import cv2
+
+        tiles = [im for im in self.tiles.values() if im is not None]
+        cols = min(4, len(tiles))
+        rows = [np.concatenate(tiles[i:i + cols] + [np.full_like(tiles[0], 255)] * (cols - len(tiles[i:i + cols])), 1)
+                for i in range(0, len(tiles), cols)]
+        cv2.imwrite(str(self.tmp), cv2.cvtColor(np.concatenate(rows, 0), cv2.COLOR_RGB2BGR))
+        outputs.publish(self.tmp, self.out)
+
+    def abort(self) -> None:
+        outputs.remove(self.tmp)
+
+
+class FolderWriter:
+    """%06d.png frames with alpha, and with `exr` %06d.exr frames: linear, premultiplied RGBA
+    and Z depth in metres, as compositors expect. The folder carries `outputs.MARKER`."""
+
+    def __init__(self, out: Path, exr: bool = False):
+        self.out, self.tmp, self.exr = out, outputs.temp_path(out), exr
+        self.tmp.mkdir()
+        (self.tmp / outputs.MARKER).write_text("frames written by motion2avatar render\n")
+        self.count = 0
+
+    def write(self, rgba, layer=None, depth=None) -> None:
+        import cv2
+
+        a8 = (np.clip(rgba[..., 3:], 0, 1) * 255 + 0.5).astype(np.uint8)
+        cv2.imwrite(str(self.tmp / f"{self.count:06d}.png"),
+                    cv2.cvtColor(np.concatenate([_rgb8(rgba), a8], -1), cv2.COLOR_RGBA2BGRA))
+        if self.exr:
+            self._write_exr(layer, depth)
+        self.count += 1
+
+    def _write_exr(self, rgba, depth):
+        import OpenEXR
+
+        a = rgba[..., 3].astype(np.float32)
+        c = np.clip(rgba[..., :3], 0, 1)
+        lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4).astype(np.float32)
+        channels = {"R": lin[..., 0] * a, "G": lin[..., 1] * a, "B": lin[..., 2] * a, "A": a,
+                    "Z": (depth if depth is not None else np.zeros_like(a)).astype(np.float32)}
+        header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+        OpenEXR.File(header, channels).write(str(self.tmp / f"{self.count:06d}.exr"))
+
+    def close(self) -> None:
+        outputs.publish(self.tmp, self.out, is_frame)
+
+    def abort(self) -> None:
+        outputs.remove(self.tmp)
+
+
+def frame_writer(out, size: int, fps: float, exr: bool = False, total: int = 0, inputs=(),
+                 quality: int | None = None):
+    """The writer for OUT: .mp4, .webm, .png (contact sheet), or no extension (a folder of
+    frames). `inputs`: paths the output must not be. `quality`: the video's CRF (lower is
+    better; defaults 20 for H.264, 32 for VP9)."""
+    out = Path(out)
+    suffix = out.suffix.lower()
+    if quality is not None and not 0 <= quality <= 63:
+        raise UsageError(f"--quality: expected a CRF from 0 to 63, got {quality}")
+    if suffix and suffix not in VIDEO and suffix != ".png":
+        raise UsageError(f"{out}: unknown output extension '{out.suffix}'; use .mp4, .webm, .png (a contact "
+                         "sheet), or a folder for PNG frames")
+    if exr and suffix:
+        raise UsageError("--exr writes frames into a folder: give a folder as OUT")
+    if suffix:
+        outputs.check_file_target(out, inputs)
+    else:
+        outputs.check_folder_target(out, is_frame, inputs)
+    outputs.sweep_temporaries(out)
+    if suffix in VIDEO:
+        return VideoWriter(out, size, fps, quality)
+    if suffix == ".png":
+        return SheetWriter(out, total)
+    return FolderWriter(out, exr)
