@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import signal
 import sys
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
@@ -46,7 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     conv.add_argument("input", metavar="IN", help="motion file")
     conv.add_argument("output", metavar="OUT", help="output file: .npz, .pkl or .bvh")
     _motion_options(conv)
-    conv.add_argument("--fps", type=_positive, help="resample the output to this frame rate (default: keep the input's)")
+    conv.add_argument("--fps", type=_fps, help="resample the output to this frame rate (default: keep the input's)")
     conv.set_defaults(run=_convert)
 
     mesh = verbs.add_parser(
@@ -104,7 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("data", metavar="DATA", help="dataset folder (annots.npy or cam_params.json)")
     fit.add_argument("--out", required=True, metavar="AVATAR", help="avatar file to write (.pt)")
     _body_option(fit)
-    fit.add_argument("--iters", type=int, default=2000, help="iterations (default 2000)")
+    fit.add_argument("--iters", type=int, default=1200,
+                     help="iterations, each on up to 4 views of one frame (default 1200)")
     fit.add_argument("--size", type=int, help=f"image width used for fitting (default: the images' own, at "
                      f"most {FIT_MAX_SIZE})")
     fit.add_argument("--gaussians", type=int, default=20_000,
@@ -148,7 +151,7 @@ def _render_options(p: argparse.ArgumentParser, camera: str) -> None:
     from avatar.render import CAMERAS
 
     p.add_argument("--size", type=int, default=512, help="image width and height in pixels (default 512)")
-    p.add_argument("--fps", type=_positive, default=30.0, help="output frame rate (default 30)")
+    p.add_argument("--fps", type=_fps, default=30.0, help="output frame rate (default 30)")
     p.add_argument("--camera", choices=CAMERAS, default=camera,
                    help=f"front/side/orbit frame the whole motion; follow tracks the root (default {camera})")
     p.add_argument("--background", default="white", metavar="COLOUR",
@@ -177,13 +180,19 @@ def _weight(text: str) -> float:
     return value
 
 
-def _positive(text: str) -> float:
+FPS_RANGE = (0.5, 1000.0)
+
+
+def _fps(text: str) -> float:
+    """A frame rate: a finite number in FPS_RANGE (outside it, resampling or encoding makes no
+    sense and could allocate without bound)."""
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a frame rate, got {text!r}") from None
+    lo, hi = FPS_RANGE
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise argparse.ArgumentTypeError(f"expected a frame rate from {lo:g} to {hi:g}, got {text!r}")
     return value
 
 
@@ -192,7 +201,7 @@ def _motion_options(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--sample", type=int, default=0, help="sample index in an MDM results file (default 0)")
     p.add_argument("--repetition", type=int, default=0, help="repetition index in an MDM results file (default 0)")
-    p.add_argument("--input-fps", type=_positive, help="frame rate of the input when the format does not fix it")
+    p.add_argument("--input-fps", type=_fps, help="frame rate of the input when the format does not fix it")
     p.add_argument("--format", choices=FORMATS, help="input format (default: detected from the content)")
 
 
@@ -242,6 +251,29 @@ def _mesh(args) -> int:
     return 0
 
 
+# Conservative memory per Gaussian: rendering (the avatar, its posed copy, the rasterizer's
+# buffers and tile lists) and fitting (parameters, Adam's moments and autograd's intermediates,
+# for up to 3x the count after densification).
+RENDER_BYTES_PER_GAUSSIAN = 2_000
+FIT_BYTES_PER_GAUSSIAN = 3 * 8_000
+
+
+def _available_memory() -> int | None:
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):  # not on this platform: no check
+        return None
+
+
+def _check_memory(flag: str, count: int, per_item: int) -> None:
+    from bridge.errors import UsageError
+
+    need, have = count * per_item, _available_memory()
+    if have is not None and need > have:
+        raise UsageError(f"{flag} {count}: needs about {need / 2**30:.1f} GiB, but {have / 2**30:.1f} GiB of "
+                         "memory is available")
+
+
 def _avatar(args):
     from avatar.default_avatar import build_default_avatar
     from bridge.motion import MotionFormatError
@@ -252,6 +284,7 @@ def _avatar(args):
         return FittedAvatar(load_avatar(args.avatar))
     if args.gaussians < 1000:
         raise MotionFormatError(f"--gaussians: expected at least 1000, got {args.gaussians}")
+    _check_memory("--gaussians", args.gaussians, RENDER_BYTES_PER_GAUSSIAN)
     if args.background == "transparent" and Path(args.out).suffix:
         raise MotionFormatError("--background transparent needs PNG frames: give a folder as --out")
     return build_default_avatar(num_gaussians=args.gaussians)
@@ -301,7 +334,6 @@ def _cam_list(text):
 
 def _dataset(path, cams, frames_text, size, body, max_size=None):
     from avatar.data import load_dataset
-    from bridge.errors import UsageError
     from bridge.motion import MotionFormatError
 
     frames = None
@@ -315,6 +347,8 @@ def _dataset(path, cams, frames_text, size, body, max_size=None):
             cams = [int(c) - 1 for c in cams]  # ZJU cameras are numbered from 1 (Camera_B1)
         except ValueError:
             raise MotionFormatError(f"--cams: ZJU-MoCap cameras are numbers, got {cams}") from None
+    from bridge.errors import UsageError
+
     if size is not None and not 16 <= size <= 8192:
         raise UsageError(f"--size: expected 16 to 8192 pixels, got {size}")
     return load_dataset(path, pelvis=body.rest_joints[0].numpy(), size=size, max_size=max_size, cameras=cams,
@@ -328,6 +362,7 @@ def _fit(args) -> int:
 
     if args.iters < 1 or args.gaussians < 100:
         raise MotionFormatError("--iters and --gaussians must be at least 1 and 100")
+    _check_memory("--gaussians", args.gaussians, FIT_BYTES_PER_GAUSSIAN)
     body = BodyModel.default() if args.body == "default" else BodyModel.from_smpl(args.body)
     ds = _dataset(args.data, _cam_list(args.train_cams), args.frames, args.size, body, max_size=FIT_MAX_SIZE)
     model = fit(ds, body, args.out, iterations=args.iters, num_gaussians=args.gaussians, resume=args.resume,
@@ -366,18 +401,43 @@ def _export_ply(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from bridge.errors import UserError
+    from bridge.errors import Interrupted, UserError
 
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.verb is None:
         parser.print_help()
         return 0
+    previous = _raise_on_signals()
     try:
         return args.run(args)
     except (UserError, FileNotFoundError, PermissionError) as e:
         print(f"motion2avatar {args.verb}: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"motion2avatar {args.verb}: interrupted; nothing partial was left", file=sys.stderr)
+        return 130
+    except Interrupted as e:
+        print(f"motion2avatar {args.verb}: stopped by signal {e.signum}; nothing partial was left", file=sys.stderr)
+        return 128 + e.signum
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
+def _raise_on_signals() -> dict:
+    """SIGTERM (timeout, docker stop) and SIGHUP (a closed terminal) unwind like Ctrl-C, so
+    temporaries are removed and a fit checkpoints; returns the handlers replaced."""
+    def handler(signum, frame):
+        raise Interrupted(signum)
+
+    previous = {}
+    for signum in (signal.SIGTERM, signal.SIGHUP):
+        try:
+            previous[signum] = signal.signal(signum, handler)
+        except ValueError:  # not the main thread: leave signals alone
+            pass
+    return previous
 
 
 if __name__ == "__main__":

@@ -20,21 +20,24 @@ Models (`model=`): "lean" (the default; `model.lean`: per-Gaussian SH colour and
 networks, colours initialised from the first training frames) and "3dgs-avatar"
 (`model.avatar`: skinning, non-rigid and colour networks).
 
-Checkpoints are written atomically every `checkpoint_every` iterations and at the end;
-`resume` continues from one. Densification and pruning follow 3DGS (`model.densify`); their
+Checkpoints are written atomically every `checkpoint_every` iterations, at the end, and on
+Ctrl-C, SIGTERM or SIGHUP (held until the iteration under way completes, so the checkpoint is
+consistent); `resume` continues from one. Densification and pruning follow 3DGS (`model.densify`); their
 statistics restart on resume.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+import signal
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from bridge.errors import UserError
+from bridge.errors import Interrupted, UserError
 from bridge.outputs import atomic_output, check_file_target
 
 from .body import BodyModel
@@ -168,7 +171,7 @@ def initial_colors(model, dataset: MultiViewDataset, views: TrainingViews, frame
     return torch.where(count[:, None] > 0, total / count.clamp(min=1)[:, None], fallback)
 
 
-def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 2000,
+def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 1200,
         num_gaussians: int = 20_000, lr: float = 1e-3, seed: int = 0, resume: bool = False,
         checkpoint_every: int = 500, progress: bool = True, log=None,
         body_source: str = "default", densify: bool = True, model: str = "lean",
@@ -205,6 +208,9 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
         opt.load_state_dict(state["optimizer"])
         start, curve = state["iteration"], state["curve"]
         rng = np.random.default_rng(seed + start)
+        if start >= iterations:
+            raise UserError(f"{out}: the checkpoint has done {start} iterations already; pass --iters above "
+                            f"{start} to continue it")
     density = DensityControl(net, iterations, max_gaussians=3 * num_gaussians) if densify else None
     skin_prior = model == GaussianAvatarModel.KIND
     if skin_prior:
@@ -233,7 +239,8 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
         clock[key] = clock.get(key, 0.0) + now - t_prev
         return now
 
-    for it in bar:
+    def _iteration(it: int) -> None:
+        nonlocal neighbours
         t = time.perf_counter()
         frame = int(rng.integers(n_frames))
         cams = sorted(rng.choice(n_cams, size=k_views, replace=False).tolist())
@@ -283,12 +290,48 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 20
         bar.set_postfix(loss=f"{loss.item():.4f}", psnr_masked=f"{p:.1f}", gaussians=net.num_gaussians)
         if log is not None:
             log(it, {k: x.item() for k, x in losses.items()}, p, net)
-        if (it + 1) % checkpoint_every == 0 or it + 1 == iterations:
-            with atomic_output(out) as tmp:  # an interrupted save leaves the last checkpoint intact
-                torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(), "iteration": it + 1,
-                            "curve": curve, "config": config(), "seconds": time.perf_counter() - t0}, tmp)
+
+    def save(done: int) -> None:
+        with atomic_output(out) as tmp:  # an interrupted save leaves the last checkpoint intact
+            torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(), "iteration": done,
+                        "curve": curve, "config": config(),
+                        "seconds": time.perf_counter() - t0}, tmp)
+
+    with _signals_between_iterations() as caught:
+        try:
+            for it in bar:
+                _iteration(it)
+                done = it + 1
+                if done % checkpoint_every == 0 or done == iterations or caught:
+                    save(done)  # on Ctrl-C, SIGTERM or SIGHUP too: --resume continues from here
+                if caught:
+                    raise KeyboardInterrupt if caught[0] == signal.SIGINT else Interrupted(caught[0])
+        finally:
+            bar.close()
     net.curve = curve
     return net
+
+
+@contextlib.contextmanager
+def _signals_between_iterations():
+    """Hold SIGINT, SIGTERM and SIGHUP until the iteration under way is complete, so that the
+    checkpoint written on the way out is a consistent state; yields the list they land in.
+    (Off the main thread signals cannot be handled, and are left alone.)"""
+    caught, previous = [], {}
+
+    def hold(signum, frame):
+        caught.append(signum)
+
+    try:
+        for signum in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            previous[signum] = signal.signal(signum, hold)
+    except ValueError:
+        pass
+    try:
+        yield caught
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 def _load_checkpoint(path: Path, model: str) -> dict:

@@ -22,6 +22,7 @@ from .export import body_trans
 from .writers import frame_writer
 
 CAMERAS = ("front", "side", "orbit", "follow")
+MAX_SIZE = 8192
 FOCAL = 1.2  # focal length in units of the image size (about 45° field of view)
 
 
@@ -140,8 +141,8 @@ def render_motion(motion: Motion, avatar, out, *, size: int = 512, fps: float = 
 
     if motion.num_frames == 0:
         raise MotionFormatError("the motion has no frames")
-    if size < 16:
-        raise MotionFormatError(f"--size: expected at least 16 pixels, got {size}")
+    if not 16 <= size <= MAX_SIZE:
+        raise MotionFormatError(f"--size: expected 16 to {MAX_SIZE} pixels, got {size}")
     bg, transparent = parse_background(background)
     if abs(motion.fps - fps) > 1e-6:
         motion = motion.resample(fps)

@@ -60,11 +60,12 @@ def synthetic_split(tmp, body, size=512):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--iters", type=int, default=2000)
+    ap.add_argument("--iters", type=int, default=1200)
     ap.add_argument("--gaussians", type=int, default=20_000)
     ap.add_argument("--model", nargs="+", default=["lean", "3dgs-avatar"])
-    ap.add_argument("--curve-every", type=int, default=250)
-    ap.add_argument("--data", help="keep the synthetic data in this folder and reuse it (default: a temporary one)")
+    ap.add_argument("--curve-every", type=int, default=200)
+    ap.add_argument("--data", help="keep the synthetic data and the fitted avatars in this folder, and reuse the "
+                                   "data (default: a temporary folder)")
     args = ap.parse_args()
     from avatar.body import BodyModel
     from avatar.evaluate import evaluate, view_metrics
@@ -97,7 +98,7 @@ def main():
 
             timings = {}
             t0 = time.perf_counter()
-            model = fit(train, body, Path(tmp) / f"{kind}.pt", iterations=args.iters, num_gaussians=args.gaussians,
+            model = fit(train, body, Path(args.data or tmp) / f"{kind}.pt", iterations=args.iters, num_gaussians=args.gaussians,
                         progress=False, timings=timings, model=kind, log=log)
             wall = time.perf_counter() - t0 - spent[0]
             print(json.dumps({"bench": "fit", "model": kind, "iterations": args.iters,

@@ -15,3 +15,12 @@ class UsageError(UserError):
 
 class OutputError(UserError):
     """An output path that would replace or delete something this tool did not write."""
+
+
+class Interrupted(BaseException):
+    """SIGTERM or SIGHUP, raised where the process is, as Ctrl-C raises KeyboardInterrupt, so that
+    every temporary output is removed on the way out. `signum`: the signal's number."""
+
+    def __init__(self, signum: int):
+        super().__init__(f"signal {signum}")
+        self.signum = signum

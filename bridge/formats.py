@@ -112,22 +112,49 @@ def _detect(path: Path, raw) -> str:
 # Readers: (path, raw, options) -> Motion
 
 
-def _pick(path, raw, sample, repetition):
+def _count(path, raw, key, default, n):
+    value = raw.get(key, default)
+    try:
+        count = int(np.asarray(value).item())
+    except (TypeError, ValueError):
+        raise MotionFormatError(f"{path}: {key}: expected a whole number, found {value!r:.60}") from None
+    if not 1 <= count <= n:
+        raise MotionFormatError(f"{path}: {key}: expected 1..{n} (the file holds {n} motions), found {count}")
+    return count
+
+
+def _layout(path, raw):
+    """(motions N, samples, repetitions, prompts per motion) of an MDM results dict. `text` may
+    be a list of prompts (one per motion, or per sample) or one string for all."""
     motion = raw["motion"]
     if not hasattr(motion, "shape") or len(motion.shape) != 4:
         raise MotionFormatError(f"{path}: motion: expected shape [N, J, 3, T], found {getattr(motion, 'shape', type(motion))}")
-    n = motion.shape[0]
-    num_samples = int(raw.get("num_samples", n))
-    num_reps = int(raw.get("num_repetitions", max(n // max(num_samples, 1), 1)))
+    n = int(motion.shape[0])
+    if n == 0:
+        raise MotionFormatError(f"{path}: motion: the file holds no motions")
+    num_samples = _count(path, raw, "num_samples", n, n)
+    num_reps = _count(path, raw, "num_repetitions", max(n // num_samples, 1), n)
+    if num_samples * num_reps > n:
+        raise MotionFormatError(f"{path}: num_samples {num_samples} x num_repetitions {num_reps} is more than "
+                                f"the {n} motions in 'motion'")
+    texts = raw.get("text", "")
+    if isinstance(texts, str):
+        prompts = [texts] * n
+    elif isinstance(texts, (list, tuple, np.ndarray)):
+        prompts = [str(t) for t in texts]
+        prompts = (prompts * (n // max(len(prompts), 1) + 1))[:n] if prompts else [""] * n
+    else:
+        raise MotionFormatError(f"{path}: text: expected a list of prompts or a string, found {type(texts).__name__}")
+    return n, num_samples, num_reps, prompts
+
+
+def _pick(path, raw, sample, repetition):
+    n, num_samples, num_reps, _ = _layout(path, raw)
     if not 0 <= sample < num_samples:
         raise MotionFormatError(f"{path}: sample {sample} out of range: the file has {num_samples} samples")
     if not 0 <= repetition < num_reps:
         raise MotionFormatError(f"{path}: repetition {repetition} out of range: the file has {num_reps} repetitions")
-    index = repetition * num_samples + sample
-    if index >= n:
-        raise MotionFormatError(f"{path}: motion: index {index} (sample {sample}, repetition {repetition}) "
-                                f"out of range for {n} motions")
-    return index
+    return repetition * num_samples + sample
 
 
 def _solve(joints, input_fps, refine, source, rest_joints=None):
@@ -158,14 +185,13 @@ def _read_mdm_results(path, raw, sample, repetition, person=0, input_fps=None, r
     T = motion.shape[3]
     length = T
     if "lengths" in raw:
-        lengths = check_array(raw["lengths"], "lengths", (None,), source=str(path))
+        lengths = check_array(raw["lengths"], "lengths", (motion.shape[0],), source=str(path))
         length = int(lengths[index])
         if not 0 < length <= T:
             raise MotionFormatError(f"{path}: lengths[{index}]: expected 1..{T}, found {length}")
     joints = np.asarray(motion[index, :, :, :length], dtype=np.float64).transpose(2, 0, 1)
     m = _solve(joints, input_fps, refine, "mdm_results", rest_joints)
-    texts = raw.get("text")
-    m.text = str(texts[index]) if isinstance(texts, (list, tuple)) and index < len(texts) else ""
+    m.text = _layout(path, raw)[3][index]
     return m
 
 
@@ -311,12 +337,11 @@ def describe(path) -> dict:
     info = {"file": str(path), "format": fmt}
     if fmt == "mdm_results":
         motion = raw["motion"]
-        n = motion.shape[0]
-        info.update(samples=int(raw.get("num_samples", n)), repetitions=int(raw.get("num_repetitions", 1)),
-                    joints=int(motion.shape[1]), max_frames=int(motion.shape[3]),
-                    fps=KIT_FPS if motion.shape[1] == KIT_JOINTS else 20.0)
+        n, samples, repetitions, prompts = _layout(path, raw)
+        info.update(samples=samples, repetitions=repetitions, joints=int(motion.shape[1]),
+                    max_frames=int(motion.shape[3]), fps=KIT_FPS if motion.shape[1] == KIT_JOINTS else 20.0)
         if "text" in raw:
-            info["prompts"] = [str(t) for t in raw["text"][: info["samples"]]]
+            info["prompts"] = prompts[:samples]
         if "lengths" in raw:
             info["lengths"] = [int(v) for v in np.asarray(raw["lengths"])]
         return info

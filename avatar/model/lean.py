@@ -31,7 +31,7 @@ SH_DEGREE = 1
 
 class LeanAvatarModel(nn.Module):
     KIND = "lean"
-    PER_GAUSSIAN = ("xyz", "log_scales", "quats", "opacity_logits", "sh", "skin_logits")
+    PER_GAUSSIAN = ("xyz", "log_scales", "quats", "opacity_logits", "sh_dc", "sh_rest", "skin_logits")
 
     def __init__(self, body: BodyModel, num_gaussians: int = 20_000, num_frames: int = 1, seed: int = 0,
                  betas=None, **_):
@@ -44,7 +44,9 @@ class LeanAvatarModel(nn.Module):
         self.log_scales = nn.Parameter(g["log_scales"])
         self.quats = nn.Parameter(g["quats"])
         self.opacity_logits = nn.Parameter(torch.full((num_gaussians,), math.log(0.1 / 0.9)))
-        self.sh = nn.Parameter(torch.zeros(num_gaussians, (SH_DEGREE + 1) ** 2, 3))
+        # degree 0 and the rest apart: the view-dependent terms learn at a twentieth of the rate
+        self.sh_dc = nn.Parameter(torch.zeros(num_gaussians, 1, 3))
+        self.sh_rest = nn.Parameter(torch.zeros(num_gaussians, (SH_DEGREE + 1) ** 2 - 1, 3))
         self.skin_logits = nn.Parameter(torch.log(g["weights"].clamp(min=1e-6)))
         self.num_frames = num_frames
 
@@ -59,7 +61,8 @@ class LeanAvatarModel(nn.Module):
             {"params": [self.log_scales], "lr": 5e-3},
             {"params": [self.quats], "lr": 1e-3},
             {"params": [self.opacity_logits], "lr": 5e-2},
-            {"params": [self.sh], "lr": 2.5e-3},
+            {"params": [self.sh_dc], "lr": 2.5e-3},
+            {"params": [self.sh_rest], "lr": 2.5e-3 / 20},
             {"params": [self.skin_logits], "lr": lr},
         ]
 
@@ -82,12 +85,13 @@ class LeanAvatarModel(nn.Module):
         """(C, N, 3) colours seen from camera centres (C, 3): gsplat's SH rule, Σ basis·coeffs
         + 0.5 clamped at 0, with canonical view directions."""
         d = canonical_directions(posed["means"], posed["M"], centres)
-        return torch.clamp_min((sh_bases(SH_DEGREE, d)[..., None] * self.sh[None]).sum(-2) + 0.5, 0.0)
+        sh = torch.cat([self.sh_dc, self.sh_rest], 1)
+        return torch.clamp_min((sh_bases(SH_DEGREE, d)[..., None] * sh[None]).sum(-2) + 0.5, 0.0)
 
     def set_base_colors(self, rgb: torch.Tensor) -> None:
         """Start the colours at `rgb` (N, 3) in [0, 1], without view dependence."""
         from splat_cpu.sh import C0
 
         with torch.no_grad():
-            self.sh.zero_()
-            self.sh[:, 0] = (rgb - 0.5) / C0
+            self.sh_rest.zero_()
+            self.sh_dc[:, 0] = (rgb - 0.5) / C0

@@ -194,3 +194,51 @@ def test_avatar_files_old_and_broken(tmp_path, data, body, capsys):
         assert message in err and "weights_only=False" not in err and "Traceback" not in err, (name, err)
     assert "ran code" not in capsys.readouterr().out
     assert not (tmp_path / "x.ply").exists()
+
+
+@pytest.mark.parametrize("signum", [15, 1])
+def test_fit_checkpoints_and_exits_cleanly_on_sigterm_and_sighup(tmp_path, data, signum):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    root, _ = data
+    out = tmp_path / "a.pt"
+    proc = subprocess.Popen([sys.executable, "-m", "avatar.cli", "fit", str(root), "--out", str(out), "--iters",
+                             "100000", "--size", "32", "--gaussians", "500"],
+                            stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    seen = ""
+    deadline = time.time() + 120
+    while "it/s" not in seen and time.time() < deadline:  # training has begun
+        seen += os.read(proc.stderr.fileno(), 4096).decode(errors="replace")
+    os.kill(proc.pid, signum)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 128 + signum
+    assert "Traceback" not in err and f"signal {signum}" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.pt"]  # no temporaries
+    state = torch.load(out, weights_only=True)
+    assert 0 < state["iteration"] == len(state["curve"])
+    assert main(["fit", str(root), "--out", str(out), "--iters", str(state["iteration"]), "--size", "32",
+                 "--gaussians", "500", "--resume"]) == 2  # nothing left to do is said, not ignored
+
+
+def test_render_leaves_nothing_on_sigterm(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "avatar.cli", "demo", "--out", str(tmp_path / "walk.mp4"),
+                             "--size", "64", "--gaussians", "2000", "--fps", "200"],
+                            stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    seen = ""
+    deadline = time.time() + 120
+    while "frame/s" not in seen and time.time() < deadline:
+        seen += os.read(proc.stderr.fileno(), 4096).decode(errors="replace")
+    os.kill(proc.pid, signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 143 and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []

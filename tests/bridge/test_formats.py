@@ -247,3 +247,25 @@ def test_outputs_get_the_usual_permissions(tmp_path, motion):
 def test_real_mdm_file(shared_fixture):
     m = load_motion(shared_fixture, sample=0, repetition=2)
     assert m.text == "A person throws a ball" and m.fps == 20 and 0 < m.num_frames <= 196
+
+
+def test_mdm_results_layout_errors_and_text(tmp_path):
+    import numpy as np
+
+    from bridge.formats import describe, load_motion
+    from bridge.motion import MotionFormatError
+    from bridge.skeleton import NEUTRAL_REST_JOINTS
+
+    joints = np.repeat((NEUTRAL_REST_JOINTS[:22, :, None] + np.zeros((1, 1, 5)))[None], 4, 0).astype(np.float32)
+    base = {"motion": joints, "lengths": np.array([5, 5, 4, 3]), "num_samples": 2, "num_repetitions": 2}
+    path = tmp_path / "results.npy"
+    np.save(path, dict(base, text="a person waves"))
+    assert load_motion(path, sample=1, repetition=1).text == "a person waves"  # one string: not split
+    assert describe(path)["prompts"] == ["a person waves"] * 2
+    for change, message in (({"num_samples": -3}, "num_samples: expected 1..4"),
+                            ({"num_samples": 3}, "is more than the 4 motions"),
+                            ({"lengths": np.array([5, 5])}, r"lengths: expected shape \(4\)"),
+                            ({"text": 7}, "text: expected a list of prompts")):
+        np.save(path, dict(base, **change))
+        with pytest.raises(MotionFormatError, match=message):
+            load_motion(path)
