@@ -17,7 +17,6 @@ the identity for it, and betas are rejected.
 from __future__ import annotations
 
 import pickle
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,7 +25,7 @@ import torch
 
 from bridge.errors import UserError
 from bridge.rotations import axis_angle_to_matrix
-from bridge.safe_pickle import SafeUnpickler, UnsafePickleError
+from bridge.safe_pickle import SafeUnpickler, UnsafePickleError, load_npz
 from bridge.skeleton import NUM_JOINTS, PARENTS, forward_kinematics
 
 __all__ = ["BodyModel", "BodyOutput", "BodyModelError"]
@@ -200,11 +199,7 @@ class BodyModel:
             raise BodyModelError(f"{path}: no such file")
         name = f"SMPL {gender}" if gender else f"SMPL ({path.name})"
         if path.suffix == ".npz":
-            try:
-                with np.load(path, allow_pickle=False) as z:
-                    data = {k: z[k] for k in z.files}
-            except (ValueError, zipfile.BadZipFile) as e:
-                raise BodyModelError(f"{path}: not a plain-array .npz ({e})") from None
+            data = load_npz(path)
         else:
             data = _load_smpl_pickle(path)
         return cls._from_smpl_dict(data, path, name)

@@ -334,6 +334,7 @@ def _cam_list(text):
 
 def _dataset(path, cams, frames_text, size, body, max_size=None):
     from avatar.data import load_dataset
+    from bridge.errors import UsageError
     from bridge.motion import MotionFormatError
 
     frames = None
@@ -342,13 +343,13 @@ def _dataset(path, cams, frames_text, size, body, max_size=None):
             frames = slice(*[int(p) if p else None for p in frames_text.split(":")])
         except (ValueError, TypeError):
             raise MotionFormatError(f"--frames: expected a slice like 0:300:5, got {frames_text!r}") from None
+        if frames.step is not None and frames.step < 1:
+            raise UsageError(f"--frames: the step must be at least 1, got {frames_text!r}")
     if cams and (Path(path) / "annots.npy").exists():
         try:
             cams = [int(c) - 1 for c in cams]  # ZJU cameras are numbered from 1 (Camera_B1)
         except ValueError:
             raise MotionFormatError(f"--cams: ZJU-MoCap cameras are numbers, got {cams}") from None
-    from bridge.errors import UsageError
-
     if size is not None and not 16 <= size <= 8192:
         raise UsageError(f"--size: expected 16 to 8192 pixels, got {size}")
     return load_dataset(path, pelvis=body.rest_joints[0].numpy(), size=size, max_size=max_size, cameras=cams,
@@ -428,6 +429,8 @@ def main(argv: list[str] | None = None) -> int:
 def _raise_on_signals() -> dict:
     """SIGTERM (timeout, docker stop) and SIGHUP (a closed terminal) unwind like Ctrl-C, so
     temporaries are removed and a fit checkpoints; returns the handlers replaced."""
+    from bridge.errors import Interrupted
+
     def handler(signum, frame):
         raise Interrupted(signum)
 

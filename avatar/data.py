@@ -25,7 +25,7 @@ import numpy as np
 
 from bridge.motion import MotionFormatError
 from bridge.rotations import axis_angle_to_matrix
-from bridge.safe_pickle import load_npy
+from bridge.safe_pickle import load_npy, load_npz
 
 
 class DatasetError(MotionFormatError):
@@ -230,13 +230,14 @@ def load_arah(root, *, cameras=None, frames=None, size=None, max_size=None, back
                 if not p.exists():
                     raise DatasetError(f"{p}: missing (frame {f}, camera {n})")
             images[(j, k)] = (image, mask)
-        with np.load(root / "models" / f"{f:06d}.npz", allow_pickle=False) as z:
-            try:
-                pose = np.concatenate([z["root_orient"], z["pose_body"], z["pose_hand"]]).reshape(24, 3)
-                trans.append(np.asarray(z["trans"], float).reshape(3))
-                betas.append(np.asarray(z["betas"], float).reshape(-1))
-            except KeyError as e:
-                raise DatasetError(f"{root / 'models' / f'{f:06d}.npz'}: missing key {e}") from None
+        z = load_npz(root / "models" / f"{f:06d}.npz")
+        try:
+            pose = np.concatenate([z["root_orient"], z["pose_body"], z["pose_hand"]]).reshape(24, 3)
+            trans.append(np.asarray(z["trans"], float).reshape(3))
+            betas.append(np.asarray(z["betas"], float).reshape(-1))
+        except (KeyError, ValueError) as e:
+            raise DatasetError(f"{root / 'models' / f'{f:06d}.npz'}: expected root_orient (3), pose_body (63), "
+                               f"pose_hand (6), trans (3), betas ({e})") from None
         poses.append(pose)
     return MultiViewDataset(root, "arah", camera_list, frame_ids, np.array(poses), np.array(trans),
                             np.array(betas), images, scale, tuple(background))

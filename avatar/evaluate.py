@@ -31,10 +31,12 @@ def view_metrics(img: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) ->
             "ssim_masked": float(ssim(img, target, mask)), "ssim_crop": float(ssim(img[crop], target[crop]))}
 
 
-def evaluate(model, dataset, frame_latent: int | None = None, save=None, progress: bool = False) -> dict:
+def evaluate(model, dataset, frame_latent: int | None = None, save=None, progress: bool = False,
+             non_rigid: bool = True) -> dict:
     """Mean figures over every camera × frame of `dataset` (frame_latent: None renders every
-    frame as an unseen pose; -1 with its own latent). `save`: a folder for target | render
-    pairs (created; must not be a file)."""
+    frame as an unseen pose; -1 with its own latent; "mean" or "zero" for the 3dgs-avatar
+    model's latents). `save`: a folder for target | render pairs (created; must not be a file).
+    `non_rigid=False` leaves out the 3dgs-avatar model's non-rigid deformer."""
     from tqdm import tqdm
 
     if save is not None:
@@ -46,7 +48,7 @@ def evaluate(model, dataset, frame_latent: int | None = None, save=None, progres
     views = [(c, f) for c in range(len(dataset.cameras)) for f in range(len(dataset.frames))]
     with torch.no_grad():
         for c, f in tqdm(views, desc="eval", unit="view", disable=not progress):
-            img, _, _ = render(model, dataset, c, f, frame_latent=frame_latent)
+            img, _, _ = render(model, dataset, c, f, frame_latent=frame_latent, non_rigid=non_rigid)
             img = img.clamp(0, 1)
             target, mask = dataset.load(c, f)
             rows.append(view_metrics(img, torch.from_numpy(target), torch.from_numpy(mask)))

@@ -176,13 +176,14 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         checkpoint_every: int = 500, progress: bool = True, log=None,
         body_source: str = "default", densify: bool = True, model: str = "lean",
         timings: dict | None = None, encoding: str = "frequency", dssim: float = 0.2,
-        views_per_iteration: int = VIEWS_PER_ITERATION):
+        views_per_iteration: int = VIEWS_PER_ITERATION, loss_weights: dict | None = None):
     """Fit and save to `out` (a .pt file holding the model's kind, state and configuration, the
     body it was fitted on (`body_source`: "default" or an SMPL file's path), the training poses
     and the training curve). Returns the model. `timings`, if given, accumulates seconds spent
     on data, posing, rasterizing (colours included), the losses, the backward pass, the
     optimiser step, neighbours and densification. `log`, if given, is called after every
-    iteration as log(iteration, {loss name: value}, masked PSNR of the crops, model)."""
+    iteration as log(iteration, {loss name: value}, masked PSNR of the crops, model).
+    `loss_weights` overrides entries of WEIGHTS (for ablations)."""
     from tqdm import tqdm
 
     if model not in MODELS:
@@ -268,7 +269,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         if dssim > 0:  # on one of the views: SSIM's image-sized autograd on all would lead the cost
             k = int(rng.integers(len(cams)))
             losses["dssim"] = 1.0 - ssim(img[k], target[k])
-        weights = dict(WEIGHTS, skinning=10.0 if it < skin_switch else 0.1, dssim=dssim)
+        weights = dict(WEIGHTS, skinning=10.0 if it < skin_switch else 0.1, dssim=dssim, **(loss_weights or {}))
         loss = sum(weights[k] * v_ for k, v_ in losses.items())
         t = tick("losses", t)
         opt.zero_grad()

@@ -64,6 +64,8 @@ def main():
     ap.add_argument("--gaussians", type=int, default=20_000)
     ap.add_argument("--model", nargs="+", default=["lean", "3dgs-avatar"])
     ap.add_argument("--curve-every", type=int, default=200)
+    ap.add_argument("--lr", type=float, default=1e-3,
+                    help="fit's lr: the networks' rate (3dgs-avatar), the skinning logits' (lean); 0 freezes them")
     ap.add_argument("--data", help="keep the synthetic data and the fitted avatars in this folder, and reuse the "
                                    "data (default: a temporary folder)")
     args = ap.parse_args()
@@ -99,9 +101,9 @@ def main():
             timings = {}
             t0 = time.perf_counter()
             model = fit(train, body, Path(args.data or tmp) / f"{kind}.pt", iterations=args.iters, num_gaussians=args.gaussians,
-                        progress=False, timings=timings, model=kind, log=log)
+                        progress=False, timings=timings, model=kind, log=log, lr=args.lr)
             wall = time.perf_counter() - t0 - spent[0]
-            print(json.dumps({"bench": "fit", "model": kind, "iterations": args.iters,
+            print(json.dumps({"bench": "fit", "model": kind, "iterations": args.iters, "lr": args.lr,
                               "gaussians_start": args.gaussians, "gaussians_end": model.num_gaussians,
                               "wall_s": round(wall, 1), "it_per_s": round(args.iters / wall, 2),
                               **{f"{k}_ms_per_it": round(1e3 * v / args.iters, 1) for k, v in timings.items()}}),

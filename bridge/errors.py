@@ -24,3 +24,7 @@ class Interrupted(BaseException):
     def __init__(self, signum: int):
         super().__init__(f"signal {signum}")
         self.signum = signum
+
+
+class UnreadableFileError(UserError):
+    """A file that is not what its extension says, is truncated, or claims more data than it holds."""

@@ -32,11 +32,12 @@ from pathlib import Path
 
 import numpy as np
 
+from bridge.errors import UserError
 from bridge.motion import Motion, MotionFormatError, check_array
 from bridge.outputs import atomic_output
 from bridge.rotations import axis_angle_to_matrix, matrix_to_axis_angle, rot6d_to_axis_angle
 from bridge.kit import KIT_FPS, KIT_JOINTS, kit_to_smpl_joints
-from bridge.safe_pickle import UnsafePickleError, load_npy, load_pickle
+from bridge.safe_pickle import UnsafePickleError, load_npy, load_npz, load_pickle
 from bridge.skeleton import NUM_JOINTS
 
 __all__ = ["load_motion", "save_motion", "describe", "FORMATS", "change_frame"]
@@ -76,8 +77,7 @@ def _read_raw(path: Path):
     if suffix == ".pkl":
         return load_pickle(path)
     if suffix == ".npz":
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
+        return load_npz(path)
     if suffix == ".npy":
         return load_npy(path)
     raise MotionFormatError(f"{path}: unknown motion file extension {suffix!r}; expected .npy, .npz, .pkl or .bvh")
@@ -297,7 +297,7 @@ def _read(path, format: str | None):
     try:
         raw = _read_raw(path)
     except (pickle.UnpicklingError, EOFError, OSError, ValueError) as e:
-        if isinstance(e, (MotionFormatError, UnsafePickleError)):
+        if isinstance(e, UserError):
             raise
         msg = str(e)
         raise MotionFormatError(msg if msg.startswith(str(path)) else f"{path}: could not be read: {msg}") from None

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge.errors import UserError
+from bridge.errors import UnreadableFileError, UserError
 
-__all__ = ["SafeUnpickler", "UnsafePickleError", "load_pickle", "load_npy"]
+__all__ = ["SafeUnpickler", "UnsafePickleError", "load_pickle", "load_npy", "load_npz"]
 
 
 class UnsafePickleError(UserError, pickle.UnpicklingError):
@@ -111,23 +111,91 @@ def load_pickle(path, *, extra: dict | None = None):
         return SafeUnpickler(f, extra=extra, source=str(path)).load()
 
 
+# An .npz whose members inflate to more than this, and to more than NPZ_RATIO times the file's
+# size, is refused before it is read: a 3 MB zip bomb would otherwise take 15 GB.
+NPZ_LIMIT = 1 << 30
+NPZ_RATIO = 50
+
+
+def _array_header(f, path, what):
+    """(shape, fortran, dtype, header end) of the .npy stream f, or UnreadableFileError."""
+    try:
+        version = np.lib.format.read_magic(f)
+        read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+        shape, fortran, dtype = read_header(f)
+    except (ValueError, EOFError, OSError) as e:
+        raise UnreadableFileError(f"{path}: {what} is not a .npy array ({e})") from None
+    return shape, fortran, dtype, f.tell()
+
+
+def _data_bytes(shape, dtype) -> int:
+    n = 1
+    for s in shape:
+        n *= int(s)
+    return n * dtype.itemsize
+
+
 def load_npy(path):
     """Load a ``.npy`` file; object arrays (pickled dicts, as MDM writes) go through the safe unpickler.
 
     A 0-d object array holding one object (``np.save(path, dict)``) is returned as that object.
+    A header that claims more data than the file holds is refused before anything is allocated.
     """
     path = Path(path)
+    size = path.stat().st_size
     with open(path, "rb") as f:
-        try:
-            version = np.lib.format.read_magic(f)
-        except ValueError as e:
-            raise ValueError(f"{path}: not a .npy file ({e})") from None
-        read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
-        shape, fortran, dtype = read_header(f)
+        shape, fortran, dtype, start = _array_header(f, path, "the file")
         if not dtype.hasobject:
+            need = _data_bytes(shape, dtype)
+            if need > size - start:
+                raise UnreadableFileError(f"{path}: the header claims {shape} {dtype} ({need:,} bytes) but the file "
+                                          f"holds {size - start:,} bytes of data (truncated or damaged)")
             f.seek(0)
             return np.lib.format.read_array(f, allow_pickle=False)
-        arr = SafeUnpickler(f, source=str(path)).load()
+        try:
+            arr = SafeUnpickler(f, source=str(path)).load()
+        except UnsafePickleError:
+            raise
+        except Exception as e:  # noqa: BLE001 - a damaged pickle fails in many ways; none is a bug of ours
+            raise UnreadableFileError(f"{path}: the pickled array cannot be read ({type(e).__name__}: {e})") from None
     if isinstance(arr, np.ndarray) and arr.dtype.hasobject and arr.shape == ():
         return arr.item()
     return arr
+
+
+def load_npz(path) -> dict:
+    """The arrays of a plain (non-pickled) ``.npz`` as a dict, with every member's header checked
+    against what the archive holds, and the total inflated size bounded (`NPZ_LIMIT`, `NPZ_RATIO`)
+    before anything is decompressed."""
+    import zipfile
+
+    path = Path(path)
+    try:
+        with zipfile.ZipFile(path) as z:
+            infos = [i for i in z.infolist() if i.filename.endswith(".npy")]
+            total = sum(i.file_size for i in infos)
+            if total > NPZ_LIMIT and total > NPZ_RATIO * max(path.stat().st_size, 1):
+                raise UnreadableFileError(f"{path}: its arrays would inflate to {total:,} bytes from a "
+                                          f"{path.stat().st_size:,}-byte file; refused")
+            out = {}
+            for info in infos:
+                with z.open(info) as f:
+                    shape, _, dtype, start = _array_header(f, path, info.filename)
+                if dtype.hasobject:
+                    raise UnreadableFileError(f"{path}: {info.filename} holds Python objects; only plain arrays "
+                                              "are read from .npz files")
+                if _data_bytes(shape, dtype) > info.file_size - start:
+                    raise UnreadableFileError(f"{path}: {info.filename} claims {shape} {dtype}, more than it holds")
+                with z.open(info) as f:
+                    out[info.filename[:-4]] = np.lib.format.read_array(f, allow_pickle=False)
+            return out
+    except UnreadableFileError:
+        raise
+    except (zipfile.BadZipFile, EOFError, ValueError, OSError, zlib_error()) as e:
+        raise UnreadableFileError(f"{path}: not a readable .npz archive ({type(e).__name__}: {e})") from None
+
+
+def zlib_error():
+    import zlib
+
+    return zlib.error

@@ -1,11 +1,11 @@
 """Fit an avatar to multi-view frames, then render a motion on it, from Python.
 
-    python examples/render_with_fitted_avatar.py subject/ throw.npz throw.webm
+    python examples/render_with_fitted_avatar.py subject/ throw.npz throw.mp4
 
 subject/ is a dataset in ZJU-MoCap's raw layout or the 3DGS-Avatar/ARAH one (try
 `motion2avatar synth subject/` for a synthetic one); throw.npz any motion bridge reads.
 The same as `motion2avatar fit subject/ --out avatar.pt` then
-`motion2avatar render throw.npz --avatar avatar.pt --out throw.webm`.
+`motion2avatar render throw.npz --avatar avatar.pt --out throw.mp4`.
 """
 
 import argparse
@@ -20,12 +20,12 @@ parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
 parser.add_argument("data", help="dataset folder")
 parser.add_argument("motion", help="motion file to render")
 parser.add_argument("out", help=".mp4, .webm, .png (contact sheet) or a folder for PNG frames")
-parser.add_argument("--iters", type=int, default=2000)
+parser.add_argument("--iters", type=int, default=1200)
 args = parser.parse_args()
 
 body = BodyModel.default()
-dataset = load_dataset(args.data, pelvis=body.rest_joints[0].numpy(), size=256)
-model = fit(dataset, body, "avatar.pt", iterations=args.iters)  # checkpoints to avatar.pt
+dataset = load_dataset(args.data, pelvis=body.rest_joints[0].numpy(), max_size=512)  # images at most 512 wide
+model = fit(dataset, body, "avatar.pt", iterations=args.iters)  # the lean model; checkpoints to avatar.pt
 avatar = FittedAvatar(model)
 motion = load_motion(args.motion, rest_joints=body.rest_joints.numpy())
 frames = render_motion(motion, avatar, args.out, size=512, fps=30.0, camera="front")

@@ -3,9 +3,11 @@ threads."""
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
 import tempfile
+import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import warp as wp
@@ -29,6 +31,25 @@ MODULE_OPTIONS = {
 }
 
 _initialised = False
+
+
+def kernel_factory(fn):
+    """Cache a kernel factory's kernels, building each once under a lock: the factories are
+    called from the rasterizer's threads, and two threads building the same kernel at once
+    make CPython's parser fail ("AST constructor recursion depth mismatch")."""
+    cache, lock = {}, threading.Lock()
+
+    @functools.wraps(fn)
+    def get(*args):
+        kernel = cache.get(args)
+        if kernel is None:
+            with lock:
+                kernel = cache.get(args)
+                if kernel is None:
+                    kernel = cache[args] = fn(*args)
+        return kernel
+
+    return get
 
 
 CUDA_NOTICE = "Could not find or load the NVIDIA CUDA driver"

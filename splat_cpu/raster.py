@@ -30,11 +30,9 @@ produce this: the loop carries T from one Gaussian to the next.
 
 from __future__ import annotations
 
-import functools
-
 import warp as wp
 
-from ._warp import DEVICE, MODULE_OPTIONS, exp_neg, next_task
+from ._warp import DEVICE, MODULE_OPTIONS, exp_neg, kernel_factory, next_task
 from .tiles import TILE, pair_vec
 
 _OPTIONS = {**MODULE_OPTIONS, "max_unroll": 1}
@@ -91,7 +89,7 @@ def blend_alpha(q: wp.vec3, o: float, dx: float, dy: float):
     return alpha, g
 
 
-@functools.cache
+@kernel_factory
 def forward_kernel(nch: int):
     """The forward kernel for groups of nch (1-4) channels. nch is fixed when the kernel is
     compiled, so a 3-channel group spends nothing on a fourth."""
@@ -202,7 +200,7 @@ def forward_kernel(nch: int):
     return raster_forward
 
 
-@functools.cache
+@kernel_factory
 def backward_kernel(nch: int):
     """The backward kernel for groups of nch (1-4) channels, as `forward_kernel`."""
 

@@ -155,7 +155,7 @@ class GaussianAvatarModel(nn.Module):
         and the canonical/deformed centres and covariances the isometry losses compare.
 
         poses (24, 3) axis-angle, trans (3,); frame: index of the training frame's latent
-        (None: the last one), used by `colors`."""
+        (None: the last one; "mean": the mean of them; "zero": none), used by `colors`."""
         R_pose = axis_angle_to_matrix(poses)
         code = (R_pose[1:] - torch.eye(3)).reshape(1, -1)
         xyz, log_s, q = self.xyz, self.log_scales, self.quats
@@ -171,7 +171,12 @@ class GaussianAvatarModel(nn.Module):
         w = self.skinning(self.xyz)  # weights from the undeformed canonical position
         A = self.body.forward(poses[None], None, None if self.betas is None else self.betas[None]).transforms[0]
         means, cov, M, cov_can = blend_skinning(w, A, xyz, q, log_s, trans)
-        idx = self.latents.num_embeddings - 1 if frame is None else min(frame, self.latents.num_embeddings - 1)
+        if isinstance(frame, str):
+            if frame not in ("mean", "zero"):
+                raise ValueError(f"frame: expected an index, None, 'mean' or 'zero', got {frame!r}")
+            idx = frame
+        else:
+            idx = self.latents.num_embeddings - 1 if frame is None else min(frame, self.latents.num_embeddings - 1)
         return {
             "means": means, "covars": cov, "opacities": torch.sigmoid(self.opacity_logits), "M": M,
             "xyz_canonical": self.xyz, "xyz_deformed": means, "cov_canonical": cov_can, "cov_deformed": cov,
@@ -183,7 +188,14 @@ class GaussianAvatarModel(nn.Module):
         the canonical view direction's SH basis, the non-rigid feature and the frame latent."""
         d = canonical_directions(posed["means"], posed["M"], centres)
         n, C = self.num_gaussians, len(centres)
-        latent = self.latents.weight[posed["latent"]].expand(n, -1)
+        idx = posed["latent"]
+        if idx == "mean":
+            latent = self.latents.weight.mean(0)
+        elif idx == "zero":
+            latent = torch.zeros_like(self.latents.weight[0])
+        else:
+            latent = self.latents.weight[idx]
+        latent = latent.expand(n, -1)
         fixed = torch.cat([self.features, posed["nr_feat"], latent], -1)
         x = torch.cat([fixed[None].expand(C, -1, -1)[..., :self.FEATURE], sh_bases(3, d),
                        fixed[None, :, self.FEATURE:].expand(C, -1, -1)], -1)

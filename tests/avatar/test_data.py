@@ -62,7 +62,7 @@ def test_zju_resizing_and_selection(zju, body):
     img, mask = ds.load(0, 0)
     assert img.shape == (24, 24, 3) and ds.cameras[0].name == "Camera_B3"
     assert ds.cameras[0].K[0, 2] == pytest.approx(12.0)
-    with pytest.raises(DatasetError, match=r"cameras \[5\] not in the dataset"):
+    with pytest.raises(DatasetError, match=r"cameras \[6\] not in the dataset \(it has cameras 1 to 3"):
         load_zju(zju, pelvis=np.zeros(3), cameras=[5])
 
 

@@ -199,7 +199,7 @@ def test_avatar_files_old_and_broken(tmp_path, data, body, capsys):
 @pytest.mark.parametrize("signum", [15, 1])
 def test_fit_checkpoints_and_exits_cleanly_on_sigterm_and_sighup(tmp_path, data, signum):
     import os
-    import signal
+    import re
     import subprocess
     import sys
     import time
@@ -211,7 +211,7 @@ def test_fit_checkpoints_and_exits_cleanly_on_sigterm_and_sighup(tmp_path, data,
                             stderr=subprocess.PIPE, text=True, cwd=tmp_path)
     seen = ""
     deadline = time.time() + 120
-    while "it/s" not in seen and time.time() < deadline:  # training has begun
+    while not re.search(r"[1-9]\d*/100000", seen) and time.time() < deadline:  # iterations are done
         seen += os.read(proc.stderr.fileno(), 4096).decode(errors="replace")
     os.kill(proc.pid, signum)
     _, err = proc.communicate(timeout=60)
@@ -242,3 +242,27 @@ def test_render_leaves_nothing_on_sigterm(tmp_path):
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 143 and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+def test_fit_and_eval_user_errors_exit_2_before_any_work(tmp_path, data, capsys):
+    root, _ = data
+    annots = (root / "annots.npy").read_bytes()
+    (tmp_path / "folder").mkdir()
+    cases = [
+        (["fit", str(root), "--out", str(tmp_path / "a.pt"), "--frames", "0:4:0"], "step must be at least 1"),
+        (["fit", str(root), "--out", str(tmp_path / "folder")], "is a folder"),
+        (["fit", str(root), "--out", str(root / "annots.npy")], "is the input"),
+        (["fit", str(root), "--out", str(tmp_path / "a.pt"), "--size", "100000"], "16 to 8192"),
+        (["fit", str(root), "--out", str(tmp_path / "a.pt"), "--gaussians", "2000000000"], "GiB"),
+        (["eval", str(tmp_path / "none.pt"), str(root)], "no such avatar file"),
+    ]
+    for argv, message in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert message in err and "Traceback" not in err, (argv, err)
+    for argv in (["fit", str(root), "--out", "a.pt", "--dssim", "nan"], ["fit", str(root), "--out", "a.pt", "--dssim", "-5"],
+                 ["convert", "a.npy", "b.bvh", "--fps", "inf"], ["convert", "a.npy", "b.bvh", "--fps", "1e9"]):
+        with pytest.raises(SystemExit) as e:
+            main(argv)
+        assert e.value.code == 2, argv
+    assert (root / "annots.npy").read_bytes() == annots and not (tmp_path / "a.pt").exists()

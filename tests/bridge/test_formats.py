@@ -269,3 +269,47 @@ def test_mdm_results_layout_errors_and_text(tmp_path):
         np.save(path, dict(base, **change))
         with pytest.raises(MotionFormatError, match=message):
             load_motion(path)
+
+
+def test_zip_bombs_and_lying_headers_are_refused_quickly(tmp_path, monkeypatch):
+    import time
+    import zipfile
+
+    import numpy as np
+
+    import bridge.safe_pickle
+    from bridge.errors import UnreadableFileError
+    from bridge.formats import describe
+
+    # an .npz whose member inflates to 256 MiB of zeros from a quarter of a MiB (the limit is
+    # lowered to 64 MiB here so the test writes little; the real one is 1 GiB)
+    monkeypatch.setattr(bridge.safe_pickle, "NPZ_LIMIT", 1 << 26)
+    bomb = tmp_path / "bomb.npz"
+    header = np.lib.format
+    with zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as z:
+        with z.open("poses.npy", "w", force_zip64=True) as f:
+            header.write_array_header_1_0(f, {"descr": "<f8", "fortran_order": False, "shape": (2 ** 25,)})
+            chunk = bytes(1 << 24)
+            for _ in range(2 ** 28 // len(chunk)):
+                f.write(chunk)
+    assert bomb.stat().st_size < 5e5
+    t = time.perf_counter()
+    with pytest.raises(UnreadableFileError, match="would inflate"):
+        describe(bomb)
+    assert time.perf_counter() - t < 1.0
+    # an .npy whose header claims 10⁹ frames
+    liar = tmp_path / "liar.npy"
+    with open(liar, "wb") as f:
+        header.write_array_header_1_0(f, {"descr": "<f4", "fortran_order": False, "shape": (10 ** 9, 22, 3)})
+        f.write(bytes(1000))
+    with pytest.raises(UnreadableFileError, match="the header claims"):
+        describe(liar)
+    # truncated .npz, and random bytes named .npy
+    good = tmp_path / "good.npz"
+    np.savez(good, poses=np.zeros((10, 72)), trans=np.zeros((10, 3)))
+    (tmp_path / "cut.npz").write_bytes(good.read_bytes()[:300])
+    with pytest.raises(UnreadableFileError, match="not a readable .npz"):
+        describe(tmp_path / "cut.npz")
+    (tmp_path / "noise.npy").write_bytes(np.random.default_rng(0).bytes(500))
+    with pytest.raises(UnreadableFileError, match="not a .npy array"):
+        describe(tmp_path / "noise.npy")

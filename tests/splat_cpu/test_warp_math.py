@@ -45,3 +45,38 @@ def test_log_pos_is_accurate_for_positive_floats():
     assert (err[far] / ref[far].abs()).max() < 3e-7
     assert err[~far].max() < 3e-8
     assert _run(torch.tensor([1.0]), 1).item() == 0.0
+
+
+def test_kernel_factories_build_each_kernel_once_across_threads():
+    """The rasterizer's threads ask for kernels at the same moment; each must be built once
+    (two concurrent builds made CPython's parser fail mid-fit)."""
+    import threading
+
+    from splat_cpu._warp import kernel_factory
+
+    built = []
+    barrier = threading.Barrier(6)
+
+    @kernel_factory
+    def make(n):
+        built.append(n)
+        import time
+
+        time.sleep(0.05)  # a slow build widens the window two threads could share
+        return object()
+
+    results, errors = [], []
+
+    def ask():
+        try:
+            barrier.wait()
+            results.append(make(3))
+        except Exception as e:  # noqa: BLE001 - collected for the assertion
+            errors.append(e)
+
+    threads = [threading.Thread(target=ask) for _ in range(6)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors and built == [3] and len({id(r) for r in results}) == 1
