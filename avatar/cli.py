@@ -350,8 +350,10 @@ def _dataset(path, cams, frames_text, size, body, max_size=None):
             cams = [int(c) - 1 for c in cams]  # ZJU cameras are numbered from 1 (Camera_B1)
         except ValueError:
             raise MotionFormatError(f"--cams: ZJU-MoCap cameras are numbers, got {cams}") from None
-    if size is not None and not 16 <= size <= 8192:
-        raise UsageError(f"--size: expected 16 to 8192 pixels, got {size}")
+    from avatar.render import MAX_SIZE
+
+    if size is not None and not 16 <= size <= MAX_SIZE:
+        raise UsageError(f"--size: expected 16 to {MAX_SIZE} pixels, got {size}")
     return load_dataset(path, pelvis=body.rest_joints[0].numpy(), size=size, max_size=max_size, cameras=cams,
                         frames=frames)
 

@@ -269,7 +269,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         if dssim > 0:  # on one of the views: SSIM's image-sized autograd on all would lead the cost
             k = int(rng.integers(len(cams)))
             losses["dssim"] = 1.0 - ssim(img[k], target[k])
-        weights = dict(WEIGHTS, skinning=10.0 if it < skin_switch else 0.1, dssim=dssim, **(loss_weights or {}))
+        weights = {**WEIGHTS, "skinning": 10.0 if it < skin_switch else 0.1, "dssim": dssim, **(loss_weights or {})}
         loss = sum(weights[k] * v_ for k, v_ in losses.items())
         t = tick("losses", t)
         opt.zero_grad()

@@ -36,11 +36,12 @@ _TMP = re.compile(r"^\.(?P<name>.+)\.m2a-(?P<pid>\d+)-[0-9a-f]{8}\.tmp")
 def check_not_input(path, inputs) -> None:
     """OutputError if `path` is (or resolves to) one of `inputs` (paths of files or folders)."""
     out = Path(path)
+    resolved = out.resolve()
     for inp in inputs:
         if inp is None:
             continue
         inp = Path(inp)
-        same = out.resolve() == inp.resolve()
+        same = resolved == inp.resolve()
         if not same and out.exists() and inp.exists():
             same = os.path.samefile(out, inp)
         if same:

@@ -12,6 +12,8 @@ from __future__ import annotations
 import _compat_pickle
 import io
 import pickle
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -167,8 +169,6 @@ def load_npz(path) -> dict:
     """The arrays of a plain (non-pickled) ``.npz`` as a dict, with every member's header checked
     against what the archive holds, and the total inflated size bounded (`NPZ_LIMIT`, `NPZ_RATIO`)
     before anything is decompressed."""
-    import zipfile
-
     path = Path(path)
     try:
         with zipfile.ZipFile(path) as z:
@@ -181,21 +181,16 @@ def load_npz(path) -> dict:
             for info in infos:
                 with z.open(info) as f:
                     shape, _, dtype, start = _array_header(f, path, info.filename)
-                if dtype.hasobject:
-                    raise UnreadableFileError(f"{path}: {info.filename} holds Python objects; only plain arrays "
-                                              "are read from .npz files")
-                if _data_bytes(shape, dtype) > info.file_size - start:
-                    raise UnreadableFileError(f"{path}: {info.filename} claims {shape} {dtype}, more than it holds")
-                with z.open(info) as f:
+                    if dtype.hasobject:
+                        raise UnreadableFileError(f"{path}: {info.filename} holds Python objects; only plain "
+                                                  "arrays are read from .npz files")
+                    if _data_bytes(shape, dtype) > info.file_size - start:
+                        raise UnreadableFileError(f"{path}: {info.filename} claims {shape} {dtype}, more than it "
+                                                  "holds")
+                    f.seek(0)  # only the header was inflated so far
                     out[info.filename[:-4]] = np.lib.format.read_array(f, allow_pickle=False)
             return out
     except UnreadableFileError:
         raise
-    except (zipfile.BadZipFile, EOFError, ValueError, OSError, zlib_error()) as e:
+    except (zipfile.BadZipFile, EOFError, ValueError, OSError, zlib.error) as e:
         raise UnreadableFileError(f"{path}: not a readable .npz archive ({type(e).__name__}: {e})") from None
-
-
-def zlib_error():
-    import zlib
-
-    return zlib.error

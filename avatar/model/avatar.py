@@ -195,8 +195,6 @@ class GaussianAvatarModel(nn.Module):
             latent = torch.zeros_like(self.latents.weight[0])
         else:
             latent = self.latents.weight[idx]
-        latent = latent.expand(n, -1)
-        fixed = torch.cat([self.features, posed["nr_feat"], latent], -1)
-        x = torch.cat([fixed[None].expand(C, -1, -1)[..., :self.FEATURE], sh_bases(3, d),
-                       fixed[None, :, self.FEATURE:].expand(C, -1, -1)], -1)
+        frame_part = torch.cat([posed["nr_feat"], latent.expand(n, -1)], -1)
+        x = torch.cat([self.features.expand(C, -1, -1), sh_bases(3, d), frame_part.expand(C, -1, -1)], -1)
         return torch.sigmoid(self.color(x))
