@@ -7,6 +7,7 @@ that names the argument or file; this is argparse's convention and the one every
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
 import os
@@ -73,7 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--out", required=True, metavar="OUT", help=".mp4, .webm, .png or a folder")
     render.add_argument("--avatar", default="default", metavar="default|AVATAR",
                         help="the built-in mannequin (default) or an avatar file written by 'fit'")
-    _render_options(render, camera="front")
+    _render_options(render)
+    render.add_argument("--grid", action="store_true",
+                        help="an MDM results file: every sample x repetition (or those of --samples and "
+                             "--repetitions) as captioned tiles of one output")
+    render.add_argument("--samples", metavar="LIST", help="with --grid: samples to show, e.g. 0,2,5 (default all)")
+    render.add_argument("--repetitions", metavar="LIST", help="with --grid: repetitions to show (default all)")
     _motion_options(render)
     render.set_defaults(run=_render)
 
@@ -82,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Render a built-in procedural walk (arm swing and a turn) on the default "
                     "avatar, to check the installation and see what render produces.")
     demo.add_argument("--out", default="demo.webm", metavar="OUT", help="output (default demo.webm)")
-    _render_options(demo, camera="follow")
+    _render_options(demo)
     demo.set_defaults(run=_demo)
 
     synth = verbs.add_parser(
@@ -147,19 +153,28 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _render_options(p: argparse.ArgumentParser, camera: str) -> None:
-    from avatar.render import CAMERAS
+def _render_options(p: argparse.ArgumentParser) -> None:
+    from avatar.render import FLOORS
 
-    p.add_argument("--size", type=int, default=512, help="image width and height in pixels (default 512)")
+    p.add_argument("--size", type=int, default=512,
+                   help="image width and height in pixels (a grid: each tile's) (default 512)")
     p.add_argument("--fps", type=_fps, default=30.0, help="output frame rate (default 30)")
-    p.add_argument("--camera", choices=CAMERAS, default=camera,
-                   help=f"front/side/orbit frame the whole motion; follow tracks the root (default {camera})")
+    p.add_argument("--camera", default="auto", metavar="auto|front|side|orbit|follow|CAMERA.json|DATA:N",
+                   help="auto: fixed when the motion stays near its start, else a smoothed follow camera, "
+                        "a standing figure at least half the frame's height; front/side/orbit frame the whole "
+                        "motion; follow tracks the root; CAMERA.json: OpenCV K, R, t (README); DATA:N: camera "
+                        "N of a ZJU-MoCap or ARAH folder (default auto)")
+    p.add_argument("--floor", choices=FLOORS, default="checker",
+                   help="checker: a receding ground plane with contact shadows behind the figure; none: the "
+                        "plain background (default checker)")
     p.add_argument("--background", default="white", metavar="COLOUR",
                    help="white, black, #rrggbb or transparent (PNG frames only) (default white)")
     p.add_argument("--exr", action="store_true", help="also write EXR frames (OUT must be a folder)")
     p.add_argument("--quality", type=int, metavar="CRF",
                    help="video quality as the encoder's CRF, lower is better (default 20 for .mp4, 32 for .webm)")
-    p.add_argument("--gaussians", type=int, default=40_000, help="Gaussians on the default avatar (default 40000)")
+    p.add_argument("--gaussians", type=int,
+                   help="Gaussians on the default avatar (default: 40000 at 512 pixels and above, fewer for smaller "
+                        "frames or tiles, at least 10000)")
 
 
 def _body_option(p: argparse.ArgumentParser) -> None:
@@ -282,6 +297,8 @@ def _avatar(args):
         from avatar.fit import FittedAvatar, load_avatar
 
         return FittedAvatar(load_avatar(args.avatar))
+    if args.gaussians is None:  # as many as the frame resolves: 40k at 512², by area below
+        args.gaussians = int(min(max(40_000 * (args.size / 512) ** 2, 10_000), 40_000))
     if args.gaussians < 1000:
         raise MotionFormatError(f"--gaussians: expected at least 1000, got {args.gaussians}")
     _check_memory("--gaussians", args.gaussians, RENDER_BYTES_PER_GAUSSIAN)
@@ -295,14 +312,65 @@ def _render_to(args, motion, avatar) -> int:
 
     inputs = [getattr(args, "input", None), None if getattr(args, "avatar", "default") == "default" else args.avatar]
     frames = render_motion(motion, avatar, args.out, size=args.size, fps=args.fps, camera=args.camera,
-                           background=args.background, exr=args.exr, inputs=inputs, quality=args.quality)
+                           background=args.background, floor=args.floor, exr=args.exr, inputs=inputs,
+                           quality=args.quality)
     print(f"wrote {args.out}: {frames} frames at {args.fps:g} fps, {args.size}x{args.size}")
     return 0
 
 
 def _render(args) -> int:
+    from bridge.errors import UsageError
+
+    if not args.grid and (args.samples or args.repetitions):
+        raise UsageError("--samples and --repetitions choose a grid's tiles: add --grid (or use --sample N)")
     avatar = _avatar(args)
+    if args.grid:
+        return _render_grid(args, avatar)
     return _render_to(args, _load(args, avatar.body.rest_joints.numpy()), avatar)
+
+
+def _index_list(text, flag, count):
+    from bridge.errors import UsageError
+
+    if not text:
+        return list(range(count))
+    try:
+        picks = [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise UsageError(f"{flag}: expected numbers like 0,2,5, got {text!r}") from None
+    outside = [p for p in picks if not 0 <= p < count]
+    if outside or not picks:
+        raise UsageError(f"{flag}: expected indices 0 to {count - 1}, got {text!r}")
+    return picks
+
+
+def _render_grid(args, avatar) -> int:
+    from avatar.render import grid_shape, render_grid
+    from bridge.errors import UsageError
+    from bridge.formats import describe
+
+    if args.exr:
+        raise UsageError("--exr: a grid is written as a video, a contact sheet or PNG frames, without EXR")
+    info = describe(args.input)
+    if info["format"] != "mdm_results":
+        raise UsageError(f"--grid: {args.input} is {info['format']}, not an MDM results file with samples and "
+                         "repetitions")
+    samples = _index_list(args.samples, "--samples", info["samples"])
+    reps = _index_list(args.repetitions, "--repetitions", info["repetitions"])
+    columns, _, across = grid_shape(len(samples), len(reps))
+    order = [(s, r) for r in reps for s in samples] if across else [(s, r) for s in samples for r in reps]
+    prompts = info.get("prompts", [""] * info["samples"])
+    tiles = []
+    for s, r in order:
+        args.sample, args.repetition = s, r
+        tiles.append((_load(args, avatar.body.rest_joints.numpy()), [prompts[s], f"sample {s}, repetition {r}"]))
+    inputs = [args.input, None if args.avatar == "default" else args.avatar]
+    frames = render_grid(tiles, avatar, args.out, columns=columns, size=args.size, fps=args.fps, camera=args.camera,
+                         background=args.background, floor=args.floor, inputs=inputs, quality=args.quality)
+    rows = -(-len(tiles) // columns)
+    print(f"wrote {args.out}: {len(tiles)} motions as {columns}x{rows} tiles of {args.size}x{args.size}, "
+          f"{frames} frames at {args.fps:g} fps")
+    return 0
 
 
 def _demo(args) -> int:
@@ -403,6 +471,12 @@ def _export_ply(args) -> int:
     return 0
 
 
+# where the user pointed us at a place that cannot take the output (a read-only mount, a full
+# disk, a name too long): their error to fix, not a bug, so one line and exit 2
+_USER_OS_ERRORS = {errno.EROFS, errno.ENOSPC, errno.EDQUOT, errno.ENAMETOOLONG, errno.EISDIR, errno.ENOTDIR,
+                   errno.ELOOP}
+
+
 def main(argv: list[str] | None = None) -> int:
     from bridge.errors import Interrupted, UserError
 
@@ -416,6 +490,12 @@ def main(argv: list[str] | None = None) -> int:
         return args.run(args)
     except (UserError, FileNotFoundError, PermissionError) as e:
         print(f"motion2avatar {args.verb}: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        if e.errno not in _USER_OS_ERRORS:
+            raise
+        print(f"motion2avatar {args.verb}: error: {e.filename or ''}: cannot write or read there: "
+              f"{os.strerror(e.errno)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"motion2avatar {args.verb}: interrupted; nothing partial was left", file=sys.stderr)

@@ -1,29 +1,34 @@
 """Render a motion on a Gaussian avatar to video or image frames, streaming frame by frame.
 
-Per frame: pose the avatar (LBS of centres and covariances), add soft contact-shadow
-Gaussians on the floor, rasterize with splat_cpu, composite the background, hand the frame
-to the writer. Only one frame is in memory at a time; the output appears under its final
-name only once complete (temporary name beside it, renamed at the end, removed on failure).
+A motion is first made a `Scene` (retimed, posed on the avatar's skeleton, framed by a camera
+path from `avatar.cameras`, with a floor from `avatar.floor`). Per frame: pose the avatar's
+Gaussians, rasterize them with splat_cpu, composite the figure over the floor and its contact
+shadows, hand the frame to the writer. Only one frame is in memory at a time; the output
+appears under its final name only once complete (`avatar.writers`). `render_grid` draws many
+scenes as the tiles of one output.
 """
 
 from __future__ import annotations
 
 import math
-from pathlib import Path
+import time
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from bridge.errors import UsageError
 from bridge.motion import Motion, MotionFormatError
-from bridge.skeleton import forward_kinematics
 from bridge.rotations import axis_angle_to_matrix
+from bridge.skeleton import forward_kinematics
 
+from .cameras import CAMERAS, CameraPath, resolve_camera
 from .export import body_trans
+from .floor import Backdrop, floor_level
 from .writers import frame_writer
 
-CAMERAS = ("front", "side", "orbit", "follow")
 MAX_SIZE = 8192
-FOCAL = 1.2  # focal length in units of the image size (about 45° field of view)
+FLOORS = ("checker", "none")
 
 
 def parse_background(text: str):
@@ -36,71 +41,10 @@ def parse_background(text: str):
             return tuple(int(text[i:i + 2], 16) / 255.0 for i in (1, 3, 5)), False
         except ValueError:
             pass
-    raise MotionFormatError(f"--background: expected white, black, transparent or #rrggbb, got {text!r}")
+    raise UsageError(f"--background: expected white, black, transparent or #rrggbb, got {text!r}")
 
 
-# --------------------------------------------------------------------------------- cameras
-
-
-def look_at(eye, target):
-    """World-to-camera 4x4 (OpenCV: x right, y down, z forward), world up +Y."""
-    eye, target = np.asarray(eye, float), np.asarray(target, float)
-    f = target - eye
-    f /= np.linalg.norm(f)
-    r = np.cross(f, [0.0, 1.0, 0.0])
-    r /= np.linalg.norm(r)
-    d = np.cross(f, r)
-    view = np.eye(4)
-    view[:3, :3] = np.stack([r, d, f])
-    view[:3, 3] = -view[:3, :3] @ eye
-    return view
-
-
-def smooth(x: np.ndarray, sigma_frames: float) -> np.ndarray:
-    """Gaussian smoothing along axis 0 with edge padding."""
-    if sigma_frames <= 0 or len(x) < 2:
-        return x
-    r = int(3 * sigma_frames) + 1
-    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma_frames) ** 2)
-    k /= k.sum()
-    pad = np.concatenate([np.repeat(x[:1], r, 0), x, np.repeat(x[-1:], r, 0)])
-    return np.stack([np.convolve(pad[:, c], k, mode="valid") for c in range(x.shape[1])], 1)
-
-
-def camera_path(kind: str, joints: np.ndarray, fps: float):
-    """World-to-camera matrices (T, 4, 4) framing the motion. joints: (T, 24, 3).
-
-    front / side / orbit fit the whole motion's bounding volume (joints padded by the body's
-    extent around them); follow tracks the smoothed root and fits one pose.
-    """
-    if kind not in CAMERAS:
-        raise MotionFormatError(f"--camera: expected one of {', '.join(CAMERAS)}, got {kind!r}")
-    T = len(joints)
-    pad = 0.25
-    lo, hi = joints.reshape(-1, 3).min(0) - pad, joints.reshape(-1, 3).max(0) + pad
-    centre = (lo + hi) / 2
-    half = (hi - lo) / 2
-    fit = 0.85 * 0.5 / FOCAL  # tan of the half-angle the framed extent may use
-    if kind == "follow":
-        root = smooth(joints[:, 0], 0.5 * fps)
-        height = (joints[..., 1].max(1) - joints[..., 1].min(1)).max() + 2 * pad
-        dist = (height / 2) / fit + 0.5
-        views = [look_at(p + [0.0, 0.0, dist], p) for p in root + [0.0, 0.1, 0.0]]
-        return np.stack(views)
-    if kind == "front":
-        dist = max(half[0], half[1]) / fit + half[2]
-        return np.repeat(look_at(centre + [0.0, 0.0, dist], centre)[None], T, 0)
-    if kind == "side":
-        dist = max(half[2], half[1]) / fit + half[0]
-        return np.repeat(look_at(centre + [dist, 0.0, 0.0], centre)[None], T, 0)
-    radius = max(half[0], half[2])
-    dist = max(radius, half[1]) / fit + radius
-    angles = 2 * math.pi * np.arange(T) / max(T, 1)
-    return np.stack([look_at(centre + dist * np.array([math.sin(a), 0.0, math.cos(a)]), centre)
-                     for a in angles])
-
-
-# --------------------------------------------------------------------------------- render
+# --------------------------------------------------------------------------------- scenes
 
 
 def motion_joints(motion: Motion, avatar, trans: np.ndarray) -> np.ndarray:
@@ -108,81 +52,179 @@ def motion_joints(motion: Motion, avatar, trans: np.ndarray) -> np.ndarray:
     return forward_kinematics(R, avatar.body.rest_joints, torch.as_tensor(trans, dtype=torch.float32))[1].numpy()
 
 
-def shadow_gaussians(joints: np.ndarray, floor: float):
-    """Soft contact shadows for one frame: flat dark discs on the floor under the pelvis and
-    the feet, fading with their height above the floor. Returns (means, covars, opacity)."""
-    spots = [(0, 0.22, 0.45), (7, 0.07, 0.5), (8, 0.07, 0.5), (10, 0.06, 0.5), (11, 0.06, 0.5)]
-    means, covs, ops = [], [], []
-    for j, radius, strength in spots:
-        h = max(joints[j, 1] - floor, 0.0)
-        means.append([joints[j, 0], floor + 1e-3, joints[j, 2]])
-        r = radius * (1 + h)
-        covs.append(np.diag([r * r, 1e-6, r * r]))
-        ops.append(strength * math.exp(-3.0 * h))
-    return np.array(means), np.array(covs), np.array(ops)
+@dataclass
+class Scene:
+    """One motion made ready to draw: its poses, joints, camera path and backdrop."""
+
+    poses: torch.Tensor  # (T, 24, 3)
+    trans: torch.Tensor  # (T, 3) SMPL transl for the avatar's body
+    joints: np.ndarray  # (T, 24, 3)
+    path: CameraPath
+    backdrop: Backdrop
+    width: int
+    height: int
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.joints)
+
+
+def prepare(motion: Motion, avatar, *, size: int, fps: float, camera: str = "auto",
+            background=(1.0, 1.0, 1.0), floor: str = "checker") -> Scene:
+    """Retime `motion` to `fps`, pose its skeleton on the avatar's body and frame it."""
+    if motion.num_frames == 0:
+        raise MotionFormatError("the motion has no frames")
+    if floor not in FLOORS:
+        raise UsageError(f"--floor: expected one of {', '.join(FLOORS)}, got {floor!r}")
+    if abs(motion.fps - fps) > 1e-6:
+        motion = motion.resample(fps)
+    trans = body_trans(motion, avatar.body)
+    joints = motion_joints(motion, avatar, trans)
+    path = resolve_camera(camera, joints, fps, size)
+    level = None
+    if floor == "checker":
+        body = avatar.body
+        level = floor_level(joints, float(body.v_template[:, 1].min() - body.rest_joints[[7, 8, 10, 11], 1].min()))
+    return Scene(torch.as_tensor(motion.poses, dtype=torch.float32), torch.as_tensor(trans, dtype=torch.float32),
+                 joints, path, Backdrop(background, level), size, size)
+
+
+def draw(scene: Scene, avatar, t: int, transparent: bool = False, depth: bool = False):
+    """Frame t of a scene: (image, the figure's straight-colour RGBA layer, depth (H, W) or
+    None), numpy float32. The image is rgb (H, W, 3) over the backdrop, or with `transparent`
+    the layer itself; the layer is computed only for `transparent` or `depth` (EXR)."""
+    import splat_cpu
+
+    V = torch.from_numpy(scene.path.views[t]).float()
+    K = torch.from_numpy(scene.path.K[t]).float()
+    means, covs, colors, opacities = avatar.frame(scene.poses[t], scene.trans[t], -(V[:3, :3].T @ V[:3, 3]))
+    img, alpha, _ = splat_cpu.rasterization(means, None, None, opacities, colors, V[None], K[None],
+                                            scene.width, scene.height, render_mode="RGB+ED" if depth else "RGB",
+                                            covars=covs)
+    premul, a = img[0, ..., :3].numpy(), alpha[0].numpy()
+    z = img[0, ..., 3].numpy() if depth else None
+    layer = np.concatenate([premul / np.maximum(a, 1e-6), a], -1) if transparent or depth else None
+    if transparent:
+        return layer, layer, z
+    return scene.backdrop.composite(premul, a, scene.path.views[t], scene.path.K[t], scene.joints[t]), layer, z
+
+
+def _check_size(size):
+    if not 16 <= size <= MAX_SIZE:
+        raise UsageError(f"--size: expected 16 to {MAX_SIZE} pixels, got {size}")
+
+
+# --------------------------------------------------------------------------------- render
 
 
 def render_motion(motion: Motion, avatar, out, *, size: int = 512, fps: float = 30.0,
-                  camera: str = "front", background: str = "white", exr: bool = False,
+                  camera: str = "auto", background: str = "white", floor: str = "checker", exr: bool = False,
                   progress: bool = True, timings: dict | None = None, inputs=(), quality: int | None = None) -> int:
     """Render `motion` on `avatar` to `out` (.mp4, .webm, a folder of PNG frames with alpha,
     plus EXR frames with `exr`, or a .png contact sheet of 8 frames), retimed to `fps`.
     `avatar`: anything with `.body` and `.frame(poses (24, 3), trans (3,), camera centre (3,))`
     returning means, covariances, colours and opacities (the default avatar, a fitted one).
+    `camera`: a name in CAMERAS, a camera .json or DATA:N (`avatar.cameras`); `floor`:
+    'checker' (a ground plane with contact shadows behind the figure) or 'none'; with a
+    transparent background the frames hold the figure alone.
     `inputs`: paths the output must not be (the motion and avatar files); `quality`: the
     video's CRF (`avatar.writers`).
     Returns the number of frames rendered. `timings`, if given, accumulates seconds spent
-    posing, rasterizing and encoding."""
-    import time
-
+    drawing (posing, rasterizing, compositing over the floor: 'draw') and encoding ('encode')."""
     from tqdm import tqdm
 
-    import splat_cpu
-
-    if motion.num_frames == 0:
-        raise MotionFormatError("the motion has no frames")
-    if not 16 <= size <= MAX_SIZE:
-        raise MotionFormatError(f"--size: expected 16 to {MAX_SIZE} pixels, got {size}")
+    _check_size(size)
     bg, transparent = parse_background(background)
-    if abs(motion.fps - fps) > 1e-6:
-        motion = motion.resample(fps)
-    trans = body_trans(motion, avatar.body)
-    joints = motion_joints(motion, avatar, trans)
-    views = camera_path(camera, joints, fps)
-    sole = float(avatar.body.v_template[:, 1].min() - avatar.body.rest_joints[[7, 8, 10, 11], 1].min())
-    floor = float(joints[:, [7, 8, 10, 11], 1].min()) + sole
-    K = torch.tensor([[FOCAL * size, 0.0, size / 2], [0.0, FOCAL * size, size / 2], [0.0, 0.0, 1.0]])[None]
-    bg = np.asarray(bg, dtype=np.float32)
-    shadow_color = torch.tensor([[0.1, 0.1, 0.12]])
-    poses = torch.as_tensor(motion.poses, dtype=torch.float32)
-    trans_t = torch.as_tensor(trans, dtype=torch.float32)
-    writer = frame_writer(out, size, fps, exr=exr, total=motion.num_frames, inputs=inputs, quality=quality)
+    scene = prepare(motion, avatar, size=size, fps=fps, camera=camera, background=bg,
+                    floor="none" if transparent else floor)
+    writer = frame_writer(out, size, size, fps, exr=exr, total=scene.num_frames, inputs=inputs, quality=quality)
+    clock = {"draw": 0.0, "encode": 0.0} if timings is None else timings
     try:
         with torch.no_grad():
-            clock = {"pose": 0.0, "raster": 0.0, "encode": 0.0} if timings is None else timings
-            for t in tqdm(range(motion.num_frames), desc="render", unit="frame", disable=not progress):
+            for t in tqdm(range(scene.num_frames), desc="render", unit="frame", disable=not progress):
                 t0 = time.perf_counter()
-                V = torch.from_numpy(views[t]).float()
-                means, covs, colors, opacities = avatar.frame(poses[t], trans_t[t], -(V[:3, :3].T @ V[:3, 3]))
-                sm, sc, so = shadow_gaussians(joints[t], floor)
-                all_means = torch.cat([means, torch.from_numpy(sm).float()])
-                all_covs = torch.cat([covs, torch.from_numpy(sc).float()])
-                ops = torch.cat([opacities, torch.from_numpy(so).float()])
-                cols = torch.cat([colors, shadow_color.expand(len(so), 3)])
+                image, layer, depth = draw(scene, avatar, t, transparent, exr)
                 t1 = time.perf_counter()
-                img, alpha, _ = splat_cpu.rasterization(
-                    all_means, None, None, ops, cols, V[None], K,
-                    size, size, render_mode="RGB+ED" if exr else "RGB", covars=all_covs)
+                writer.write(image, layer, depth)
                 t2 = time.perf_counter()
-                premul, a = img[0, ..., :3].numpy(), alpha[0].numpy()
-                straight = premul / np.maximum(a, 1e-6)
-                layer = np.concatenate([straight, a], -1)
-                frame = layer if transparent else np.concatenate(
-                    [premul + bg * (1 - a), np.ones_like(a)], -1)
-                writer.write(frame, layer, img[0, ..., 3].numpy() if exr else None)
-                t3 = time.perf_counter()
-                for key, dt in (("pose", t1 - t0), ("raster", t2 - t1), ("encode", t3 - t2)):
+                for key, dt in (("draw", t1 - t0), ("encode", t2 - t1)):
                     clock[key] = clock.get(key, 0.0) + dt
+        writer.close()
+    except BaseException:
+        writer.abort()
+        raise
+    return writer.count
+
+
+# --------------------------------------------------------------------------------- grids
+
+
+def grid_shape(samples: int, repetitions: int) -> tuple[int, int, bool]:
+    """(columns, rows, samples run across?) for samples x repetitions tiles: whichever
+    orientation is nearer 16:9."""
+    across = abs(math.log(samples / repetitions / (16 / 9)))
+    down = abs(math.log(repetitions / samples / (16 / 9)))
+    return (samples, repetitions, True) if across <= down else (repetitions, samples, False)
+
+
+def caption_mask(lines: list[str], size: int) -> np.ndarray:
+    """Coverage (size, size, 1) float32 of caption lines written at a tile's top, wrapped and
+    cut to its width (non-ASCII characters shown as '?')."""
+    import cv2
+
+    font, scale, thick = cv2.FONT_HERSHEY_SIMPLEX, max(size / 640, 0.3), 1
+    wrapped = []
+    for line in lines:
+        cur = ""
+        for word in line.encode("ascii", "replace").decode().split():
+            trial = f"{cur} {word}".strip()
+            if cur and cv2.getTextSize(trial, font, scale, thick)[0][0] > size - 8:
+                wrapped.append(cur)
+                cur = word
+            else:
+                cur = trial
+        wrapped.append(cur)
+    mask = np.zeros((size, size), dtype=np.uint8)
+    line_h = int(cv2.getTextSize("Ag", font, scale, thick)[0][1] * 1.6) + 2
+    for i, text in enumerate(wrapped[:3]):
+        cv2.putText(mask, text, (4, 2 + line_h * (i + 1) - line_h // 4), font, scale, 255, thick, cv2.LINE_AA)
+    return (mask.astype(np.float32) / 255)[..., None]
+
+
+def render_grid(tiles: list, avatar, out, *, columns: int, size: int = 256, fps: float = 30.0,
+                camera: str = "auto", background: str = "white", floor: str = "checker",
+                progress: bool = True, inputs=(), quality: int | None = None) -> int:
+    """Render several motions side by side into one output, `columns` tiles a row. `tiles`:
+    [(Motion, caption lines)]. Each tile is framed on its own motion (camera names only) and
+    captioned; shorter motions hold their last frame. Returns the number of frames."""
+    from tqdm import tqdm
+
+    _check_size(size)
+    if camera not in CAMERAS:
+        raise UsageError(f"--camera {camera}: a grid frames each tile itself; use one of {', '.join(CAMERAS)}")
+    bg, transparent = parse_background(background)
+    scenes = [prepare(m, avatar, size=size, fps=fps, camera=camera, background=bg,
+                      floor="none" if transparent else floor) for m, _ in tiles]
+    rows = -(-len(scenes) // columns)
+    T = max(s.num_frames for s in scenes)
+    W, H = columns * size, rows * size
+    writer = frame_writer(out, W, H, fps, total=T, inputs=inputs, quality=quality)
+    canvas = np.zeros((H, W, 4 if transparent else 3), dtype=np.float32)
+    canvas[..., :3] = 0 if transparent else bg
+    masks = [caption_mask(lines, size) for _, lines in tiles]
+    # dark text on light backgrounds, light on dark; opaque on transparent tiles
+    ink = np.float32(0.1 if sum(bg) > 1.5 else 0.95)
+    ink = np.array([ink] * 3 + ([1.0] if transparent else []), dtype=np.float32)
+    try:
+        with torch.no_grad():
+            for t in tqdm(range(T), desc="render grid", unit="frame", disable=not progress):
+                for i, (scene, mask) in enumerate(zip(scenes, masks)):
+                    if t >= scene.num_frames:
+                        continue  # held: the tile keeps its last frame
+                    frame = draw(scene, avatar, t, transparent)[0]
+                    y, x = (i // columns) * size, (i % columns) * size
+                    canvas[y:y + size, x:x + size] = frame + mask * (ink - frame)
+                writer.write(canvas)
         writer.close()
     except BaseException:
         writer.abort()

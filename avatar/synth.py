@@ -131,7 +131,7 @@ def ring_cameras(n: int, size: int, radius: float = 3.0, height: float = 0.3, ta
     of the frame's height (ZJU-MoCap's framing): K (n,3,3), R (n,3,3) world-to-camera,
     centres (n,3)."""
     f = fill * size * radius / subject_height
-    from .render import look_at
+    from .cameras import look_at
 
     Ks, Rs, cs = [], [], []
     for i in range(n):

@@ -33,15 +33,18 @@ def is_frame(name: str) -> bool:
     return FRAME_NAME.match(name) is not None
 
 
-def _rgb8(rgba: np.ndarray) -> np.ndarray:
-    return (np.clip(rgba[..., :3], 0, 1) * 255 + 0.5).astype(np.uint8)
+def _rgb8(image: np.ndarray) -> np.ndarray:
+    """uint8 rgb of a float image in [0, 1] (H, W, 3 or 4), rounded and saturated in one pass."""
+    import cv2
+
+    return cv2.convertScaleAbs(np.ascontiguousarray(image[..., :3]), alpha=255.0)
 
 
 class VideoWriter:
     """H.264 (.mp4) or VP9 (.webm), 8-bit 4:2:0; odd sizes are padded by a repeated edge row or
     column (4:2:0 needs even ones)."""
 
-    def __init__(self, out: Path, size: int, fps: float, quality: int | None = None):
+    def __init__(self, out: Path, width: int, height: int, fps: float, quality: int | None = None):
         import av
 
         codec, pix_fmt, options = VIDEO[out.suffix.lower()]
@@ -56,18 +59,19 @@ class VideoWriter:
         try:
             rate = Fraction(fps).limit_denominator(1001)
             self.stream = self.container.add_stream(codec, rate=rate, options=options)
-            self.stream.width = self.stream.height = size + size % 2
+            self.stream.width, self.stream.height = width + width % 2, height + height % 2
             self.stream.pix_fmt = pix_fmt
         except Exception as e:  # noqa: BLE001 - the codec refused the settings
             self.abort()
-            raise UsageError(f"{out}: cannot encode {out.suffix} at {size}x{size}, {fps:g} fps ({e})") from None
+            raise UsageError(f"{out}: cannot encode {out.suffix} at {width}x{height}, {fps:g} fps ({e})") from None
 
-    def write(self, rgba, layer=None, depth=None) -> None:
+    def write(self, image, layer=None, depth=None) -> None:
+        """image: (H, W, 3 or 4) float in [0, 1]; layer and depth are for EXR frames only."""
         import av
 
-        rgb = _rgb8(rgba)
-        if rgb.shape[0] % 2:
-            rgb = np.pad(rgb, ((0, 1), (0, 1), (0, 0)), mode="edge")
+        rgb = _rgb8(image)
+        if rgb.shape[0] % 2 or rgb.shape[1] % 2:
+            rgb = np.pad(rgb, ((0, rgb.shape[0] % 2), (0, rgb.shape[1] % 2), (0, 0)), mode="edge")
         for packet in self.stream.encode(av.VideoFrame.from_ndarray(rgb, format="rgb24")):
             self.container.mux(packet)
         self.count += 1
@@ -95,9 +99,9 @@ class SheetWriter:
         self.tiles = {int(i): None for i in picks}
         self.count = 0
 
-    def write(self, rgba, layer=None, depth=None) -> None:
+    def write(self, image, layer=None, depth=None) -> None:
         if self.count in self.tiles:
-            self.tiles[self.count] = _rgb8(rgba)
+            self.tiles[self.count] = _rgb8(image)
         self.count += 1
 
     def close(self) -> None:
@@ -124,12 +128,15 @@ class FolderWriter:
         (self.tmp / outputs.MARKER).write_text("frames written by motion2avatar render\n")
         self.count = 0
 
-    def write(self, rgba, layer=None, depth=None) -> None:
+    def write(self, image, layer=None, depth=None) -> None:
         import cv2
 
-        a8 = (np.clip(rgba[..., 3:], 0, 1) * 255 + 0.5).astype(np.uint8)
-        cv2.imwrite(str(self.tmp / f"{self.count:06d}.png"),
-                    cv2.cvtColor(np.concatenate([_rgb8(rgba), a8], -1), cv2.COLOR_RGBA2BGRA))
+        name = str(self.tmp / f"{self.count:06d}.png")
+        if image.shape[-1] == 4:
+            cv2.imwrite(name, cv2.cvtColor(cv2.convertScaleAbs(np.ascontiguousarray(image), alpha=255.0),
+                                           cv2.COLOR_RGBA2BGRA))
+        else:
+            cv2.imwrite(name, cv2.cvtColor(_rgb8(image), cv2.COLOR_RGB2BGR))
         if self.exr:
             self._write_exr(layer, depth)
         self.count += 1
@@ -152,11 +159,11 @@ class FolderWriter:
         outputs.remove(self.tmp)
 
 
-def frame_writer(out, size: int, fps: float, exr: bool = False, total: int = 0, inputs=(),
+def frame_writer(out, width: int, height: int, fps: float, exr: bool = False, total: int = 0, inputs=(),
                  quality: int | None = None):
     """The writer for OUT: .mp4, .webm, .png (contact sheet), or no extension (a folder of
-    frames). `inputs`: paths the output must not be. `quality`: the video's CRF (lower is
-    better; defaults 20 for H.264, 32 for VP9)."""
+    frames), for frames of width x height. `inputs`: paths the output must not be. `quality`:
+    the video's CRF (lower is better; defaults 20 for H.264, 32 for VP9)."""
     out = Path(out)
     suffix = out.suffix.lower()
     if quality is not None and not 0 <= quality <= 63:
@@ -172,7 +179,7 @@ def frame_writer(out, size: int, fps: float, exr: bool = False, total: int = 0, 
         outputs.check_folder_target(out, is_frame, inputs)
     outputs.sweep_temporaries(out)
     if suffix in VIDEO:
-        return VideoWriter(out, size, fps, quality)
+        return VideoWriter(out, width, height, fps, quality)
     if suffix == ".png":
         return SheetWriter(out, total)
     return FolderWriter(out, exr)

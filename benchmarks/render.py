@@ -7,10 +7,15 @@ Prints JSON lines:
   and encoding;
 - render_fitted (with `--avatar A.pt`): MDM's throw (`../shared/fixtures`, sample 0) at 512²
   on a fitted avatar, to .mp4;
+- framing: the share of the frame's height the figure's alpha covers, every frame of a 10 s
+  walk that wanders several metres (the travelling case), for the default camera (auto) and
+  for front (the old default);
+- grid: `render results.npy --grid` of the 30 motions in `../shared/fixtures`, 256² tiles, to
+  .mp4, wall time in a fresh process (with `--grid`);
 - demo: wall time of `motion2avatar demo` in a fresh process with an empty warp kernel cache
   (so first-run kernel compilation is included).
 
-Run: python benchmarks/render.py [--avatar A.pt]
+Run: python benchmarks/render.py [--avatar A.pt] [--grid]
 """
 
 from __future__ import annotations
@@ -41,9 +46,49 @@ def timed(motion, make_avatar, out, **kw):
             **{f"{k}_ms_per_frame": round(1e3 * v / frames, 2) for k, v in timings.items()}}
 
 
+def walk_about(seconds=10.0, fps=30.0):
+    """A walk whose heading swings ±70° and drifts: the root wanders several metres."""
+    import numpy as np
+
+    from avatar.demo import procedural_walk
+    from bridge.motion import Motion
+
+    m = procedural_walk(seconds=seconds, fps=fps)
+    t = np.arange(m.num_frames) / fps
+    yaw = 1.2 * np.sin(2 * np.pi * t / 7.0) + 0.3 * t
+    poses = m.poses.copy()
+    poses[:, 0] = np.stack([np.zeros_like(yaw), yaw, np.zeros_like(yaw)], 1)
+    trans = np.cumsum(np.stack([np.sin(yaw), np.zeros_like(yaw), np.cos(yaw)], 1) * 1.1 / fps, 0)
+    return Motion(poses=poses, trans=trans, fps=fps, source_format="walk about")
+
+
+def framing(avatar, size=256):
+    """Figure height / frame height over every frame, for auto and front."""
+    import numpy as np
+    import torch
+
+    from avatar.render import draw, prepare
+
+    motion = walk_about()
+    root = motion.trans[:, [0, 2]]
+    out = {"bench": "framing", "clip": "10 s walk-about", "frames": motion.num_frames,
+           "root_travel_m": round(float(np.linalg.norm(root - root[0], axis=1).max()), 2)}
+    for camera in ("auto", "front"):
+        scene = prepare(motion, avatar, size=size, fps=30.0, camera=camera, floor="none")
+        heights = []
+        with torch.no_grad():
+            for t in range(scene.num_frames):
+                a = draw(scene, avatar, t, transparent=True)[0][..., 3]
+                rows = np.nonzero((a > 0.5).any(1))[0]
+                heights.append((rows[-1] - rows[0] + 1) / size if len(rows) else 0.0)
+        out[camera] = {"kind": scene.path.kind, "min": round(min(heights), 3), "max": round(max(heights), 3)}
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--avatar", help="a fitted avatar (.pt) to render MDM's throw on")
+    ap.add_argument("--grid", action="store_true", help="also time the 30-motion grid")
     args = ap.parse_args()
     from avatar.default_avatar import build_default_avatar
     from avatar.demo import procedural_walk
@@ -53,10 +98,11 @@ def main():
         for ext in (".mp4", ".webm"):  # compile / warm up
             render_motion(procedural_walk(seconds=0.2), build_default_avatar(), os.path.join(tmp, "w" + ext),
                           size=64, progress=False)
-        for ext in (".mp4", ".webm"):
-            print(json.dumps({"bench": "render", "output": ext,
+        for ext, floor in ((".mp4", "checker"), (".mp4", "none"), (".webm", "checker")):
+            print(json.dumps({"bench": "render", "output": ext, "floor": floor,
                               **timed(procedural_walk(seconds=10.0, fps=30.0), build_default_avatar,
-                                      os.path.join(tmp, "walk" + ext))}), flush=True)
+                                      os.path.join(tmp, "walk" + ext), floor=floor)}), flush=True)
+        print(json.dumps(framing(build_default_avatar())), flush=True)
         if args.avatar and SHARED.exists():
             from avatar.fit import FittedAvatar, load_avatar
             from bridge.formats import load_motion
@@ -67,6 +113,12 @@ def main():
                               **timed(throw, lambda: FittedAvatar(load_avatar(args.avatar)),
                                       os.path.join(tmp, "throw.mp4"))}), flush=True)
 
+        if args.grid and SHARED.exists():
+            t = time.perf_counter()
+            subprocess.run([sys.executable, "-m", "avatar.cli", "render", str(SHARED), "--grid", "--size", "256",
+                            "--out", os.path.join(tmp, "grid.mp4")], check=True, capture_output=True)
+            print(json.dumps({"bench": "grid", "motions": 30, "tile": 256, "wall_s": round(time.perf_counter() - t, 1)}),
+                  flush=True)
         code = ("import warp, sys; warp.config.kernel_cache_dir = sys.argv[1]; "
                 "from avatar.cli import main; sys.exit(main(['demo', '--out', sys.argv[2]]))")
         t = time.perf_counter()

@@ -15,7 +15,14 @@ format             content
 ``joints``         joint positions [T, 22 or 24, 3] (MLD, MotionDiffuse, HumanML3D ``new_joints``),
                    or KIT-ML's [T, 21, 3] in millimetres
 ``amass``          AMASS ``.npz``: ``poses`` (T, 156 / 165 / 72 / 66), ``trans``, Z up
-``aistpp``         AIST++ ``.pkl``: ``smpl_poses`` (T, 72), ``smpl_trans``, ``smpl_scaling``
+``aistpp``         AIST++ ``.pkl``: ``smpl_poses`` (T, 72), ``smpl_trans``, ``smpl_scaling``; 60 fps
+``edge``           EDGE ``.pkl``: ``smpl_poses`` (T, 72), ``smpl_trans`` in metres, ``full_pose``
+                   (T, 24, 3) joints; Z up (EDGE turns AIST++ by +90° about x); 30 fps
+``bailando``       Bailando's ``np.save`` of ``{"pred_position": (T, 72)}`` (24 SMPL joints,
+                   metres, Y up), often named ``*.pkl.npy``; 60 fps
+``finedance``      FineDance: ``.npy`` (T, 315) translation + 52 SMPL-H joints as 6D rows,
+                   or (T, 319) with 4 foot contacts first; ``.pkl`` ``smpl_poses`` (T, 156),
+                   ``smpl_trans``; Y up, 30 fps; hands reduced to SMPL's two hand joints
 ``bvh``            BVH with SMPL joint names (as :func:`save_motion` writes)
 =================  ===================================================================
 
@@ -42,7 +49,22 @@ from bridge.skeleton import NUM_JOINTS
 
 __all__ = ["load_motion", "save_motion", "describe", "FORMATS", "change_frame"]
 
-FORMATS = ("mdm_results", "mdm_smpl", "rot6d", "humanml3d", "joints", "amass", "aistpp", "bvh")
+FORMATS = ("mdm_results", "mdm_smpl", "rot6d", "humanml3d", "joints", "amass", "aistpp", "edge", "bailando",
+           "finedance", "bvh")
+LAYOUTS = {
+    "mdm_results": "MDM/PriorMDM results.npy: motion [N, J, 3, T] joint positions, 20 fps",
+    "mdm_smpl": "MDM *_smpl_params.npy: thetas [24, 6, T] 6D rotations, root_translation [3, T]",
+    "rot6d": "raw MDM output [B, 25, 6, T]: 24 6D rotations + root translation",
+    "humanml3d": "HumanML3D [T, 263] (or KIT-ML [T, 251]) features",
+    "joints": "joint positions [T, J, 3]",
+    "amass": "AMASS npz: poses, trans (Z up), mocap_framerate",
+    "aistpp": "AIST++ pkl: smpl_poses (T, 72), smpl_trans, smpl_scaling; 60 fps",
+    "edge": "EDGE pkl: smpl_poses (T, 72), smpl_trans in metres, full_pose; Z up, 30 fps",
+    "bailando": "Bailando npy: pred_position (T, 72) joint positions; 60 fps",
+    "finedance": "FineDance: translation + 52 SMPL-H joints (6D npy or axis-angle pkl); 30 fps",
+    "bvh": "BVH with SMPL joint names",
+}
+FINEDANCE_HANDS = (22, 37)  # SMPL-H's first left- and right-hand joints stand for SMPL's hands
 WRITERS = {".npz": "amass", ".pkl": "aistpp", ".bvh": "bvh"}
 _JOINT_COUNTS = (KIT_JOINTS, 22, NUM_JOINTS)  # position formats: KIT-ML, HumanML3D, SMPL
 
@@ -88,7 +110,11 @@ def _detect(path: Path, raw) -> str:
         return "bvh"
     if isinstance(raw, dict):
         if "smpl_poses" in raw:
-            return "aistpp"
+            if "full_pose" in raw:
+                return "edge"
+            return "finedance" if np.shape(raw["smpl_poses"])[-1:] == (156,) else "aistpp"
+        if "pred_position" in raw:
+            return "bailando"
         if "poses" in raw:
             return "amass"
         if "thetas" in raw or "root_translation" in raw:
@@ -100,6 +126,8 @@ def _detect(path: Path, raw) -> str:
     shape = tuple(np.shape(raw))
     if len(shape) == 2 and shape[1] in (263, 251):
         return "humanml3d"
+    if len(shape) == 2 and shape[1] in (315, 319):
+        return "finedance"
     if len(shape) in (3, 4) and shape[-3:-1] == (25, 6):
         return "rot6d"
     if len(shape) == 3 and shape[2] == 3:
@@ -273,6 +301,35 @@ def _read_aistpp(path, raw, sample, repetition, input_fps=None):
                   source_format="aistpp")
 
 
+def _read_edge(path, raw, sample, repetition, input_fps=None):
+    poses = check_array(raw["smpl_poses"], "smpl_poses", (None, 72), source=str(path))
+    T = len(poses)
+    trans = check_array(raw["smpl_trans"], "smpl_trans", (T, 3), source=str(path))
+    m = Motion(poses=poses.reshape(T, NUM_JOINTS, 3), trans=trans, fps=float(input_fps or 30.0), source_format="edge")
+    return change_frame(m, Z_UP_TO_Y_UP)
+
+
+def _read_bailando(path, raw, sample, repetition, input_fps=None, refine=False, rest_joints=None):
+    joints = check_array(raw["pred_position"], "pred_position", (None, 72), source=str(path))
+    m = _solve(joints.reshape(len(joints), NUM_JOINTS, 3), input_fps or 60.0, refine, "bailando", rest_joints)
+    return m
+
+
+def _read_finedance(path, raw, sample, repetition, input_fps=None):
+    if isinstance(raw, dict):
+        poses = check_array(raw["smpl_poses"], "smpl_poses", (None, 156), source=str(path)).reshape(-1, 52, 3)
+        trans = check_array(raw["smpl_trans"], "smpl_trans", (len(poses), 3), source=str(path))
+    else:
+        arr = check_array(raw, "array", (None, None), source=str(path))
+        if arr.shape[1] not in (315, 319):
+            raise MotionFormatError(f"{path}: array: expected (T, 315) or (T, 319) FineDance features, found {arr.shape}")
+        arr = arr[:, arr.shape[1] - 315:]  # drop the 4 foot contacts
+        trans = arr[:, :3]
+        poses = rot6d_to_axis_angle(arr[:, 3:].reshape(len(arr), 52, 6))
+    full = np.concatenate([poses[:, :22], poses[:, list(FINEDANCE_HANDS)]], axis=1)
+    return Motion(poses=full, trans=trans, fps=float(input_fps or 30.0), source_format="finedance")
+
+
 def _read_bvh(path, raw, sample, repetition, input_fps=None):
     from bridge.bvh import read_bvh
 
@@ -284,7 +341,8 @@ def _read_bvh(path, raw, sample, repetition, input_fps=None):
 
 _READERS = {"mdm_results": _read_mdm_results, "mdm_smpl": _read_mdm_smpl, "rot6d": _read_rot6d,
             "humanml3d": _read_humanml3d, "joints": _read_joints, "amass": _read_amass,
-            "aistpp": _read_aistpp, "bvh": _read_bvh}
+            "aistpp": _read_aistpp, "edge": _read_edge, "bailando": _read_bailando,
+            "finedance": _read_finedance, "bvh": _read_bvh}
 
 
 def _read(path, format: str | None):
@@ -334,7 +392,7 @@ def describe(path) -> dict:
     """Format, frames, fps and prompt of a motion file; for MDM results, samples x repetitions,
     lengths and prompts without solving IK for every sample."""
     raw, fmt = _read(path, None)
-    info = {"file": str(path), "format": fmt}
+    info = {"file": str(path), "format": fmt, "layout": LAYOUTS[fmt]}
     if fmt == "mdm_results":
         motion = raw["motion"]
         n, samples, repetitions, prompts = _layout(path, raw)

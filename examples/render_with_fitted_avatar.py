@@ -28,5 +28,5 @@ dataset = load_dataset(args.data, pelvis=body.rest_joints[0].numpy(), max_size=5
 model = fit(dataset, body, "avatar.pt", iterations=args.iters)  # the lean model; checkpoints to avatar.pt
 avatar = FittedAvatar(model)
 motion = load_motion(args.motion, rest_joints=body.rest_joints.numpy())
-frames = render_motion(motion, avatar, args.out, size=512, fps=30.0, camera="front")
+frames = render_motion(motion, avatar, args.out, size=512, fps=30.0)  # camera="auto", floor="checker"
 print(f"wrote {args.out} ({frames} frames)")

@@ -16,12 +16,12 @@ import torch
 import warp as wp
 
 from . import _warp
+from ._constants import ALPHA_MIN, EXTENT_MAX
 from ._warp import (DEVICE, LANES, MODULE_OPTIONS, lanes, log_pos, next_task, on_all_threads,
                     view)
 
 wp.set_module_options(MODULE_OPTIONS)
 
-ALPHA_MIN = 1.0 / 255.0
 
 mat23 = wp.types.matrix(shape=(2, 3), dtype=wp.float32)
 
@@ -166,7 +166,7 @@ def project_forward(
         # opacity-aware extent (gsplat): beyond it α < 1/255, so the box bounds every pixel used
         extent = lanes()
         for l in range(LANES):
-            extent[l] = wp.min(3.33, wp.sqrt(2.0 * log_pos(wp.max(op[l], ALPHA_MIN) / ALPHA_MIN)))
+            extent[l] = wp.min(EXTENT_MAX, wp.sqrt(2.0 * log_pos(wp.max(op[l], ALPHA_MIN) / ALPHA_MIN)))
         if use_quats != 0:
             qw = lanes()
             qx = lanes()

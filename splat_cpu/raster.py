@@ -33,14 +33,11 @@ from __future__ import annotations
 import warp as wp
 
 from ._warp import DEVICE, MODULE_OPTIONS, exp_neg, kernel_factory, next_task
-from .tiles import TILE, pair_vec
+from ._constants import ALPHA_MAX, ALPHA_MIN, T_MIN, TILE
+from .tiles import pair_vec
 
 _OPTIONS = {**MODULE_OPTIONS, "max_unroll": 1}
 wp.set_module_options(_OPTIONS)
-
-ALPHA_MIN = 1.0 / 255.0
-ALPHA_MAX = 0.99
-T_MIN = 1e-4
 
 tile_mat = wp.types.matrix(shape=(TILE, TILE), dtype=wp.float32)
 row_vec = wp.types.vector(length=TILE, dtype=wp.float32)
@@ -132,16 +129,16 @@ def forward_kernel(nch: int):
         # divides by alpha
         acc = tile_mat(0.0)
         row_live = row_vec(1.0)
-        n_rows = int(16)
+        n_rows = int(TILE)
 
         for k in range(start, end):
             # every 32 blends, retire rows whose pixels have all stopped (and stop the tile when
             # none is left): a per-blend check would put a cross-lane sum on the hot path
             if (k - start) % 32 == 31:
                 n_rows = int(0)
-                for r in range(16):
+                for r in range(TILE):
                     alive = float(0.0)
-                    for i in range(16):
+                    for i in range(TILE):
                         alive += live[r, i]
                     row_live[r] = wp.where(alive > 0.0, 1.0, 0.0)
                     n_rows += int(alive > 0.0)
@@ -161,7 +158,7 @@ def forward_kernel(nch: int):
                 if row_live[r] > 0.0:
                     dy = y0 + float(r) + 0.5 - m[1]
                     if row_hits(m[0], q, thr, inv_a, dy, x0):
-                        for i in range(16):
+                        for i in range(TILE):
                             dx = x0 + float(i) + 0.5 - m[0]
                             alpha, gexp = blend_alpha(q, o, dx, dy)
                             Ti = T[r, i]
@@ -183,10 +180,10 @@ def forward_kernel(nch: int):
                             last[r, i] = wp.where(use > 0.0, kf, last[r, i])
                             live[r, i] = live[r, i] - stop
 
-        for r in range(16):
+        for r in range(TILE):
             y = int(y0) + r
             if y < height:
-                for i in range(16):
+                for i in range(TILE):
                     x = int(x0) + i
                     if x < width:
                         cv = wp.vec4(c0[r, i], c1[r, i], c2[r, i], c3[r, i])
@@ -260,10 +257,10 @@ def backward_kernel(nch: int):
         g3 = tile_mat(0.0)
         ga = tile_mat(0.0)
         end = start
-        for r in range(16):
+        for r in range(TILE):
             y = int(y0) + r
             if y < height:
-                for i in range(16):
+                for i in range(TILE):
                     x = int(x0) + i
                     if x < width:
                         last[r, i] = stored_last[r, i]
@@ -279,8 +276,8 @@ def backward_kernel(nch: int):
 
         # the last blend of each row: rows whose pixels all stopped before a Gaussian skip it
         row_end = row_vec(-1.0)
-        for r in range(16):
-            for i in range(16):
+        for r in range(TILE):
+            for i in range(TILE):
                 row_end[r] = wp.max(row_end[r], last[r, i])
 
         for kk in range(end - start):
@@ -313,7 +310,7 @@ def backward_kernel(nch: int):
                 dy2 = dy * dy
                 if kf <= row_end[r] and row_hits(m[0], q, thr, inv_a, dy, x0):
                     touched = 1
-                    for i in range(16):
+                    for i in range(TILE):
                         dx = x0 + float(i) + 0.5 - m[0]
                         alpha, gexp = blend_alpha(q, o, dx, dy)
                         alpha = wp.where(kf <= last[r, i], alpha, 0.0)
@@ -346,7 +343,7 @@ def backward_kernel(nch: int):
             if touched != 0:
                 ones = row_vec(1.0)
                 lane_dx = row_vec(0.0)
-                for i in range(16):
+                for i in range(TILE):
                     lane_dx[i] = x0 + float(i) + 0.5 - m[0]
                 s_vx = wp.dot(a_p0, lane_dx)  # Σ v_σ dx
                 s_vy = wp.dot(a_p1, ones)  # Σ v_σ dy

@@ -28,10 +28,7 @@ from __future__ import annotations
 import torch
 from torch.utils.checkpoint import checkpoint
 
-ALPHA_MIN = 1.0 / 255.0
-ALPHA_MAX = 0.99
-T_MIN = 1e-4
-EXTENT_MAX = 3.33
+from ._constants import ALPHA_MAX, ALPHA_MIN, EXTENT_MAX, T_MIN, TILE  # noqa: F401 - TILE for readers
 
 
 def quat_scale_to_covar(quats: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:

@@ -20,11 +20,11 @@ import torch
 import warp as wp
 
 from . import _warp
+from ._constants import ALPHA_MIN, TILE
 from ._warp import DEVICE, LANES, MODULE_OPTIONS, lanes, log_pos, on_all_threads, view
 
 wp.set_module_options(MODULE_OPTIONS)
 
-TILE = 16
 # thr is widened slightly so that float rounding in this test never drops a pixel that the
 # raster kernels' alpha test keeps; a tile too many costs nothing but time
 THR_SLACK = 1.0 + 1e-4
@@ -35,7 +35,7 @@ def ellipse_threshold(o: float):
     """thr = 2 ln(255 o), widened by THR_SLACK. In a kernel, not torch: torch runs its log on
     OpenMP threads even for 10k values, and they then spin on the core that the tile kernels'
     second thread needs (10k Gaussians at 256²: forward 5.6 -> 4.3 ms)."""
-    return 2.0 * log_pos(wp.max(o, 1.0 / 255.0) * 255.0) * THR_SLACK + 1e-4
+    return 2.0 * log_pos(wp.max(o, ALPHA_MIN) / ALPHA_MIN) * THR_SLACK + 1e-4
 
 
 @wp.struct

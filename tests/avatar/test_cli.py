@@ -106,3 +106,26 @@ def test_outputs_on_top_of_inputs_are_refused(tmp_path, two_frames, capsys):
     assert main(["mesh", str(bvh), "--out", str(tmp_path / "meshes")]) == 0
     (tmp_path / "meshes" / "notes.txt").write_text("mine")
     assert main(["mesh", str(bvh), "--out", str(tmp_path / "meshes")]) == 2
+
+
+def test_read_only_or_full_destinations_are_one_line_errors(tmp_path, capsys, monkeypatch):
+    """EROFS / ENOSPC while writing: exit 2 with the path and the reason, no traceback, no
+    leftovers."""
+    import errno
+    import os
+
+    import numpy as np
+
+    from bridge import outputs
+    from bridge.skeleton import NEUTRAL_REST_JOINTS
+
+    np.save(tmp_path / "j.npy", NEUTRAL_REST_JOINTS[None, :22].repeat(2, 0))
+    for code in (errno.EROFS, errno.ENOSPC):
+        def refuse(*args, **kw):
+            raise OSError(code, os.strerror(code), str(tmp_path / "out.bvh"))
+
+        monkeypatch.setattr(outputs, "publish", refuse)
+        assert main(["convert", str(tmp_path / "j.npy"), str(tmp_path / "out.bvh")]) == 2
+        err = capsys.readouterr().err
+        assert "out.bvh" in err and os.strerror(code) in err and "Traceback" not in err
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["j.npy"]

@@ -313,3 +313,41 @@ def test_zip_bombs_and_lying_headers_are_refused_quickly(tmp_path, monkeypatch):
     (tmp_path / "noise.npy").write_bytes(np.random.default_rng(0).bytes(500))
     with pytest.raises(UnreadableFileError, match="not a .npy array"):
         describe(tmp_path / "noise.npy")
+
+
+def test_dance_layouts_are_told_apart_and_timed(tmp_path, motion):
+    """EDGE (Z up, 30 fps, full_pose beside the SMPL parameters), Bailando (joint positions
+    at 60 fps, np.save of a dict) and FineDance (52 SMPL-H joints at 30 fps, 6D or
+    axis-angle) each read as their own layout, not as AIST++ at 60 fps."""
+    T = motion.num_frames
+    zup = formats.change_frame(motion, formats.Z_UP_TO_Y_UP.T)
+    with open(tmp_path / "edge.pkl", "wb") as f:
+        pickle.dump({"smpl_poses": zup.poses.reshape(T, 72).astype(np.float32),
+                     "smpl_trans": zup.trans.astype(np.float32), "full_pose": zup.joints().astype(np.float32)}, f)
+    edge = load_motion(tmp_path / "edge.pkl")
+    assert edge.source_format == "edge" and edge.fps == 30
+    np.testing.assert_allclose(edge.joints(), motion.joints(), atol=1e-5)
+    assert formats.describe(tmp_path / "edge.pkl")["layout"].startswith("EDGE")
+
+    np.save(tmp_path / "dance.pkl.npy", {"pred_position": motion.joints().reshape(T, 72)}, allow_pickle=True)
+    bailando = load_motion(tmp_path / "dance.pkl.npy")
+    assert bailando.source_format == "bailando" and bailando.fps == 60
+    assert np.abs(bailando.joints()[:, :22] - motion.joints()[:, :22]).max() < 0.02
+
+    hands = np.zeros((T, 52, 3))
+    hands[:, :22] = motion.poses[:, :22]
+    hands[:, 22], hands[:, 37] = motion.poses[:, 22], motion.poses[:, 23]
+    six = axis_angle_to_rot6d(hands).reshape(T, 312)
+    np.save(tmp_path / "fine.npy", np.concatenate([motion.trans, six], 1))
+    np.save(tmp_path / "fine_contacts.npy", np.concatenate([np.ones((T, 4)), motion.trans, six], 1))
+    with open(tmp_path / "fine.pkl", "wb") as f:
+        pickle.dump({"smpl_poses": hands.reshape(T, 156), "smpl_trans": motion.trans}, f)
+    for name in ("fine.npy", "fine_contacts.npy", "fine.pkl"):
+        fine = load_motion(tmp_path / name)
+        assert fine.source_format == "finedance" and fine.fps == 30, name
+        np.testing.assert_allclose(fine.joints(), motion.joints(), atol=1e-6)
+    assert formats.describe(tmp_path / "fine.npy")["format"] == "finedance"
+    with open(tmp_path / "aist.pkl", "wb") as f:  # plain AIST++ stays AIST++
+        pickle.dump({"smpl_poses": motion.poses.reshape(T, 72), "smpl_trans": motion.trans,
+                     "smpl_scaling": np.array([1.0])}, f)
+    assert load_motion(tmp_path / "aist.pkl").fps == 60

@@ -1,0 +1,156 @@
+"""The ground plane behind a rendered figure: a receding checker at the feet's level with soft
+contact shadows, drawn per pixel by intersecting camera rays with the plane y = level.
+
+The checker is box-filtered over each pixel's footprint (the analytic filtered checker of
+Iñigo Quilez, "filterable procedurals"), so it does not shimmer as it recedes, and fades into
+the background with distance so there is no hard horizon. The floor is a backdrop only: the
+figure is composited over it, so it never hides the feet, and alpha and depth layers keep
+describing the figure alone.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import warp as wp
+
+from splat_cpu import KERNEL_OPTIONS
+
+CELL = wp.constant(0.5)  # metres per checker square
+FADE = wp.constant(9.0)  # metres from the camera at which the floor has faded to 1/e
+# the two squares: the background moved this far toward mid-grey
+TONE_A = wp.constant(0.10)
+TONE_B = wp.constant(0.22)
+SHADOW_RGB = wp.constant(wp.vec3(0.1, 0.1, 0.12))
+# contact shadows: (SMPL joint, radius at contact in metres, opacity at contact): the pelvis
+# casts a broad soft one, the ankles and feet small dark ones
+SPOTS = ((0, 0.22, 0.45), (7, 0.07, 0.5), (8, 0.07, 0.5), (10, 0.06, 0.5), (11, 0.06, 0.5))
+
+
+def floor_level(joints: np.ndarray, sole: float) -> float:
+    """The floor's height: the lowest any ankle or foot joint gets, plus `sole`, the rest
+    body's sole below those joints (negative)."""
+    return float(joints[:, [7, 8, 10, 11], 1].min()) + sole
+
+
+wp.set_module_options(KERNEL_OPTIONS)
+
+
+@wp.func
+def _tri(p: float):
+    h = p * 0.5
+    return wp.abs(h - wp.floor(h) - 0.5)
+
+
+@wp.func
+def _filtered_square(x: float, w: float):
+    """The mean of sign(sin(πx)) over [x - w/2, x + w/2] (x, w in cells): a box-filtered checker
+    axis, so squares blend to grey where a pixel covers several."""
+    return (_tri(x - 0.5 * w) - _tri(x + 0.5 * w)) * (2.0 / w)
+
+
+@wp.func
+def _backdrop(d: wp.vec3, eye: wp.vec3, fx: float, level: float, bg: wp.vec3, spots: wp.array(dtype=wp.vec4),
+              boxes: wp.array(dtype=wp.vec4i), i: int, j: int):
+    """The colour behind the figure along world ray d from eye: the floor, shadowed, or bg."""
+    height = eye[1] - level
+    if height <= 1.0e-3 or d[1] >= -1.0e-4:
+        return bg
+    along = height / -d[1]
+    px = eye[0] + along * d[0]
+    pz = eye[2] + along * d[2]
+    norm = wp.length(d)
+    reach = along * norm
+    # a pixel's footprint on the plane, in cells: the ray's spread, stretched at grazing angles
+    w = wp.max(reach / (fx * CELL) / wp.max(-d[1] / norm, 0.02), 1.0e-3)
+    checker = _filtered_square(px / CELL, w) * _filtered_square(pz / CELL, w)
+    fade = wp.exp(-(reach / FADE) * (reach / FADE))
+    tone = fade * (0.5 * (TONE_A + TONE_B) - 0.5 * (TONE_B - TONE_A) * checker)
+    lit = float(1.0)
+    for k in range(spots.shape[0]):
+        box = boxes[k]  # the pixels (rows box[0]..box[1], columns box[2]..box[3]) the spot may darken
+        if i < box[0] or i > box[1] or j < box[2] or j > box[3]:
+            continue
+        s = spots[k]
+        dx = px - s[0]
+        dz = pz - s[1]
+        e = (dx * dx + dz * dz) * s[2]
+        if e < 9.0:  # beyond 3 sigma a spot is invisible: skip its exp
+            lit = lit * (1.0 - s[3] * wp.exp(-e))
+    floor = bg + (wp.vec3(0.5, 0.5, 0.5) - bg) * tone
+    return floor * lit + SHADOW_RGB * (1.0 - lit)
+
+
+@wp.kernel
+def _composite(premul: wp.array3d(dtype=float), alpha: wp.array3d(dtype=float), Rt: wp.mat33, eye: wp.vec3,
+               lens: wp.vec4, level: float, has_floor: int, bg: wp.vec3, spots: wp.array(dtype=wp.vec4),
+               boxes: wp.array(dtype=wp.vec4i), out: wp.array3d(dtype=float)):
+    # one thread per row (warp's CPU threads cost too much to spend one a pixel); lens: fx, fy,
+    # cx, cy; spots: x, z, 1 / (2 r²), opacity; Rt: camera to world rotation
+    i = wp.tid()
+    v = (float(i) + 0.5 - lens[3]) / lens[1]
+    for j in range(out.shape[1]):
+        clear = 1.0 - alpha[i, j, 0]
+        back = wp.vec3(bg)
+        if has_floor != 0:
+            d = Rt * wp.vec3((float(j) + 0.5 - lens[2]) / lens[0], v, 1.0)
+            back = _backdrop(d, eye, lens[0], level, bg, spots, boxes, i, j)
+        for c in range(3):
+            out[i, j, c] = premul[i, j, c] + clear * back[c]
+
+
+class Backdrop:
+    """What a figure is composited over for one motion: the background colour, with or without
+    the floor (at height `level`) and the frame's contact shadows."""
+
+    def __init__(self, background, level: float | None):
+        from splat_cpu import init_warp
+
+        init_warp()
+        self.bg = wp.vec3(*[float(c) for c in background])
+        self.level = level
+
+    def spots(self, joints: np.ndarray, view: np.ndarray, K: np.ndarray, width: int, height: int):
+        """The contact shadows of one frame, each widening and fading as its joint rises above
+        the floor: (n, 4) float32 x, z, 1 / (2 r²), opacity, and (n, 4) int32 pixel boxes (first
+        and last row, first and last column) outside which each is below exp(-9)."""
+        rows, boxes = [], []
+        for j, radius, strength in SPOTS:
+            h = max(float(joints[j, 1]) - self.level, 0.0)
+            r = radius * (1 + h)
+            x, z = float(joints[j, 0]), float(joints[j, 2])
+            reach = 3 * r * math.sqrt(2)  # e = d²/(2r²) < 9 within this distance
+            corners = np.array([[x + sx * reach, self.level, z + sz * reach, 1.0] for sx in (-1, 1) for sz in (-1, 1)])
+            cam = (view @ corners.T)[:3]
+            if (cam[2] <= 1e-3).any():  # the box reaches behind the camera: test every pixel
+                box = (0, height - 1, 0, width - 1)
+            else:
+                uv = (K @ cam)[:2] / cam[2]
+                box = (int(uv[1].min()) - 1, int(uv[1].max()) + 1, int(uv[0].min()) - 1, int(uv[0].max()) + 1)
+            rows.append((x, z, 0.5 / (r * r), strength * math.exp(-3.0 * h)))
+            boxes.append(box)
+        return np.asarray(rows, dtype=np.float32), np.asarray(boxes, dtype=np.int32)
+
+    def composite(self, premul: np.ndarray, alpha: np.ndarray, view: np.ndarray, K: np.ndarray,
+                  joints: np.ndarray) -> np.ndarray:
+        """The figure (premultiplied rgb (H, W, 3), alpha (H, W, 1), float32) over the backdrop
+        seen by camera (view (4, 4), K (3, 3)) in the frame whose joints are (24, 3): rgb
+        (H, W, 3) float32."""
+        H, W = alpha.shape[:2]
+        R = view[:3, :3]
+        eye = -R.T @ view[:3, 3]
+        if self.level is not None:
+            spots, boxes = self.spots(joints, view, K, W, H)
+        else:
+            spots, boxes = np.zeros((0, 4), np.float32), np.zeros((0, 4), np.int32)
+        out = np.empty((H, W, 3), dtype=np.float32)
+        wp.launch(_composite, dim=H, device="cpu",
+                  inputs=[wp.array(np.ascontiguousarray(premul, dtype=np.float32), dtype=float, device="cpu"),
+                          wp.array(np.ascontiguousarray(alpha, dtype=np.float32), dtype=float, device="cpu"),
+                          wp.mat33(*R.T.reshape(-1).tolist()), wp.vec3(*eye.tolist()),
+                          wp.vec4(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])),
+                          float(self.level or 0.0), int(self.level is not None), self.bg,
+                          wp.array(spots, dtype=wp.vec4, device="cpu"), wp.array(boxes, dtype=wp.vec4i, device="cpu"),
+                          wp.array(out, dtype=float, device="cpu", copy=False)])
+        return out
