@@ -83,6 +83,31 @@ def build_parser() -> argparse.ArgumentParser:
     _motion_options(render)
     render.set_defaults(run=_render)
 
+    batch = verbs.add_parser(
+        "batch", help="render many motion files into a folder, locally or on a Ray cluster",
+        description="Render every motion in INPUTS (files, folders searched for .npy/.npz/.pkl/.bvh, or "
+                    "globs) into DIR, one output per file, or per sample x repetition of an MDM results "
+                    "file (one grid per file with --grid). Jobs whose output exists are skipped, so a "
+                    "re-run continues an interrupted batch; a bad input fails its own job only. "
+                    "DIR/manifest.jsonl gets a line per job. Exit status 0 when every job succeeded, "
+                    "1 when some failed (listed on stderr), 2 for usage errors.")
+    batch.add_argument("inputs", nargs="+", metavar="INPUT", help="motion files, folders or globs")
+    batch.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
+    batch.add_argument("--ext", default=".mp4", choices=(".mp4", ".webm", ".png", "folder"),
+                       help="output kind per job: .mp4, .webm, .png (contact sheet) or folder (PNG frames) "
+                            "(default .mp4)")
+    batch.add_argument("--avatar", default="default", metavar="default|AVATAR",
+                       help="the built-in mannequin (default) or an avatar file written by 'fit'")
+    batch.add_argument("--grid", action="store_true", help="one captioned grid per MDM results file")
+    batch.add_argument("--workers", type=int, metavar="N",
+                       help="local processes (default: one per CPU, which measured best); with --ray, actors "
+                            "(default: one per CPU of the cluster)")
+    batch.add_argument("--ray", metavar="auto|ADDRESS",
+                       help="run on Ray: auto joins a running cluster or starts a local one; ADDRESS joins "
+                            "that cluster (pip install 'motion2avatar[ray]')")
+    _render_options(batch)
+    batch.set_defaults(run=_batch)
+
     demo = verbs.add_parser(
         "demo", help="render a built-in walk on the default avatar",
         description="Render a built-in procedural walk (arm swing and a turn) on the default "
@@ -373,6 +398,30 @@ def _render_grid(args, avatar) -> int:
     return 0
 
 
+def _batch(args) -> int:
+    from avatar.batch import Options, plan, run_batch, summary
+    from bridge.errors import UsageError
+
+    if args.exr:
+        raise UsageError("--exr: batch writes video, contact sheets or PNG frames; use render for EXR")
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"--workers: expected at least 1, got {args.workers}")
+    from avatar.render import MAX_SIZE
+
+    if not 16 <= args.size <= MAX_SIZE:
+        raise UsageError(f"--size: expected 16 to {MAX_SIZE} pixels, got {args.size}")
+    if args.avatar != "default" and not Path(args.avatar).is_file():
+        raise UsageError(f"--avatar {args.avatar}: no such file")
+    jobs = plan(args.inputs, args.out, ext=args.ext, grid=args.grid)
+    options = Options(avatar=args.avatar, size=args.size, fps=args.fps, camera=args.camera, floor=args.floor,
+                      background=args.background, quality=args.quality, gaussians=args.gaussians)
+    failed = run_batch(jobs, options, args.out, workers=args.workers, ray=args.ray, progress=sys.stderr.isatty())
+    summary(failed)
+    print(f"{len(jobs) - len(failed)} of {len(jobs)} jobs done in {args.out} (manifest: "
+          f"{Path(args.out) / 'manifest.jsonl'}){f'; {len(failed)} failed' if failed else ''}")
+    return 1 if failed else 0
+
+
 def _demo(args) -> int:
     from avatar.demo import procedural_walk
 
@@ -471,6 +520,13 @@ def _export_ply(args) -> int:
     return 0
 
 
+# Thread settings per verb, beside OMP_WAIT_POLICY=PASSIVE (idle OpenMP workers sleep instead of
+# spinning on the cores the rasterizer's threads need). Chosen with benchmarks/load.py, quiet and
+# beside a busy process (benchmarks/RESULTS.md): fit keeps torch's threads for its large autograd
+# ops and rasterizes on one thread; the renderers run torch on one thread and rasterize on all.
+THREADS = {"fit": {"warp_threads": 1}, "render": {"torch_threads": 1}, "demo": {"torch_threads": 1},
+           "eval": {"torch_threads": 1}}
+
 # where the user pointed us at a place that cannot take the output (a read-only mount, a full
 # disk, a name too long): their error to fix, not a bug, so one line and exit 2
 _USER_OS_ERRORS = {errno.EROFS, errno.ENOSPC, errno.EDQUOT, errno.ENAMETOOLONG, errno.EISDIR, errno.ENOTDIR,
@@ -480,6 +536,12 @@ _USER_OS_ERRORS = {errno.EROFS, errno.ENOSPC, errno.EDQUOT, errno.ENAMETOOLONG, 
 def main(argv: list[str] | None = None) -> int:
     from bridge.errors import Interrupted, UserError
 
+    if "torch" not in sys.modules:  # as a command: thread settings before torch loads (splat_cpu/_threads.py)
+        from splat_cpu import configure_threads
+
+        argv_ = sys.argv[1:] if argv is None else argv
+        verb = next((a for a in argv_ if not a.startswith("-")), None)
+        configure_threads(**THREADS.get(verb, {}))
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.verb is None:

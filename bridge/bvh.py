@@ -95,8 +95,12 @@ def _depth_first():
 
 def read_bvh(path) -> Motion:
     """Read a BVH whose joints carry SMPL's 24 names (as :func:`write_bvh` writes)."""
-    with open(path) as f:
-        tokens = f.read().split()
+    with open(path, "rb") as f:
+        data = f.read()
+    try:
+        tokens = data.decode("utf-8").split()
+    except UnicodeDecodeError as e:
+        raise MotionFormatError(f"{path}: not a text BVH file (byte {e.start} is not UTF-8)") from None
     names, parents, offsets, channels = [], [], [], []
     stack, i = [], 0
     try:

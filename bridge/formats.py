@@ -47,7 +47,7 @@ from bridge.kit import KIT_FPS, KIT_JOINTS, kit_to_smpl_joints
 from bridge.safe_pickle import UnsafePickleError, load_npy, load_npz, load_pickle
 from bridge.skeleton import NUM_JOINTS
 
-__all__ = ["load_motion", "save_motion", "describe", "FORMATS", "change_frame"]
+__all__ = ["load_motion", "save_motion", "describe", "detect", "FORMATS", "LAYOUTS", "change_frame"]
 
 FORMATS = ("mdm_results", "mdm_smpl", "rot6d", "humanml3d", "joints", "amass", "aistpp", "edge", "bailando",
            "finedance", "bvh")
@@ -378,6 +378,13 @@ def load_motion(path, *, format: str | None = None, sample: int = 0, repetition:
     unknown = sorted(set(options) - accepted)
     if unknown:
         raise MotionFormatError(f"{path}: format {fmt} takes no option {', '.join(unknown)}")
+    return _run(reader, path, fmt, raw, sample, repetition, **options)
+
+
+def _run(reader, path, fmt, raw, sample, repetition, **options) -> Motion:
+    """A reader's result, with what its content can make go wrong reported as the file's fault:
+    a missing key, or values of the wrong kind or shape (from a damaged file, or one forced
+    through `format=` that holds something else)."""
     try:
         return reader(Path(path), raw, sample, repetition, **options)
     except KeyError as e:
@@ -386,6 +393,13 @@ def load_motion(path, *, format: str | None = None, sample: int = 0, repetition:
         raise
     except ValueError as e:  # e.g. the IK on an empty motion: still the file's fault
         raise MotionFormatError(f"{path}: {e}") from None
+    except (IndexError, TypeError, AttributeError) as e:  # values of another layout than the format's
+        raise MotionFormatError(f"{path}: not readable as {fmt} ({type(e).__name__}: {e})") from None
+
+
+def detect(path) -> str:
+    """The format of a motion file, from its content, without reading the motion itself."""
+    return _read(path, None)[1]
 
 
 def describe(path) -> dict:
@@ -403,7 +417,7 @@ def describe(path) -> dict:
         if "lengths" in raw:
             info["lengths"] = [int(v) for v in np.asarray(raw["lengths"])]
         return info
-    m = _READERS[fmt](Path(path), raw, 0, 0)
+    m = _run(_READERS[fmt], path, fmt, raw, 0, 0)
     info.update(frames=m.num_frames, fps=m.fps, seconds=round(m.num_frames / m.fps, 3))
     if m.text:
         info["prompt"] = m.text

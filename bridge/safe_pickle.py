@@ -110,7 +110,13 @@ def load_pickle(path, *, extra: dict | None = None):
     """Load a ``.pkl`` file through :class:`SafeUnpickler`."""
     path = Path(path)
     with open(path, "rb") as f:
-        return SafeUnpickler(f, extra=extra, source=str(path)).load()
+        try:
+            return SafeUnpickler(f, extra=extra, source=str(path)).load()
+        except UnsafePickleError:
+            raise
+        except Exception as e:  # noqa: BLE001 - a damaged pickle fails in many ways (a length of
+            # gigabytes is a MemoryError); none is a bug of ours
+            raise UnreadableFileError(f"{path}: not a readable pickle ({type(e).__name__}: {e})") from None
 
 
 # An .npz whose members inflate to more than this, and to more than NPZ_RATIO times the file's
@@ -125,8 +131,9 @@ def _array_header(f, path, what):
         version = np.lib.format.read_magic(f)
         read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
         shape, fortran, dtype = read_header(f)
-    except (ValueError, EOFError, OSError) as e:
-        raise UnreadableFileError(f"{path}: {what} is not a .npy array ({e})") from None
+    except Exception as e:  # noqa: BLE001 - numpy's header parser fails in many ways (ValueError,
+        # SyntaxError, tokenize's TokenError, ...) on damaged bytes; none is a bug of ours
+        raise UnreadableFileError(f"{path}: {what} is not a .npy array ({type(e).__name__}: {e})") from None
     return shape, fortran, dtype, f.tell()
 
 

@@ -5,10 +5,27 @@
 Gaussians and cameras, nothing of humans. `init_warp` starts warp on the CPU, quietly (code
 that launches its own warp kernels beside splat_cpu's calls it first), and `KERNEL_OPTIONS`
 are the module options its kernels compile with (for such code's own modules).
+`configure_threads` chooses thread settings for a process that runs the rasterizer beside
+torch; it must run before torch is imported, so importing this package imports neither torch
+nor warp: the rest loads on first use.
 """
 
-from ._warp import MODULE_OPTIONS as KERNEL_OPTIONS
-from ._warp import init as init_warp
-from .rendering import rasterization
+from ._threads import configure_threads
 
-__all__ = ["rasterization", "init_warp", "KERNEL_OPTIONS"]
+__all__ = ["rasterization", "init_warp", "KERNEL_OPTIONS", "configure_threads"]
+
+
+def __getattr__(name):
+    if name == "rasterization":
+        from .rendering import rasterization
+
+        return rasterization
+    if name == "init_warp":
+        from ._warp import init
+
+        return init
+    if name == "KERNEL_OPTIONS":
+        from ._warp import MODULE_OPTIONS
+
+        return MODULE_OPTIONS
+    raise AttributeError(f"module 'splat_cpu' has no attribute {name!r}")

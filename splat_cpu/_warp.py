@@ -172,6 +172,15 @@ PARALLEL_MIN = 16384
 _pool: ThreadPoolExecutor | None = None
 
 
+def set_threads(n: int) -> None:
+    """Use n threads from now on (1 to 16); the pool is rebuilt on next use."""
+    global NUM_THREADS, _pool
+    NUM_THREADS = max(1, min(int(n), 16))
+    if _pool is not None:
+        _pool.shutdown(wait=True)
+        _pool = None
+
+
 def on_all_threads(fn, n_items: int) -> list:
     """Run fn(slot) on up to NUM_THREADS threads (at most one per item), the calling thread
     taking slot 0 itself (one hand-off fewer); returns the slots used (0, 1, ...). For

@@ -13,6 +13,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("bridge", "splat_cpu", "avatar")
 BUILD_SCRIPTS = {ROOT / "avatar" / "assets" / "build_default_body.py"}  # run by developers, not users
+# optional extras: module -> (extra, the only files that may import it; they are loaded only for
+# the feature that needs it, and say which extra to install when it is missing)
+OPTIONAL = {"ray": ("ray", {"avatar/batch_ray.py"})}
 
 
 def imported_modules() -> dict[str, set[str]]:
@@ -41,9 +44,16 @@ def test_every_third_party_import_is_a_declared_dependency():
     project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
     declared = {normalise(re.split(r"[<>=!~\[; ]", d, maxsplit=1)[0]) for d in project["dependencies"]}
     dists = packages_distributions()
+    extras = project.get("optional-dependencies", {})
     missing = {}
     for module, files in imported_modules().items():
         if module in sys.stdlib_module_names or module in PACKAGES or module == "__future__":
+            continue
+        if module in OPTIONAL:
+            extra, allowed = OPTIONAL[module]
+            assert files <= allowed, f"{module} (extra [{extra}]) imported outside {sorted(allowed)}: {sorted(files)}"
+            assert any(normalise(re.split(r"[<>=!~\[; ]", d, maxsplit=1)[0]) == normalise(module)
+                       for d in extras.get(extra, [])), f"{module} is not in the [{extra}] extra"
             continue
         owners = {normalise(d) for d in dists.get(module, [module])}
         if not owners & declared:

@@ -1,0 +1,333 @@
+"""Rendering many motions: `motion2avatar batch`, on a local pool of processes or on Ray.
+
+A batch is a list of `Job`s (one per input file, or per (sample, repetition) of an MDM results
+file), planned by `plan`, each rendered by `run_job`: the one job function both executors
+call, so a job gives the same output wherever it runs. Jobs whose complete output exists are
+skipped (outputs appear only when complete, so existence means complete); a failing job
+records its error and the batch goes on. Every finished job appends one line to
+DIR/manifest.jsonl: input, sample, repetition, output, status (ok, failed, skipped), seconds,
+frames, error, worker.
+
+Local: `--workers N` long-lived processes (warp kernels load and the avatar is built once per
+process), at most two jobs in flight per worker, so memory does not grow with the job count.
+Ray: the same jobs on actors spread over a cluster (`avatar.batch_ray`).
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+import signal
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+from bridge.errors import UsageError
+
+MOTION_SUFFIXES = (".npy", ".npz", ".pkl", ".bvh")
+EXTS = (".mp4", ".webm", ".png", "folder")
+MANIFEST = "manifest.jsonl"
+
+
+@dataclass(frozen=True)
+class Job:
+    input: str
+    output: str  # the output's path (a folder for "folder")
+    sample: int | None = None  # MDM results: one (sample, repetition); None for other files
+    repetition: int | None = None
+    grid: bool = False
+
+
+@dataclass(frozen=True)
+class Options:
+    """render's options, the same for every job of a batch."""
+
+    avatar: str = "default"
+    size: int = 256
+    fps: float = 30.0
+    camera: str = "auto"
+    floor: str = "checker"
+    background: str = "white"
+    quality: int | None = None
+    gaussians: int | None = None
+
+
+# --------------------------------------------------------------------------------- planning
+
+
+def expand_inputs(inputs) -> list[Path]:
+    """Files, folders (every motion file below them) and globs, in order, without repeats."""
+    found, seen = [], set()
+    for text in inputs:
+        if any(c in text for c in "*?["):
+            matches = sorted(glob.glob(text, recursive=True))
+            if not matches:
+                raise UsageError(f"{text}: the pattern matches no file")
+            paths = [Path(m) for m in matches]
+        elif Path(text).is_dir():
+            paths = sorted(p for p in Path(text).rglob("*") if p.suffix.lower() in MOTION_SUFFIXES and p.is_file())
+            if not paths:
+                raise UsageError(f"{text}: the folder holds no motion file ({', '.join(MOTION_SUFFIXES)})")
+        elif Path(text).exists():
+            paths = [Path(text)]
+        else:
+            raise UsageError(f"{text}: no such file, folder or pattern")
+        for p in paths:
+            key = p.resolve()
+            if p.is_file() and key not in seen:
+                seen.add(key)
+                found.append(p)
+    return found
+
+
+def _mdm_layout(path: Path):
+    """(samples, repetitions) if `path` is an MDM results file, else None. A file that cannot
+    be read is left for its job to fail on."""
+    from bridge.formats import describe, detect
+
+    try:
+        if path.suffix.lower() != ".npy" or detect(path) != "mdm_results":
+            return None
+        info = describe(path)
+    except Exception:  # noqa: BLE001 - the job reports it
+        return None
+    return info["samples"], info["repetitions"]
+
+
+def plan(inputs, out_dir, ext: str = ".mp4", grid: bool = False) -> list[Job]:
+    """The batch's jobs. Outputs are named from the input's stem (plus _sS_rR for one MDM
+    sample); inputs with the same stem are told apart by their parent folders."""
+    if ext not in EXTS:
+        raise UsageError(f"--ext: expected one of {', '.join(EXTS)}, got {ext!r}")
+    out_dir = Path(out_dir)
+    files = expand_inputs(inputs)
+    names = _unique_names(files)
+    jobs = []
+    for path, name in zip(files, names):
+        layout = None if grid else _mdm_layout(path)
+        suffix = "" if ext == "folder" else ext
+        if layout is None:
+            jobs.append(Job(str(path), str(out_dir / f"{name}{suffix}"), grid=grid))
+            continue
+        samples, reps = layout
+        for r in range(reps):
+            for s in range(samples):
+                jobs.append(Job(str(path), str(out_dir / f"{name}_s{s}_r{r}{suffix}"), s, r))
+    return jobs
+
+
+def _unique_names(files: list[Path]) -> list[str]:
+    """A name per file: its stem, or parent_stem (then grandparent_parent_stem ...) where stems
+    repeat. Bailando's `*.pkl.npy` keep their inner suffix off too."""
+    def stem(p: Path, depth: int) -> str:
+        base = p.name
+        for suffix in MOTION_SUFFIXES:  # x.pkl.npy -> x
+            while base.lower().endswith(suffix) and len(base) > len(suffix):
+                base = base[: -len(suffix)]
+        parts = list(p.resolve().parent.parts[-depth:]) if depth else []
+        return "_".join(parts + [base])
+
+    depth = [0] * len(files)
+    for _ in range(64):
+        names = [stem(p, d) for p, d in zip(files, depth)]
+        clashes = {n for n in names if names.count(n) > 1}
+        if not clashes:
+            return names
+        for i, n in enumerate(names):
+            if n in clashes:
+                depth[i] += 1
+    raise UsageError(f"inputs whose names cannot be told apart: {sorted(clashes)[:3]}")
+
+
+# --------------------------------------------------------------------------------- one job
+
+_AVATARS: dict = {}  # per process: the avatar of each option set, built once
+
+
+def _avatar(options: Options):
+    key = (options.avatar, options.gaussians, options.size)
+    if key not in _AVATARS:
+        if options.avatar == "default":
+            from avatar.default_avatar import build_default_avatar
+
+            n = options.gaussians or int(min(max(40_000 * (options.size / 512) ** 2, 10_000), 40_000))
+            _AVATARS[key] = build_default_avatar(num_gaussians=n)
+        else:
+            from avatar.fit import FittedAvatar, load_avatar
+
+            _AVATARS[key] = FittedAvatar(load_avatar(options.avatar))
+    return _AVATARS[key]
+
+
+def done(job: Job) -> bool:
+    """Whether the job's complete output exists (outputs are only ever renamed in complete)."""
+    from bridge import outputs
+
+    out = Path(job.output)
+    return out.is_file() or (out.is_dir() and (out / outputs.MARKER).exists())
+
+
+def run_job(job: Job, options: Options, worker: str = "") -> dict:
+    """Render one job; returns its manifest record. Errors of the job (a bad input, an output
+    that cannot be written, a bug) are recorded, not raised; interruptions are raised."""
+    record = {"input": job.input, "sample": job.sample, "repetition": job.repetition, "output": job.output,
+              "status": "ok", "seconds": 0.0, "frames": 0, "error": None, "worker": worker or f"pid {os.getpid()}"}
+    if done(job):
+        record["status"] = "skipped"
+        return record
+    t = time.perf_counter()
+    try:
+        record["frames"] = _render(job, options)
+    except Exception as e:  # noqa: BLE001 - the job fails, the batch goes on
+        from bridge.errors import UserError
+
+        # a user error's message names the file and the problem; anything else is a bug: say what
+        record.update(status="failed", error=str(e) if isinstance(e, UserError) else f"{type(e).__name__}: {e}")
+    record["seconds"] = round(time.perf_counter() - t, 3)
+    return record
+
+
+def _render(job: Job, options: Options) -> int:
+    from avatar.render import grid_shape, render_grid, render_motion
+    from bridge.formats import describe, load_motion
+
+    avatar = _avatar(options)
+    rest = avatar.body.rest_joints.numpy()
+    inputs = [job.input, None if options.avatar == "default" else options.avatar]
+    common = dict(size=options.size, fps=options.fps, camera=options.camera, background=options.background,
+                  floor=options.floor, progress=False, inputs=inputs, quality=options.quality)
+    if job.grid:
+        info = describe(job.input)
+        if info["format"] != "mdm_results":
+            raise UsageError(f"{job.input}: --grid needs an MDM results file, this is {info['format']}")
+        columns, _, across = grid_shape(info["samples"], info["repetitions"])
+        pairs = [(s, r) for r in range(info["repetitions"]) for s in range(info["samples"])] if across else \
+            [(s, r) for s in range(info["samples"]) for r in range(info["repetitions"])]
+        prompts = info.get("prompts", [""] * info["samples"])
+        tiles = [(load_motion(job.input, sample=s, repetition=r, rest_joints=rest),
+                  [prompts[s], f"sample {s}, repetition {r}"]) for s, r in pairs]
+        return render_grid(tiles, avatar, job.output, columns=columns, **common)
+    motion = load_motion(job.input, sample=job.sample or 0, repetition=job.repetition or 0, rest_joints=rest)
+    return render_motion(motion, avatar, job.output, **common)
+
+
+# --------------------------------------------------------------------------------- local pool
+
+
+def _worker_init(threads: int) -> None:
+    """A pool process: its share of the cores; Ctrl-C is the driver's to handle (it stops the
+    pool), and SIGTERM from the driver unwinds the job under way, which removes its
+    temporaries."""
+    from bridge.errors import Interrupted
+
+    def stop(signum, frame):
+        raise Interrupted(signum)
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, stop)
+    from splat_cpu import configure_threads
+
+    configure_threads(torch_threads=threads, warp_threads=threads)
+
+
+def default_workers() -> int:
+    """Measured on the 2-vCPU machines (benchmarks/batch.py): one process per core, each on
+    one thread, beats one process on two threads, because posing, IK and encoding leave a
+    single process's second core idle much of the time."""
+    return max(1, os.cpu_count() or 1)
+
+
+class Manifest:
+    """DIR/manifest.jsonl, appended and flushed one line per finished job."""
+
+    def __init__(self, out_dir: Path):
+        self.path = Path(out_dir) / MANIFEST
+        self.f = open(self.path, "a", encoding="utf-8")
+
+    def write(self, record: dict) -> None:
+        self.f.write(json.dumps(record) + "\n")
+        self.f.flush()
+        os.fsync(self.f.fileno())
+
+    def close(self) -> None:
+        self.f.close()
+
+
+def run_batch(jobs: list[Job], options: Options, out_dir, *, workers: int | None = None, ray: str | None = None,
+              progress: bool = True) -> list[dict]:
+    """Run `jobs`, appending each record to DIR/manifest.jsonl as it finishes; returns the
+    failed jobs' records. Local processes unless `ray` (an address, or 'auto')."""
+    from tqdm import tqdm
+
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UsageError(f"--out {out_dir}: exists and is not a folder")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    manifest = Manifest(out_dir)
+    failed, frames, t0 = [], 0, time.perf_counter()
+    bar = tqdm(total=len(jobs), desc="batch", unit="job", disable=not progress)
+    try:
+        if ray is not None:
+            from avatar.batch_ray import run_on_ray
+
+            results = run_on_ray(jobs, options, ray, workers)
+        else:
+            results = _run_local(jobs, options, workers or default_workers())
+        for record in results:
+            manifest.write(record)
+            if record["status"] == "failed":
+                failed.append(record)
+            frames += record["frames"]
+            bar.update(1)
+            bar.set_postfix({"frames/s": f"{frames / max(time.perf_counter() - t0, 1e-9):.1f}",
+                             "failed": len(failed)}, refresh=False)
+    finally:
+        bar.close()
+        manifest.close()
+    return failed
+
+
+def _run_local(jobs, options, workers):
+    """Yields records as jobs finish; at most 2 jobs per worker in flight."""
+    if workers == 1:  # in this process: no start-up, same job function
+        for job in jobs:
+            yield run_job(job, options)
+        return
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
+                               initargs=(threads,))
+    pending, queue = set(), iter(jobs)
+    try:
+        for job in queue:
+            pending.add(pool.submit(run_job, job, options))
+            if len(pending) >= 2 * workers:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in finished:
+                    yield f.result()
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in finished:
+                yield f.result()
+        pool.shutdown()
+    except BaseException:
+        # Ctrl-C or a signal: stop the workers; each removes its temporaries as it unwinds
+        for proc in list(getattr(pool, "_processes", {}).values()):
+            try:
+                proc.send_signal(signal.SIGTERM) if hasattr(proc, "send_signal") else os.kill(proc.pid, signal.SIGTERM)
+            except (ProcessLookupError, OSError):
+                pass
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
+
+
+def summary(failed: list[dict], out=None) -> None:
+    """One line per failed job on stderr."""
+    for r in failed:
+        where = f"sample {r['sample']}, repetition {r['repetition']}: " if r["sample"] is not None else ""
+        error = r["error"] if r["input"] in r["error"] else f"{r['input']}: {r['error']}"
+        print(f"failed: {where}{error}", file=out or sys.stderr)
