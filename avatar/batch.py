@@ -216,13 +216,18 @@ def _render(job: Job, options: Options) -> int:
 # --------------------------------------------------------------------------------- local pool
 
 
+_busy = False  # a pool process: whether a job is under way
+
+
 def _worker_init(threads: int) -> None:
     """A pool process: its share of the cores; Ctrl-C is the driver's to handle (it stops the
-    pool), and SIGTERM from the driver unwinds the job under way, which removes its
-    temporaries."""
+    pool). SIGTERM from the driver unwinds the job under way, which removes its temporaries,
+    and ends the process (`_pool_job`); an idle process just ends."""
     from bridge.errors import Interrupted
 
     def stop(signum, frame):
+        if not _busy:
+            os._exit(128 + signum)
         raise Interrupted(signum)
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -230,6 +235,19 @@ def _worker_init(threads: int) -> None:
     from splat_cpu import configure_threads
 
     configure_threads(torch_threads=threads, warp_threads=threads)
+
+
+def _pool_job(job: Job, options: Options) -> dict:
+    global _busy
+    from bridge.errors import Interrupted
+
+    _busy = True
+    try:
+        return run_job(job, options)
+    except Interrupted as e:  # unwound (temporaries removed): end here, not with the next queued job
+        os._exit(128 + e.signum)
+    finally:
+        _busy = False
 
 
 def default_workers() -> int:
@@ -304,7 +322,7 @@ def _run_local(jobs, options, workers):
     pending, queue = set(), iter(jobs)
     try:
         for job in queue:
-            pending.add(pool.submit(run_job, job, options))
+            pending.add(pool.submit(_pool_job, job, options))
             if len(pending) >= 2 * workers:
                 finished, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for f in finished:

@@ -64,6 +64,11 @@ class Renderer:
 
         self.node = ray.get_runtime_context().get_node_id()
 
+    def close(self) -> None:
+        import shutil
+
+        shutil.rmtree(self.tmp, ignore_errors=True)
+
     def run(self, job: Job, data: bytes) -> tuple[Job, dict, dict]:
         """(the job, its record, {name: bytes} of its output: one file under "", or a folder's
         files)."""
@@ -135,6 +140,10 @@ def run_on_ray(jobs: list[Job], options: Options, address: str, workers: int | N
                     record.update(status="failed", error=f"{type(e).__name__}: {e}")
             yield record
     finally:
+        try:
+            ray.get([a.close.remote() for a in actors], timeout=30)
+        except Exception:  # noqa: BLE001 - an actor that died has nothing left to remove
+            pass
         for a in actors:
             ray.kill(a)
         ray.shutdown()  # disconnects from a cluster we joined; stops one we started

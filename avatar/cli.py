@@ -72,8 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "linear premultiplied RGBA + Z depth).")
     render.add_argument("input", metavar="MOTION", help="motion file")
     render.add_argument("--out", required=True, metavar="OUT", help=".mp4, .webm, .png or a folder")
-    render.add_argument("--avatar", default="default", metavar="default|AVATAR",
-                        help="the built-in mannequin (default) or an avatar file written by 'fit'")
+    _avatar_option(render)
     _render_options(render)
     render.add_argument("--grid", action="store_true",
                         help="an MDM results file: every sample x repetition (or those of --samples and "
@@ -96,8 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
     batch.add_argument("--ext", default=".mp4", choices=(".mp4", ".webm", ".png", "folder"),
                        help="output kind per job: .mp4, .webm, .png (contact sheet) or folder (PNG frames) "
                             "(default .mp4)")
-    batch.add_argument("--avatar", default="default", metavar="default|AVATAR",
-                       help="the built-in mannequin (default) or an avatar file written by 'fit'")
+    _avatar_option(batch)
     batch.add_argument("--grid", action="store_true", help="one captioned grid per MDM results file")
     batch.add_argument("--workers", type=int, metavar="N",
                        help="local processes (default: one per CPU, which measured best); with --ray, actors "
@@ -200,6 +198,11 @@ def _render_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gaussians", type=int,
                    help="Gaussians on the default avatar (default: 40000 at 512 pixels and above, fewer for smaller "
                         "frames or tiles, at least 10000)")
+
+
+def _avatar_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--avatar", default="default", metavar="default|AVATAR",
+                   help="the built-in mannequin (default) or an avatar file written by 'fit'")
 
 
 def _body_option(p: argparse.ArgumentParser) -> None:

@@ -6,7 +6,9 @@ lines, one per variant:
 - evaluated on DIR/3dgs-avatar.pt as it is: the per-frame latent at test time (the last
   training frame's, their mean, none) and the non-rigid (pose-dependent) deformer on or off;
 - with `--train`, lean avatars fitted again with one change each (`--iters`, default 1200):
-  no isometry losses (AIAP weights 0), frozen skinning (the body's weights, not learnt).
+  none (the defaults, as the baseline at the same iteration count), no isometry losses (AIAP
+  weights 0), the AIAP weights at 4× and at ¼, frozen skinning (the body's weights, not
+  learnt).
 
 Run: python benchmarks/ablations.py --data DIR [--train]
 """
@@ -18,13 +20,21 @@ import json
 from pathlib import Path
 
 
+VARIANTS = {  # fit() keyword arguments of each retrained variant
+    "default": {},
+    "no-aiap": {"loss_weights": {"isopos": 0.0, "isocov": 0.0}},
+    "aiap-x4": {"loss_weights": {"isopos": 4.0, "isocov": 400.0}},
+    "aiap-x0.25": {"loss_weights": {"isopos": 0.25, "isocov": 25.0}},
+    "frozen-skinning": {"lr": 0.0},
+}
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", required=True)
     ap.add_argument("--train", action="store_true")
     ap.add_argument("--iters", type=int, default=1200)
-    ap.add_argument("--variant", choices=["no-aiap", "frozen-skinning"], nargs="*",
-                    default=["no-aiap", "frozen-skinning"])
+    ap.add_argument("--variant", choices=list(VARIANTS), nargs="*", default=list(VARIANTS))
     args = ap.parse_args()
     from avatar.body import BodyModel
     from avatar.evaluate import evaluate
@@ -50,7 +60,7 @@ def main():
         report("3dgs-avatar, latent last, no non-rigid deformer", model, frame_latent=None, non_rigid=False)
         return
     for variant in args.variant:
-        kw = {"loss_weights": {"isopos": 0.0, "isocov": 0.0}} if variant == "no-aiap" else {"lr": 0.0}
+        kw = VARIANTS[variant]
         model = fit(train, body, Path(args.data) / f"lean-{variant}.pt", iterations=args.iters, progress=False,
                     **kw)
         report(f"lean, {variant}", model)

@@ -113,6 +113,8 @@ def sweep_temporaries(path) -> list[Path]:
     except OSError:
         return removed
     for name in entries:
+        if not name.startswith("."):  # a folder of thousands of outputs: skip them cheaply
+            continue
         m = _TMP.match(name)
         if m is None or m.group("name") != path.name or _alive(int(m.group("pid"))):
             continue

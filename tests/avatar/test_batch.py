@@ -17,6 +17,7 @@ import pytest
 from avatar.batch import Job, Options, plan, run_batch
 from avatar.cli import main
 from bridge.skeleton import NEUTRAL_REST_JOINTS
+from media import video_frames
 
 SMALL = ["--size", "32", "--gaussians", "1000", "--fps", "10", "--floor", "none"]
 
@@ -179,3 +180,28 @@ def test_ray_missing_is_a_clear_usage_error(tmp_path, capsys, monkeypatch):
     joints(tmp_path / "m.npy")
     assert main(["batch", str(tmp_path / "m.npy"), "--out", str(tmp_path / "o"), "--ray", "auto", *SMALL]) == 2
     assert "pip install 'motion2avatar[ray]'" in capsys.readouterr().err
+
+
+def test_ctrl_c_stops_the_pool_and_leaves_no_partial_outputs(tmp_path):
+    """SIGINT to the whole process group, as a terminal's Ctrl-C sends it: the driver stops its
+    workers, each removes the output it was writing, and the exit status is 130."""
+    for i in range(6):
+        joints(tmp_path / f"m{i}.npy", frames=60)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "avatar.cli", "batch", str(tmp_path / "*.npy"), "--out", str(out), "--workers", "2",
+           "--size", "64", "--gaussians", "1000", "--fps", "20"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and not ((out / "manifest.jsonl").exists() and manifest(out)):
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert b"Traceback" not in err
+    names = [p.name for p in out.iterdir()]
+    assert not [n for n in names if n.startswith(".")], names  # no temporaries
+    recorded = {Path(r["output"]).name for r in manifest(out) if r["status"] == "ok"}
+    videos = set(names) - {"manifest.jsonl"}
+    assert recorded <= videos and len(videos) < 6  # stopped early
+    for name in videos:  # whatever is there is complete: a re-run skips it rightly
+        assert len(video_frames(out / name)) == 60

@@ -15,6 +15,7 @@ from avatar.demo import procedural_walk
 from avatar.render import draw, prepare, render_motion
 from bridge.errors import UsageError
 from bridge.motion import Motion
+from media import video_frames
 
 cv2 = pytest.importorskip("cv2")
 
@@ -160,13 +161,7 @@ def test_grid_renders_every_sample_and_repetition(tmp_path):
     np.save(src, results, allow_pickle=True)
     args = ["render", str(src), "--grid", "--size", "48", "--gaussians", "2000", "--fps", "20"]
     assert main(args + ["--out", str(tmp_path / "grid.mp4")]) == 0
-    cap = cv2.VideoCapture(str(tmp_path / "grid.mp4"))
-    frames = []
-    while True:
-        ok, frame = cap.read()
-        if not ok:
-            break
-        frames.append(frame)
+    frames = video_frames(tmp_path / "grid.mp4")
     assert len(frames) == 12 and frames[0].shape == (96, 96, 3)
     # sample 1, repetition 0 (6 frames) is the top right tile: still after frame 5
     tile = lambda f: f[:48, 48:].astype(float)  # noqa: E731

@@ -10,6 +10,7 @@ from avatar.cli import main
 from avatar.default_avatar import build_default_avatar
 from avatar.demo import procedural_walk
 from avatar.render import render_motion
+from media import video_frames
 
 cv2 = pytest.importorskip("cv2")
 
@@ -45,13 +46,7 @@ def test_default_avatar_skins_like_the_body(avatar):
 def test_video_has_expected_size_and_frames(tmp_path, avatar, walk, ext):
     out = tmp_path / f"walk{ext}"
     assert render_motion(walk, avatar, out, size=64, fps=30.0, progress=False) == 3
-    cap = cv2.VideoCapture(str(out))
-    frames = []
-    while True:
-        ok, frame = cap.read()
-        if not ok:
-            break
-        frames.append(frame)
+    frames = video_frames(out)
     assert len(frames) == 3 and frames[0].shape == (64, 64, 3)
     assert not list(tmp_path.glob(".*"))  # no temporary file left
 
