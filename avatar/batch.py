@@ -234,7 +234,7 @@ def _worker_init(threads: int) -> None:
     signal.signal(signal.SIGTERM, stop)
     from splat_cpu import configure_threads
 
-    configure_threads(torch_threads=threads, warp_threads=threads)
+    configure_threads(wait_policy=None, torch_threads=threads, warp_threads=threads)
 
 
 def _pool_job(job: Job, options: Options) -> dict:
@@ -317,6 +317,11 @@ def _run_local(jobs, options, workers):
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     threads = max(1, (os.cpu_count() or 1) // workers)
+    # the workers load torch before their initializer runs (unpickling the job function does),
+    # so their OpenMP wait policy comes from the environment they inherit
+    from splat_cpu import WAIT_POLICY
+
+    os.environ.setdefault("OMP_WAIT_POLICY", WAIT_POLICY)
     pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
                                initargs=(threads,))
     pending, queue = set(), iter(jobs)

@@ -537,14 +537,14 @@ _USER_OS_ERRORS = {errno.EROFS, errno.ENOSPC, errno.EDQUOT, errno.ENAMETOOLONG, 
 
 
 def main(argv: list[str] | None = None) -> int:
-    from bridge.errors import Interrupted, UserError
-
     if "torch" not in sys.modules:  # as a command: thread settings before torch loads (splat_cpu/_threads.py)
         from splat_cpu import configure_threads
 
         argv_ = sys.argv[1:] if argv is None else argv
         verb = next((a for a in argv_ if not a.startswith("-")), None)
         configure_threads(**THREADS.get(verb, {}))
+    from bridge.errors import Interrupted, UserError  # bridge imports torch
+
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.verb is None:

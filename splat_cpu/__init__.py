@@ -10,9 +10,9 @@ torch; it must run before torch is imported, so importing this package imports n
 nor warp: the rest loads on first use.
 """
 
-from ._threads import configure_threads
+from ._threads import WAIT_POLICY, configure_threads
 
-__all__ = ["rasterization", "init_warp", "KERNEL_OPTIONS", "configure_threads"]
+__all__ = ["rasterization", "init_warp", "KERNEL_OPTIONS", "configure_threads", "WAIT_POLICY"]
 
 
 def __getattr__(name):

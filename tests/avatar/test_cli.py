@@ -129,3 +129,25 @@ def test_read_only_or_full_destinations_are_one_line_errors(tmp_path, capsys, mo
         err = capsys.readouterr().err
         assert "out.bvh" in err and os.strerror(code) in err and "Traceback" not in err
         assert sorted(p.name for p in tmp_path.iterdir()) == ["j.npy"]
+
+
+def test_the_command_sets_thread_settings_before_torch_loads(tmp_path):
+    """As a command, motion2avatar sets OMP_WAIT_POLICY=PASSIVE before torch is imported (an
+    OpenMP setting read once, at load), unless the environment says otherwise."""
+    import os
+
+    import numpy as np
+
+    from bridge.skeleton import NEUTRAL_REST_JOINTS
+
+    np.save(tmp_path / "j.npy", NEUTRAL_REST_JOINTS[None, :22].repeat(2, 0))
+    code = ("import os, sys; from avatar.cli import main; main(['info', sys.argv[1]]); "
+            "print(os.environ.get('OMP_WAIT_POLICY'))")
+    env = {k: v for k, v in os.environ.items() if k != "OMP_WAIT_POLICY"}
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "j.npy")], env=env, capture_output=True,
+                         text=True, check=True).stdout
+    assert out.split()[-1] == "PASSIVE"
+    env["OMP_WAIT_POLICY"] = "ACTIVE"
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "j.npy")], env=env, capture_output=True,
+                         text=True, check=True).stdout
+    assert out.split()[-1] == "ACTIVE"
