@@ -523,12 +523,11 @@ def _export_ply(args) -> int:
     return 0
 
 
-# Thread settings per verb, beside OMP_WAIT_POLICY=PASSIVE (idle OpenMP workers sleep instead of
-# spinning on the cores the rasterizer's threads need). Chosen with benchmarks/load.py, quiet and
-# beside a busy process (benchmarks/RESULTS.md): fit keeps torch's threads for its large autograd
-# ops and rasterizes on one thread; the renderers run torch on one thread and rasterize on all.
-THREADS = {"fit": {"warp_threads": 1}, "render": {"torch_threads": 1}, "demo": {"torch_threads": 1},
-           "eval": {"torch_threads": 1}}
+# Thread settings per verb, beside OMP_WAIT_POLICY=PASSIVE for all (idle OpenMP workers sleep
+# instead of spinning on the cores the rasterizer's threads need). Chosen with benchmarks/load.py,
+# quiet and beside a busy process (benchmarks/RESULTS.md): PASSIVE alone suits fit; the renderers
+# also run torch on one thread, which their few small torch ops do not miss.
+THREADS = {"render": {"torch_threads": 1}, "demo": {"torch_threads": 1}, "eval": {"torch_threads": 1}}
 
 # where the user pointed us at a place that cannot take the output (a read-only mount, a full
 # disk, a name too long): their error to fix, not a bug, so one line and exit 2

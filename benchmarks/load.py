@@ -9,6 +9,8 @@ Settings (environment of the measured process, as `splat_cpu.configure_threads` 
 - spin10k: GOMP_SPINCOUNT=10000 (idle workers spin briefly, then sleep; libgomp's default
   without a wait policy is 300,000 spins);
 - torch1: torch on one thread, nothing else set;
+- warp1: the rasterizer on one thread, nothing else set;
+- spin1k-warp1: GOMP_SPINCOUNT=1000 and the rasterizer on one thread;
 - cli: what the motion2avatar command sets for the verb (avatar.cli.THREADS; the raster
   workload takes render's).
 
@@ -21,7 +23,7 @@ Workloads, each in a fresh process:
 - render: 120 frames of the procedural walk at 512² to .mp4 on the default avatar; frames/s;
 - raster: in a process that runs torch ops between calls (as fit does), the body shell of
   benchmarks/raster.py, 100k Gaussians at 512² forward and backward, and 10k at 256² forward:
-  median of 3 after one warm-up, in ms.
+  median of 3 after one warm-up, in ms; then the same without the torch ops between calls.
 
 Prints one JSON line per (setting, workload, condition) and a summary line per setting with
 loaded / quiet ratios. Run: python benchmarks/load.py [--settings default passive ...]
@@ -46,6 +48,8 @@ SETTINGS = {
     "passive-warp1": {"OMP_WAIT_POLICY": "PASSIVE", "SPLAT_CPU_THREADS": "1"},
     "spin10k": {"GOMP_SPINCOUNT": "10000"},
     "torch1": {"M2A_TORCH_THREADS": "1"},
+    "warp1": {"SPLAT_CPU_THREADS": "1"},
+    "spin1k-warp1": {"GOMP_SPINCOUNT": "1000", "SPLAT_CPU_THREADS": "1"},
     "cli": {"M2A_CLI_THREADS": "1"},  # what the motion2avatar command sets for that verb
 }
 CLI_VERB = {"fit": "fit", "render": "render", "raster": "render"}
@@ -105,20 +109,22 @@ def work_raster(_data) -> dict:
     sys.path.append(str(HERE))
     from raster import make_scene
 
-    def timed(n, size, backward):
+    def timed(n, size, backward, busy=True):
         means, quats, scales, ops, colors, V, K, W, H = make_scene("body_shell", n, size)
         means.requires_grad_(True)
         colors.requires_grad_(True)
         fwd, bwd = [], []
         x = torch.randn(256, 256)
         for _ in range(4):
-            (x @ x).relu_().sum()  # torch work between calls wakes its OpenMP pool, as fit's losses do
+            if busy:
+                (x @ x).relu_().sum()  # torch work between calls wakes its OpenMP pool, as fit's losses do
             t = time.perf_counter()
             img, _, _ = splat_cpu.rasterization(means, quats, scales, ops, colors, V, K, W, H)
             fwd.append(time.perf_counter() - t)
             if backward:
                 loss = img.square().sum()
-                (x @ x).relu_().sum()
+                if busy:
+                    (x @ x).relu_().sum()
                 t = time.perf_counter()
                 loss.backward()
                 bwd.append(time.perf_counter() - t)
@@ -127,7 +133,11 @@ def work_raster(_data) -> dict:
 
     f100, b100 = timed(100_000, 512, True)
     f10, _ = timed(10_000, 256, False)
-    return {"fwd_100k_512_ms": f100, "bwd_100k_512_ms": b100, "fwd_10k_256_ms": f10}
+    c100, cb100 = timed(100_000, 512, True, busy=False)
+    c10, _ = timed(10_000, 256, False, busy=False)
+    return {"fwd_100k_512_ms": f100, "bwd_100k_512_ms": b100, "fwd_10k_256_ms": f10,
+            "no_torch_ops_fwd_100k_512_ms": c100, "no_torch_ops_bwd_100k_512_ms": cb100,
+            "no_torch_ops_fwd_10k_256_ms": c10}
 
 
 WORK = {"fit": work_fit, "render": work_render, "raster": work_raster}
