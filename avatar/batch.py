@@ -83,17 +83,14 @@ def expand_inputs(inputs) -> list[Path]:
 
 
 def _mdm_layout(path: Path):
-    """(samples, repetitions) if `path` is an MDM results file, else None. A file that cannot
-    be read is left for its job to fail on."""
-    from bridge.formats import describe, detect
+    """(samples, repetitions, prompts) if `path` is an MDM results file, else None. A file that
+    cannot be read is left for its job to fail on."""
+    from bridge.formats import mdm_layout
 
     try:
-        if path.suffix.lower() != ".npy" or detect(path) != "mdm_results":
-            return None
-        info = describe(path)
+        return mdm_layout(path)
     except Exception:  # noqa: BLE001 - the job reports it
         return None
-    return info["samples"], info["repetitions"]
 
 
 def plan(inputs, out_dir, ext: str = ".mp4", grid: bool = False) -> list[Job]:
@@ -111,7 +108,7 @@ def plan(inputs, out_dir, ext: str = ".mp4", grid: bool = False) -> list[Job]:
         if layout is None:
             jobs.append(Job(str(path), str(out_dir / f"{name}{suffix}"), grid=grid))
             continue
-        samples, reps = layout
+        samples, reps, _ = layout
         for r in range(reps):
             for s in range(samples):
                 jobs.append(Job(str(path), str(out_dir / f"{name}_s{s}_r{r}{suffix}"), s, r))
@@ -150,10 +147,9 @@ def _avatar(options: Options):
     key = (options.avatar, options.gaussians, options.size)
     if key not in _AVATARS:
         if options.avatar == "default":
-            from avatar.default_avatar import build_default_avatar
+            from avatar.default_avatar import build_default_avatar, default_gaussians
 
-            n = options.gaussians or int(min(max(40_000 * (options.size / 512) ** 2, 10_000), 40_000))
-            _AVATARS[key] = build_default_avatar(num_gaussians=n)
+            _AVATARS[key] = build_default_avatar(num_gaussians=options.gaussians or default_gaussians(options.size))
         else:
             from avatar.fit import FittedAvatar, load_avatar
 
@@ -190,8 +186,8 @@ def run_job(job: Job, options: Options, worker: str = "") -> dict:
 
 
 def _render(job: Job, options: Options) -> int:
-    from avatar.render import grid_shape, render_grid, render_motion
-    from bridge.formats import describe, load_motion
+    from avatar.render import mdm_grid, render_grid, render_motion
+    from bridge.formats import load_motion
 
     avatar = _avatar(options)
     rest = avatar.body.rest_joints.numpy()
@@ -199,15 +195,7 @@ def _render(job: Job, options: Options) -> int:
     common = dict(size=options.size, fps=options.fps, camera=options.camera, background=options.background,
                   floor=options.floor, progress=False, inputs=inputs, quality=options.quality)
     if job.grid:
-        info = describe(job.input)
-        if info["format"] != "mdm_results":
-            raise UsageError(f"{job.input}: --grid needs an MDM results file, this is {info['format']}")
-        columns, _, across = grid_shape(info["samples"], info["repetitions"])
-        pairs = [(s, r) for r in range(info["repetitions"]) for s in range(info["samples"])] if across else \
-            [(s, r) for s in range(info["samples"]) for r in range(info["repetitions"])]
-        prompts = info.get("prompts", [""] * info["samples"])
-        tiles = [(load_motion(job.input, sample=s, repetition=r, rest_joints=rest),
-                  [prompts[s], f"sample {s}, repetition {r}"]) for s, r in pairs]
+        tiles, columns = mdm_grid(job.input, rest)
         return render_grid(tiles, avatar, job.output, columns=columns, **common)
     motion = load_motion(job.input, sample=job.sample or 0, repetition=job.repetition or 0, rest_joints=rest)
     return render_motion(motion, avatar, job.output, **common)
@@ -339,11 +327,8 @@ def _run_local(jobs, options, workers):
         pool.shutdown()
     except BaseException:
         # Ctrl-C or a signal: stop the workers; each removes its temporaries as it unwinds
-        for proc in list(getattr(pool, "_processes", {}).values()):
-            try:
-                proc.send_signal(signal.SIGTERM) if hasattr(proc, "send_signal") else os.kill(proc.pid, signal.SIGTERM)
-            except (ProcessLookupError, OSError):
-                pass
+        for proc in list(getattr(pool, "_processes", {}).values()):  # the executor does not expose them
+            proc.terminate()  # SIGTERM
         pool.shutdown(wait=True, cancel_futures=True)
         raise
 

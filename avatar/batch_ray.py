@@ -11,6 +11,7 @@ every job it runs.
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from dataclasses import replace
 from pathlib import Path
@@ -65,8 +66,6 @@ class Renderer:
         self.node = ray.get_runtime_context().get_node_id()
 
     def close(self) -> None:
-        import shutil
-
         shutil.rmtree(self.tmp, ignore_errors=True)
 
     def run(self, job: Job, data: bytes) -> tuple[Job, dict, dict]:
@@ -88,8 +87,6 @@ class Renderer:
                 files = {p.name: p.read_bytes() for p in sorted(out.iterdir())}
             return job, record, files
         finally:
-            import shutil
-
             shutil.rmtree(work, ignore_errors=True)
 
 

@@ -26,6 +26,7 @@ from bridge.errors import UsageError
 CAMERAS = ("auto", "front", "side", "orbit", "follow")
 FOCAL = 1.2  # focal length in units of the image size (about 45° field of view)
 FRAME_FILL = 0.85  # share of the frame a fitted extent may use
+FIT_TAN = FRAME_FILL * 0.5 / FOCAL  # tan of the half-angle a fitted extent may use
 PAD = 0.25  # metres of body around the joints (skin, hair, hands, feet)
 ELEVATION = math.radians(8.0)  # auto and follow look slightly down, so the floor reads
 AUTO_MIN_FILL = 0.5  # auto keeps a fixed camera only if a standing figure stays this tall
@@ -99,7 +100,7 @@ def standing_fill(path: CameraPath, joints: np.ndarray, height: int) -> np.ndarr
     return standing_height(joints) * path.K[:, 1, 1] / np.maximum(depth, 1e-6) / height
 
 
-def _fixed(eye_dir, joints, K, elevation=0.0):
+def _fixed(eye_dir, joints, elevation=0.0):
     """A fixed camera along `eye_dir` (unit, horizontal) from the motion's centre, far enough
     for every joint (padded) to fit FRAME_FILL of the frame."""
     pts = joints.reshape(-1, 3)
@@ -110,8 +111,7 @@ def _fixed(eye_dir, joints, K, elevation=0.0):
     across = np.abs(corners @ right).max()
     along = np.abs(corners @ eye_dir).max()
     half_v = (hi[1] - lo[1]) / 2
-    fit = FRAME_FILL * K[0, 2] / K[0, 0]  # tan of the half-angle the extent may use
-    dist = max(across, half_v) / fit + along
+    dist = max(across, half_v) / FIT_TAN + along
     eye = centre + dist * (math.cos(elevation) * eye_dir + [0.0, math.sin(elevation), 0.0])
     return look_at(eye, centre)
 
@@ -124,7 +124,7 @@ def _follow(eye_dir, joints, fps):
     vertical = (joints[..., 1].max(1) - joints[..., 1].min(1)).max()
     across = (np.abs(rel @ right)).max() * 2
     extent = max(vertical, across) + 2 * PAD
-    dist = (extent / 2) / (FRAME_FILL * 0.5 / FOCAL) + 0.5
+    dist = (extent / 2) / FIT_TAN + 0.5
     pts = joints.reshape(-1, 3)
     target_y = float(pts[:, 1].min() + pts[:, 1].max()) / 2
     offset = dist * (math.cos(ELEVATION) * eye_dir + [0.0, math.sin(ELEVATION), 0.0])
@@ -142,7 +142,7 @@ def camera_path(kind: str, joints: np.ndarray, fps: float, size: int) -> CameraP
     if kind == "auto":
         facing = heading(joints)
         travel = np.linalg.norm((joints[:, 0] - joints[:1, 0])[:, [0, 2]], axis=1).max()
-        fixed = CameraPath(np.repeat(_fixed(facing, joints, K, ELEVATION)[None], T, 0), Ks, "auto: fixed")
+        fixed = CameraPath(np.repeat(_fixed(facing, joints, ELEVATION)[None], T, 0), Ks, "auto: fixed")
         if travel <= standing_height(joints) and standing_fill(fixed, joints, size).min() >= AUTO_MIN_FILL:
             return fixed
         return CameraPath(_follow(facing, joints, fps), Ks, "auto: follow")
@@ -150,12 +150,12 @@ def camera_path(kind: str, joints: np.ndarray, fps: float, size: int) -> CameraP
         return CameraPath(_follow(np.array([0.0, 0.0, 1.0]), joints, fps), Ks, kind)
     if kind in ("front", "side"):
         eye_dir = np.array([0.0, 0.0, 1.0] if kind == "front" else [1.0, 0.0, 0.0])
-        return CameraPath(np.repeat(_fixed(eye_dir, joints, K)[None], T, 0), Ks, kind)
+        return CameraPath(np.repeat(_fixed(eye_dir, joints)[None], T, 0), Ks, kind)
     pts = joints.reshape(-1, 3)
     lo, hi = pts.min(0) - PAD, pts.max(0) + PAD
     centre, half = (lo + hi) / 2, (hi - lo) / 2
     radius = max(half[0], half[2])
-    dist = max(radius, half[1]) / (FRAME_FILL * 0.5 / FOCAL) + radius
+    dist = max(radius, half[1]) / FIT_TAN + radius
     angles = 2 * math.pi * np.arange(T) / max(T, 1)
     views = np.stack([look_at(centre + dist * np.array([math.sin(a), 0.0, math.cos(a)]), centre) for a in angles])
     return CameraPath(views, Ks, kind)
@@ -216,18 +216,11 @@ def dataset_camera(spec: str, frames: int, size: int) -> CameraPath:
     """`DATA:N`: camera N of a ZJU-MoCap (numbered from 1, as Camera_B1...) or ARAH (named in
     cam_params.json) folder. The image is fitted into size² (K scaled by size / the larger
     side, centred); lens distortion is not rendered."""
-    from .data import load_dataset
+    from .data import camera_keys, load_dataset
 
     root, _, name = spec.rpartition(":")
-    zju = (Path(root) / "annots.npy").exists()
-    if zju:
-        try:
-            cam = int(name) - 1
-        except ValueError:
-            raise UsageError(f"--camera {spec}: ZJU-MoCap cameras are numbers from 1, got {name!r}") from None
-    else:
-        cam = name
-    ds = load_dataset(root, pelvis=np.zeros(3), cameras=[cam], frames=slice(0, 1))
+    ds = load_dataset(root, pelvis=np.zeros(3), cameras=camera_keys(root, [name], f"--camera {spec}"),
+                      frames=slice(0, 1))
     c = ds.cameras[0]
     w, h = c.size
     s = size / max(w, h)

@@ -318,15 +318,15 @@ def _check_memory(flag: str, count: int, per_item: int) -> None:
 
 
 def _avatar(args):
-    from avatar.default_avatar import build_default_avatar
+    from avatar.default_avatar import build_default_avatar, default_gaussians
     from bridge.motion import MotionFormatError
 
     if getattr(args, "avatar", "default") != "default":
         from avatar.fit import FittedAvatar, load_avatar
 
         return FittedAvatar(load_avatar(args.avatar))
-    if args.gaussians is None:  # as many as the frame resolves: 40k at 512², by area below
-        args.gaussians = int(min(max(40_000 * (args.size / 512) ** 2, 10_000), 40_000))
+    if args.gaussians is None:
+        args.gaussians = default_gaussians(args.size)
     if args.gaussians < 1000:
         raise MotionFormatError(f"--gaussians: expected at least 1000, got {args.gaussians}")
     _check_memory("--gaussians", args.gaussians, RENDER_BYTES_PER_GAUSSIAN)
@@ -357,41 +357,27 @@ def _render(args) -> int:
     return _render_to(args, _load(args, avatar.body.rest_joints.numpy()), avatar)
 
 
-def _index_list(text, flag, count):
+def _index_list(text, flag):
+    """A comma-separated list of indices, or None for all."""
     from bridge.errors import UsageError
 
     if not text:
-        return list(range(count))
+        return None
     try:
-        picks = [int(t) for t in text.split(",") if t.strip()]
+        return [int(t) for t in text.split(",") if t.strip()]
     except ValueError:
         raise UsageError(f"{flag}: expected numbers like 0,2,5, got {text!r}") from None
-    outside = [p for p in picks if not 0 <= p < count]
-    if outside or not picks:
-        raise UsageError(f"{flag}: expected indices 0 to {count - 1}, got {text!r}")
-    return picks
 
 
 def _render_grid(args, avatar) -> int:
-    from avatar.render import grid_shape, render_grid
+    from avatar.render import mdm_grid, render_grid
     from bridge.errors import UsageError
-    from bridge.formats import describe
 
     if args.exr:
         raise UsageError("--exr: a grid is written as a video, a contact sheet or PNG frames, without EXR")
-    info = describe(args.input)
-    if info["format"] != "mdm_results":
-        raise UsageError(f"--grid: {args.input} is {info['format']}, not an MDM results file with samples and "
-                         "repetitions")
-    samples = _index_list(args.samples, "--samples", info["samples"])
-    reps = _index_list(args.repetitions, "--repetitions", info["repetitions"])
-    columns, _, across = grid_shape(len(samples), len(reps))
-    order = [(s, r) for r in reps for s in samples] if across else [(s, r) for s in samples for r in reps]
-    prompts = info.get("prompts", [""] * info["samples"])
-    tiles = []
-    for s, r in order:
-        args.sample, args.repetition = s, r
-        tiles.append((_load(args, avatar.body.rest_joints.numpy()), [prompts[s], f"sample {s}, repetition {r}"]))
+    options = {"input_fps": args.input_fps} if args.input_fps else {}
+    tiles, columns = mdm_grid(args.input, avatar.body.rest_joints.numpy(), _index_list(args.samples, "--samples"),
+                              _index_list(args.repetitions, "--repetitions"), format=args.format, **options)
     inputs = [args.input, None if args.avatar == "default" else args.avatar]
     frames = render_grid(tiles, avatar, args.out, columns=columns, size=args.size, fps=args.fps, camera=args.camera,
                          background=args.background, floor=args.floor, inputs=inputs, quality=args.quality)
@@ -409,10 +395,9 @@ def _batch(args) -> int:
         raise UsageError("--exr: batch writes video, contact sheets or PNG frames; use render for EXR")
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers: expected at least 1, got {args.workers}")
-    from avatar.render import MAX_SIZE
+    from avatar.render import check_size
 
-    if not 16 <= args.size <= MAX_SIZE:
-        raise UsageError(f"--size: expected 16 to {MAX_SIZE} pixels, got {args.size}")
+    check_size(args.size)
     if args.avatar != "default" and not Path(args.avatar).is_file():
         raise UsageError(f"--avatar {args.avatar}: no such file")
     jobs = plan(args.inputs, args.out, ext=args.ext, grid=args.grid)
@@ -453,7 +438,7 @@ def _cam_list(text):
 
 
 def _dataset(path, cams, frames_text, size, body, max_size=None):
-    from avatar.data import load_dataset
+    from avatar.data import camera_keys, load_dataset
     from bridge.errors import UsageError
     from bridge.motion import MotionFormatError
 
@@ -465,15 +450,12 @@ def _dataset(path, cams, frames_text, size, body, max_size=None):
             raise MotionFormatError(f"--frames: expected a slice like 0:300:5, got {frames_text!r}") from None
         if frames.step is not None and frames.step < 1:
             raise UsageError(f"--frames: the step must be at least 1, got {frames_text!r}")
-    if cams and (Path(path) / "annots.npy").exists():
-        try:
-            cams = [int(c) - 1 for c in cams]  # ZJU cameras are numbered from 1 (Camera_B1)
-        except ValueError:
-            raise MotionFormatError(f"--cams: ZJU-MoCap cameras are numbers, got {cams}") from None
-    from avatar.render import MAX_SIZE
+    if cams:
+        cams = camera_keys(path, cams, "--cams")
+    from avatar.render import check_size
 
-    if size is not None and not 16 <= size <= MAX_SIZE:
-        raise UsageError(f"--size: expected 16 to {MAX_SIZE} pixels, got {size}")
+    if size is not None:
+        check_size(size)
     return load_dataset(path, pelvis=body.rest_joints[0].numpy(), size=size, max_size=max_size, cameras=cams,
                         frames=frames)
 

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bridge.errors import UsageError
 from bridge.motion import MotionFormatError
 from bridge.rotations import axis_angle_to_matrix
 from bridge.safe_pickle import load_npy, load_npz
@@ -241,6 +242,17 @@ def load_arah(root, *, cameras=None, frames=None, size=None, max_size=None, back
         poses.append(pose)
     return MultiViewDataset(root, "arah", camera_list, frame_ids, np.array(poses), np.array(trans),
                             np.array(betas), images, scale, tuple(background))
+
+
+def camera_keys(root, names: list[str], flag: str) -> list:
+    """Cameras as users number them, as `load_dataset` takes them: ZJU-MoCap's from 1, as its
+    folders are (Camera_B1 is 1), to 0-based indices; ARAH's names as they are."""
+    if not (Path(root) / "annots.npy").exists():
+        return list(names)
+    try:
+        return [int(n) - 1 for n in names]
+    except ValueError:
+        raise UsageError(f"{flag}: ZJU-MoCap cameras are numbers from 1, got {', '.join(map(str, names))}") from None
 
 
 def load_dataset(root, **kw) -> MultiViewDataset:

@@ -78,6 +78,12 @@ def _frames(normals: np.ndarray) -> np.ndarray:
     return np.stack([t, b, normals], axis=2)
 
 
+def default_gaussians(size: int) -> int:
+    """As many Gaussians as a size² frame resolves: 40,000 at 512² and above, fewer by area
+    below, at least 10,000."""
+    return int(min(max(40_000 * (size / 512) ** 2, 10_000), 40_000))
+
+
 def build_default_avatar(body: BodyModel | None = None, num_gaussians: int = 40_000,
                          seed: int = 0) -> GaussianAvatar:
     """Gaussians on `body` (the default body unless given, which must carry segments)."""

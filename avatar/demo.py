@@ -50,3 +50,19 @@ def procedural_walk(seconds: float = 4.0, fps: float = 30.0, step_hz: float = 0.
     trans[:, 1] = 0.02 * np.cos(2 * phase)
     return Motion(poses=poses, trans=trans, fps=fps, source_format="procedural walk",
                   text="a person walks forward, swinging their arms, and turns left")
+
+
+def walk_about(seconds: float = 10.0, fps: float = 30.0) -> Motion:
+    """The procedural walk with a wandering heading (it swings ±70° and drifts), so the root
+    travels several metres in x and z: the case where framing the whole trajectory makes the
+    figure small."""
+    m = procedural_walk(seconds=seconds, fps=fps)
+    t = np.arange(m.num_frames) / fps
+    yaw = 1.2 * np.sin(2 * np.pi * t / 7.0) + 0.3 * t
+    poses = m.poses.copy()
+    poses[:, 0] = np.stack([np.zeros_like(yaw), yaw, np.zeros_like(yaw)], 1)
+    heading = np.stack([np.sin(yaw), np.zeros_like(yaw), np.cos(yaw)], 1)
+    trans = np.cumsum(heading * 1.1 / fps, 0)
+    trans[:, 1] = m.trans[:, 1]
+    return Motion(poses=poses, trans=trans, fps=fps, source_format="procedural walk",
+                  text="a person walks about, turning this way and that")

@@ -109,7 +109,8 @@ def draw(scene: Scene, avatar, t: int, transparent: bool = False, depth: bool = 
     return scene.backdrop.composite(premul, a, scene.path.views[t], scene.path.K[t], scene.joints[t]), layer, z
 
 
-def _check_size(size):
+def check_size(size) -> None:
+    """UsageError unless 16 <= size <= MAX_SIZE."""
     if not 16 <= size <= MAX_SIZE:
         raise UsageError(f"--size: expected 16 to {MAX_SIZE} pixels, got {size}")
 
@@ -133,7 +134,7 @@ def render_motion(motion: Motion, avatar, out, *, size: int = 512, fps: float = 
     drawing (posing, rasterizing, compositing over the floor: 'draw') and encoding ('encode')."""
     from tqdm import tqdm
 
-    _check_size(size)
+    check_size(size)
     bg, transparent = parse_background(background)
     scene = prepare(motion, avatar, size=size, fps=fps, camera=camera, background=bg,
                     floor="none" if transparent else floor)
@@ -191,6 +192,29 @@ def caption_mask(lines: list[str], size: int) -> np.ndarray:
     return (mask.astype(np.float32) / 255)[..., None]
 
 
+def mdm_grid(path, rest_joints, samples=None, repetitions=None, **load_options):
+    """The tiles of a grid of an MDM results file: ([(Motion, caption lines)], columns), every
+    sample x repetition or the given indices, laid out by `grid_shape`. `rest_joints`: the
+    skeleton the joint positions are solved on; `load_options` go to `load_motion`."""
+    from bridge.formats import load_motion, mdm_layout
+
+    layout = mdm_layout(path)
+    if layout is None:
+        raise UsageError(f"--grid: {path} is not an MDM results file with samples and repetitions")
+    n_samples, n_reps, prompts = layout
+    samples = list(range(n_samples)) if samples is None else samples
+    repetitions = list(range(n_reps)) if repetitions is None else repetitions
+    for flag, picks, n in (("--samples", samples, n_samples), ("--repetitions", repetitions, n_reps)):
+        if not picks or any(not 0 <= p < n for p in picks):
+            raise UsageError(f"{flag}: expected indices 0 to {n - 1}, got {picks}")
+    columns, _, across = grid_shape(len(samples), len(repetitions))
+    order = ([(s, r) for r in repetitions for s in samples] if across else
+             [(s, r) for s in samples for r in repetitions])
+    tiles = [(load_motion(path, sample=s, repetition=r, rest_joints=rest_joints, **load_options),
+              [prompts[r * n_samples + s], f"sample {s}, repetition {r}"]) for s, r in order]
+    return tiles, columns
+
+
 def render_grid(tiles: list, avatar, out, *, columns: int, size: int = 256, fps: float = 30.0,
                 camera: str = "auto", background: str = "white", floor: str = "checker",
                 progress: bool = True, inputs=(), quality: int | None = None) -> int:
@@ -199,7 +223,7 @@ def render_grid(tiles: list, avatar, out, *, columns: int, size: int = 256, fps:
     captioned; shorter motions hold their last frame. Returns the number of frames."""
     from tqdm import tqdm
 
-    _check_size(size)
+    check_size(size)
     if camera not in CAMERAS:
         raise UsageError(f"--camera {camera}: a grid frames each tile itself; use one of {', '.join(CAMERAS)}")
     bg, transparent = parse_background(background)

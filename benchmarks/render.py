@@ -46,27 +46,12 @@ def timed(motion, make_avatar, out, **kw):
             **{f"{k}_ms_per_frame": round(1e3 * v / frames, 2) for k, v in timings.items()}}
 
 
-def walk_about(seconds=10.0, fps=30.0):
-    """A walk whose heading swings ±70° and drifts: the root wanders several metres."""
-    import numpy as np
-
-    from avatar.demo import procedural_walk
-    from bridge.motion import Motion
-
-    m = procedural_walk(seconds=seconds, fps=fps)
-    t = np.arange(m.num_frames) / fps
-    yaw = 1.2 * np.sin(2 * np.pi * t / 7.0) + 0.3 * t
-    poses = m.poses.copy()
-    poses[:, 0] = np.stack([np.zeros_like(yaw), yaw, np.zeros_like(yaw)], 1)
-    trans = np.cumsum(np.stack([np.sin(yaw), np.zeros_like(yaw), np.cos(yaw)], 1) * 1.1 / fps, 0)
-    return Motion(poses=poses, trans=trans, fps=fps, source_format="walk about")
-
-
 def framing(avatar, size=256):
     """Figure height / frame height over every frame, for auto and front."""
     import numpy as np
     import torch
 
+    from avatar.demo import walk_about
     from avatar.render import draw, prepare
 
     motion = walk_about()

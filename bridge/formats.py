@@ -47,7 +47,7 @@ from bridge.kit import KIT_FPS, KIT_JOINTS, kit_to_smpl_joints
 from bridge.safe_pickle import UnsafePickleError, load_npy, load_npz, load_pickle
 from bridge.skeleton import NUM_JOINTS
 
-__all__ = ["load_motion", "save_motion", "describe", "detect", "FORMATS", "LAYOUTS", "change_frame"]
+__all__ = ["load_motion", "save_motion", "describe", "mdm_layout", "FORMATS", "LAYOUTS", "change_frame"]
 
 FORMATS = ("mdm_results", "mdm_smpl", "rot6d", "humanml3d", "joints", "amass", "aistpp", "edge", "bailando",
            "finedance", "bvh")
@@ -397,9 +397,17 @@ def _run(reader, path, fmt, raw, sample, repetition, **options) -> Motion:
         raise MotionFormatError(f"{path}: not readable as {fmt} ({type(e).__name__}: {e})") from None
 
 
-def detect(path) -> str:
-    """The format of a motion file, from its content, without reading the motion itself."""
-    return _read(path, None)[1]
+def mdm_layout(path):
+    """(samples, repetitions, prompt of each motion) of an MDM results file, from one read and
+    without solving IK; None for a file of any other format (MDM writes .npy: other files are
+    not read)."""
+    if Path(path).suffix.lower() != ".npy":
+        return None
+    raw, fmt = _read(path, None)
+    if fmt != "mdm_results":
+        return None
+    _, samples, repetitions, prompts = _layout(path, raw)
+    return samples, repetitions, prompts
 
 
 def describe(path) -> dict:

@@ -11,10 +11,9 @@ import torch
 from avatar.cameras import camera_path, load_camera_file, look_at, resolve_camera, standing_fill
 from avatar.cli import main
 from avatar.default_avatar import build_default_avatar
-from avatar.demo import procedural_walk
+from avatar.demo import procedural_walk, walk_about
 from avatar.render import draw, prepare, render_motion
 from bridge.errors import UsageError
-from bridge.motion import Motion
 from media import video_frames
 
 cv2 = pytest.importorskip("cv2")
@@ -23,20 +22,6 @@ cv2 = pytest.importorskip("cv2")
 @pytest.fixture(scope="module")
 def avatar():
     return build_default_avatar(num_gaussians=6000)
-
-
-def walk_about(seconds=10.0, fps=30.0):
-    """A walk that wanders: the heading swings ±70° and drifts, so the root travels several
-    metres in x and z (the case where a whole-trajectory framing makes the figure tiny)."""
-    m = procedural_walk(seconds=seconds, fps=fps)
-    t = np.arange(m.num_frames) / fps
-    yaw = 1.2 * np.sin(2 * np.pi * t / 7.0) + 0.3 * t
-    poses = m.poses.copy()
-    poses[:, 0] = np.stack([np.zeros_like(yaw), yaw, np.zeros_like(yaw)], 1)
-    heading = np.stack([np.sin(yaw), np.zeros_like(yaw), np.cos(yaw)], 1)
-    trans = np.cumsum(heading * 1.1 / fps, 0)
-    trans[:, 1] = m.trans[:, 1]
-    return Motion(poses=poses, trans=trans, fps=fps, source_format="test")
 
 
 def figure_heights(scene, avatar, frames):
