@@ -163,10 +163,7 @@ class BodyModel:
             feature = (R[:, 1:] - torch.eye(3)).reshape(B, -1)
             v_posed = v_shaped + (feature @ self.posedirs).reshape(B, -1, 3)
         # 4.
-        G, joints = forward_kinematics(R, J)
-        t = joints - (G @ J[..., None])[..., 0]
-        A = torch.cat([torch.cat([G, t[..., None]], -1),
-                       torch.tensor([0.0, 0.0, 0.0, 1.0]).expand(B, NUM_JOINTS, 1, 4)], -2)
+        A, joints = _skinning_transforms(R, J)
         # 5.
         T = torch.einsum("vj,bjrc->bvrc", self.weights, A[..., :3, :])
         verts = (T[..., :3] @ v_posed.expand(B, -1, -1)[..., None])[..., 0] + T[..., 3]
@@ -176,6 +173,15 @@ class BodyModel:
         return BodyOutput(verts, joints, A)
 
     __call__ = forward
+
+    def transforms(self, poses, betas=None) -> torch.Tensor:
+        """Steps 2-4 alone: the skinning transforms (B, 24, 4, 4) for poses (B, 24, 3), without
+        posing the vertices (all a renderer of skinned Gaussians needs)."""
+        poses = torch.as_tensor(poses, dtype=torch.float32)
+        if poses.dim() != 3 or poses.shape[1:] != (NUM_JOINTS, 3):
+            raise BodyModelError(f"{self.name}: poses must have shape (B, 24, 3), got {tuple(poses.shape)}")
+        J = self.rest_joints[None] if betas is None else self.shape(betas)[1]
+        return _skinning_transforms(axis_angle_to_matrix(poses), J)[0]
 
     # ------------------------------------------------------------------ loading
 
@@ -301,3 +307,13 @@ def _load_smpl_pickle(path):
     if not isinstance(data, dict):
         raise BodyModelError(f"{path}: expected a dict of SMPL arrays, got {type(data).__name__}")
     return {k: _to_array(v, k, path) for k, v in data.items()}
+
+
+def _skinning_transforms(R: torch.Tensor, J: torch.Tensor):
+    """Local rotations (B, 24, 3, 3) and rest joints (B or 1, 24, 3) -> the transforms (B, 24,
+    4, 4) taking rest-pose points to posed ones, and the posed joints (B, 24, 3)."""
+    G, joints = forward_kinematics(R, J)
+    t = joints - (G @ J[..., None])[..., 0]
+    A = torch.cat([torch.cat([G, t[..., None]], -1),
+                   torch.tensor([0.0, 0.0, 0.0, 1.0]).expand(R.shape[0], NUM_JOINTS, 1, 4)], -2)
+    return A, joints

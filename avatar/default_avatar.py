@@ -9,6 +9,7 @@ term, so form reads in a render without any lighting model at render time.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,11 +63,18 @@ class GaussianAvatar:
         L = T[..., :3] @ (self.rotations * self.scales[:, None, :])  # M R S
         return means, L @ L.transpose(-1, -2)
 
+    @functools.cached_property
+    def _poser(self):
+        from .posing import GaussianPoser
+
+        return GaussianPoser(self.weights, self.means, self.rotations * self.scales[:, None, :])
+
     def frame(self, poses: torch.Tensor, trans: torch.Tensor, cam_centre: torch.Tensor):
         """One frame for the renderer: means, covariances, colours, opacities (poses (24, 3),
-        trans (3,)); colours do not depend on the view."""
-        means, covs = self.pose(poses[None], trans[None])
-        return means[0], covs[0], self.colors, self.opacities
+        trans (3,)); colours do not depend on the view. `pose`'s maths in one kernel
+        (`avatar.posing`)."""
+        means, covs, _ = self._poser(self.body.transforms(poses[None])[0], trans, cam_centre)
+        return means, covs, self.colors, self.opacities
 
 
 def _frames(normals: np.ndarray) -> np.ndarray:

@@ -345,13 +345,19 @@ def _load_checkpoint(path: Path, model: str) -> dict:
 
 
 class FittedAvatar:
-    """A fitted model as the renderer takes it: unseen poses use the last frame latent."""
+    """A fitted model as the renderer takes it: unseen poses use the last frame latent. The
+    lean model is posed by `avatar.posing`'s kernel, from a snapshot of its Gaussians taken
+    here (so build this after fitting)."""
 
     def __init__(self, model):
         self.model = model
         self.body = model.body
+        self._poser = model.poser() if hasattr(model, "poser") else None
 
     def frame(self, poses, trans, cam_centre):
+        if self._poser is not None:
+            means, covs, colors = self._poser(self.model.body_transforms(poses), trans, cam_centre)
+            return means, covs, colors, torch.sigmoid(self.model.opacity_logits.detach())
         with torch.no_grad():
             p = self.model.pose(poses, trans, None, non_rigid=True)
             colors = self.model.colors(p, cam_centre[None])[0]

@@ -50,54 +50,62 @@ def _filtered_square(x: float, w: float):
     return (_tri(x - 0.5 * w) - _tri(x + 0.5 * w)) * (2.0 / w)
 
 
-@wp.func
-def _backdrop(d: wp.vec3, eye: wp.vec3, fx: float, level: float, bg: wp.vec3, spots: wp.array(dtype=wp.vec4),
-              boxes: wp.array(dtype=wp.vec4i), i: int, j: int):
-    """The colour behind the figure along world ray d from eye: the floor, shadowed, or bg."""
-    height = eye[1] - level
-    if height <= 1.0e-3 or d[1] >= -1.0e-4:
-        return bg
-    along = height / -d[1]
-    px = eye[0] + along * d[0]
-    pz = eye[2] + along * d[2]
-    norm = wp.length(d)
-    reach = along * norm
-    # a pixel's footprint on the plane, in cells: the ray's spread, stretched at grazing angles
-    w = wp.max(reach / (fx * CELL) / wp.max(-d[1] / norm, 0.02), 1.0e-3)
-    checker = _filtered_square(px / CELL, w) * _filtered_square(pz / CELL, w)
-    fade = wp.exp(-(reach / FADE) * (reach / FADE))
-    tone = fade * (0.5 * (TONE_A + TONE_B) - 0.5 * (TONE_B - TONE_A) * checker)
-    lit = float(1.0)
-    for k in range(spots.shape[0]):
-        box = boxes[k]  # the pixels (rows box[0]..box[1], columns box[2]..box[3]) the spot may darken
-        if i < box[0] or i > box[1] or j < box[2] or j > box[3]:
+@wp.kernel
+def _floor_rays(Rt: wp.mat33, lens: wp.vec4, height: float, rays: wp.array2d(dtype=wp.vec4)):
+    # where each pixel's ray meets the floor, relative to the point below the eye (x, z, in
+    # metres), the pixel's footprint there (in cells) and the distance fade; fade −1: no hit.
+    # Depends on the camera's rotation, lens and height only: a follow camera moves without
+    # turning, so this is computed once for a whole motion (see Backdrop._rays).
+    i = wp.tid()
+    v = (float(i) + 0.5 - lens[3]) / lens[1]
+    for j in range(rays.shape[1]):
+        d = Rt * wp.vec3((float(j) + 0.5 - lens[2]) / lens[0], v, 1.0)
+        if height <= 1.0e-3 or d[1] >= -1.0e-4:
+            rays[i, j] = wp.vec4(0.0, 0.0, 0.0, -1.0)
             continue
-        s = spots[k]
-        dx = px - s[0]
-        dz = pz - s[1]
-        e = (dx * dx + dz * dz) * s[2]
-        if e < 9.0:  # beyond 3 sigma a spot is invisible: skip its exp
-            lit = lit * (1.0 - s[3] * wp.exp(-e))
-    floor = bg + (wp.vec3(0.5, 0.5, 0.5) - bg) * tone
-    return floor * lit + SHADOW_RGB * (1.0 - lit)
+        along = height / -d[1]
+        norm = wp.length(d)
+        reach = along * norm
+        # the ray's spread on the plane, stretched at grazing angles
+        w = wp.max(reach / (lens[0] * CELL) / wp.max(-d[1] / norm, 0.02), 1.0e-3)
+        rays[i, j] = wp.vec4(along * d[0], along * d[2], w, wp.exp(-(reach / FADE) * (reach / FADE)))
 
 
 @wp.kernel
-def _composite(premul: wp.array3d(dtype=float), alpha: wp.array3d(dtype=float), Rt: wp.mat33, eye: wp.vec3,
-               lens: wp.vec4, level: float, has_floor: int, bg: wp.vec3, spots: wp.array(dtype=wp.vec4),
-               boxes: wp.array(dtype=wp.vec4i), out: wp.array3d(dtype=float)):
-    # one thread per row (warp's CPU threads cost too much to spend one a pixel); lens: fx, fy,
-    # cx, cy; spots: x, z, 1 / (2 r²), opacity; Rt: camera to world rotation
+def _composite(premul: wp.array2d(dtype=wp.vec3), alpha: wp.array2d(dtype=float), rays: wp.array2d(dtype=wp.vec4),
+               eye_x: float, eye_z: float, has_floor: int, bg: wp.vec3, spots: wp.array(dtype=wp.vec4),
+               boxes: wp.array(dtype=wp.vec4i), out: wp.array2d(dtype=wp.vec3)):
+    # one thread per row (warp's CPU threads cost too much to spend one a pixel); spots: x, z,
+    # 1 / (2 r²), opacity, each only inside its pixel box
     i = wp.tid()
-    v = (float(i) + 0.5 - lens[3]) / lens[1]
+    active = int(0)  # the spots whose boxes take in this row, as bits
+    for k in range(spots.shape[0]):
+        if i >= boxes[k][0] and i <= boxes[k][1]:
+            active = active | (1 << k)
     for j in range(out.shape[1]):
-        clear = 1.0 - alpha[i, j, 0]
-        back = wp.vec3(bg)
-        if has_floor != 0:
-            d = Rt * wp.vec3((float(j) + 0.5 - lens[2]) / lens[0], v, 1.0)
-            back = _backdrop(d, eye, lens[0], level, bg, spots, boxes, i, j)
-        for c in range(3):
-            out[i, j, c] = premul[i, j, c] + clear * back[c]
+        clear = 1.0 - alpha[i, j]
+        back = bg
+        # behind a pixel the figure covers to within 1/1024 the floor cannot show in 8 bits
+        if has_floor != 0 and clear > 0.0009765625:
+            r = rays[i, j]
+            if r[3] >= 0.0:
+                px = eye_x + r[0]
+                pz = eye_z + r[1]
+                checker = _filtered_square(px / CELL, r[2]) * _filtered_square(pz / CELL, r[2])
+                tone = r[3] * (0.5 * (TONE_A + TONE_B) - 0.5 * (TONE_B - TONE_A) * checker)
+                lit = float(1.0)
+                for k in range(spots.shape[0]):
+                    # boxes: first and last row, first and last column
+                    if (active >> k) & 1 != 0 and j >= boxes[k][2] and j <= boxes[k][3]:
+                        s = spots[k]
+                        dx = px - s[0]
+                        dz = pz - s[1]
+                        e = (dx * dx + dz * dz) * s[2]
+                        if e < 9.0:  # beyond 3 sigma a spot is invisible: skip its exp
+                            lit = lit * (1.0 - s[3] * wp.exp(-e))
+                floor = bg + (wp.vec3(0.5, 0.5, 0.5) - bg) * tone
+                back = floor * lit + SHADOW_RGB * (1.0 - lit)
+        out[i, j] = premul[i, j] + clear * back
 
 
 class Backdrop:
@@ -110,6 +118,7 @@ class Backdrop:
         init_warp()
         self.bg = wp.vec3(*[float(c) for c in background])
         self.level = level
+        self._ray_key, self._ray_cache = None, None
 
     def spots(self, joints: np.ndarray, view: np.ndarray, K: np.ndarray, width: int, height: int):
         """The contact shadows of one frame, each widening and fading as its joint rises above
@@ -132,6 +141,20 @@ class Backdrop:
             boxes.append(box)
         return np.asarray(rows, dtype=np.float32), np.asarray(boxes, dtype=np.int32)
 
+    def _rays(self, R: np.ndarray, K: np.ndarray, height: float, shape) -> wp.array:
+        # a follow camera's rotation is the same in every frame up to rounding (look_at of a
+        # moved eye): equal to 1e-7 is the same rays
+        key = self._ray_key
+        if key is None or not (key[3] == shape and abs(key[2] - height) < 1e-7 and np.array_equal(key[1], K)
+                               and np.abs(key[0] - R).max() < 1e-7):
+            self._ray_key = (R.copy(), np.array(K), height, shape)
+            self._ray_cache = wp.empty(shape, dtype=wp.vec4, device="cpu")
+            wp.launch(_floor_rays, dim=shape[0], device="cpu",
+                      inputs=[wp.mat33(*R.T.reshape(-1).tolist()),
+                              wp.vec4(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])), height],
+                      outputs=[self._ray_cache])
+        return self._ray_cache
+
     def composite(self, premul: np.ndarray, alpha: np.ndarray, view: np.ndarray, K: np.ndarray,
                   joints: np.ndarray) -> np.ndarray:
         """The figure (premultiplied rgb (H, W, 3), alpha (H, W, 1), float32) over the backdrop
@@ -142,15 +165,17 @@ class Backdrop:
         eye = -R.T @ view[:3, 3]
         if self.level is not None:
             spots, boxes = self.spots(joints, view, K, W, H)
+            rays = self._rays(R, K, float(eye[1] - self.level), (H, W))
         else:
             spots, boxes = np.zeros((0, 4), np.float32), np.zeros((0, 4), np.int32)
+            rays = wp.empty((1, 1), dtype=wp.vec4, device="cpu")
         out = np.empty((H, W, 3), dtype=np.float32)
         wp.launch(_composite, dim=H, device="cpu",
-                  inputs=[wp.array(np.ascontiguousarray(premul, dtype=np.float32), dtype=float, device="cpu"),
-                          wp.array(np.ascontiguousarray(alpha, dtype=np.float32), dtype=float, device="cpu"),
-                          wp.mat33(*R.T.reshape(-1).tolist()), wp.vec3(*eye.tolist()),
-                          wp.vec4(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])),
-                          float(self.level or 0.0), int(self.level is not None), self.bg,
+                  inputs=[wp.array(np.ascontiguousarray(premul, dtype=np.float32), dtype=wp.vec3, device="cpu",
+                                   copy=False),
+                          wp.array(np.ascontiguousarray(alpha[..., 0], dtype=np.float32), dtype=float, device="cpu",
+                                   copy=False),
+                          rays, float(eye[0]), float(eye[2]), int(self.level is not None), self.bg,
                           wp.array(spots, dtype=wp.vec4, device="cpu"), wp.array(boxes, dtype=wp.vec4i, device="cpu"),
-                          wp.array(out, dtype=float, device="cpu", copy=False)])
+                          wp.array(out, dtype=wp.vec3, device="cpu", copy=False)])
         return out

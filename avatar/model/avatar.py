@@ -169,7 +169,7 @@ class GaussianAvatarModel(nn.Module):
             q = q + h[:, 6:10]
             nr_feat = h[:, 10:]
         w = self.skinning(self.xyz)  # weights from the undeformed canonical position
-        A = self.body.forward(poses[None], None, None if self.betas is None else self.betas[None]).transforms[0]
+        A = self.body.transforms(poses[None], None if self.betas is None else self.betas[None])[0]
         means, cov, M, cov_can = blend_skinning(w, A, xyz, q, log_s, trans)
         if isinstance(frame, str):
             if frame not in ("mean", "zero"):

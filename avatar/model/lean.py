@@ -74,7 +74,7 @@ class LeanAvatarModel(nn.Module):
         (N, 3), covars (N, 3, 3), opacities (N,), the posing rotations M (N, 3, 3), and the
         canonical / deformed centres and covariances the isometry losses compare. `frame` and
         `non_rigid` are accepted for the interface's sake: nothing here depends on them."""
-        A = self.body.forward(poses[None], None, None if self.betas is None else self.betas[None]).transforms[0]
+        A = self.body_transforms(poses)
         w = self.skinning_weights()
         means, cov, M, cov_can = blend_skinning(w, A, self.xyz, self.quats, self.log_scales, trans)
         return {"means": means, "covars": cov, "opacities": torch.sigmoid(self.opacity_logits), "M": M,
@@ -87,6 +87,23 @@ class LeanAvatarModel(nn.Module):
         d = canonical_directions(posed["means"], posed["M"], centres)
         sh = torch.cat([self.sh_dc, self.sh_rest], 1)
         return torch.clamp_min((sh_bases(SH_DEGREE, d)[..., None] * sh[None]).sum(-2) + 0.5, 0.0)
+
+    def poser(self):
+        """The Gaussians as they are now, made ready for `avatar.posing` (rendering without
+        autograd): `poser(self.body_transforms(poses), trans, eye)` gives what `pose` and
+        `colors` give."""
+        from bridge.rotations import quat_to_matrix
+
+        from ..posing import GaussianPoser
+
+        with torch.no_grad():
+            R = quat_to_matrix(self.quats / self.quats.norm(dim=-1, keepdim=True))
+            return GaussianPoser(self.skinning_weights(), self.xyz, R * torch.exp(self.log_scales)[:, None, :],
+                                 torch.cat([self.sh_dc, self.sh_rest], 1))
+
+    def body_transforms(self, poses: torch.Tensor) -> torch.Tensor:
+        """(24, 4, 4) skinning transforms of the avatar's body for poses (24, 3)."""
+        return self.body.transforms(poses[None], None if self.betas is None else self.betas[None])[0]
 
     def set_base_colors(self, rgb: torch.Tensor) -> None:
         """Start the colours at `rgb` (N, 3) in [0, 1], without view dependence."""

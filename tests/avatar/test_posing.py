@@ -1,0 +1,118 @@
+"""The renderer's posing kernel agrees with the torch maths that fitting differentiates through;
+the floor's cached rays give the floor a direct evaluation gives."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from avatar.body import BodyModel
+from avatar.default_avatar import build_default_avatar
+from avatar.fit import FittedAvatar
+from avatar.floor import CELL, FADE, SHADOW_RGB, TONE_A, TONE_B, Backdrop
+from avatar.model.lean import LeanAvatarModel
+
+
+@pytest.fixture(scope="module")
+def body():
+    return BodyModel.default()
+
+
+def random_poses(seed, n=1):
+    g = torch.Generator().manual_seed(seed)
+    return (torch.rand(n, 24, 3, generator=g) - 0.5) * 1.2
+
+
+def test_transforms_are_forwards(body):
+    poses = random_poses(0, 3)
+    assert torch.allclose(body.transforms(poses), body.forward(poses).transforms, atol=1e-6)
+
+
+def test_lean_avatar_posed_by_the_kernel_matches_torch(body):
+    """Means, covariances and view-dependent colours of a lean avatar with trained-looking
+    (dense, perturbed) skinning, SH and shapes, from the kernel and from `pose` + `colors`."""
+    model = LeanAvatarModel(body, num_gaussians=3000, seed=1)
+    g = torch.Generator().manual_seed(2)
+    with torch.no_grad():
+        model.skin_logits.add_(torch.randn(model.skin_logits.shape, generator=g))
+        model.sh_dc.copy_(torch.randn(model.sh_dc.shape, generator=g) * 0.5)
+        model.sh_rest.copy_(torch.randn(model.sh_rest.shape, generator=g) * 0.3)
+        model.quats.copy_(torch.randn(model.quats.shape, generator=g))
+        model.log_scales.add_(torch.randn(model.log_scales.shape, generator=g) * 0.3)
+    avatar = FittedAvatar(model)
+    poses, trans, eye = random_poses(3)[0], torch.tensor([0.3, -0.1, 0.8]), torch.tensor([0.5, 1.2, 3.0])
+    means, covs, colors, opacities = avatar.frame(poses, trans, eye)
+    with torch.no_grad():
+        p = model.pose(poses, trans)
+        ref_colors = model.colors(p, eye[None])[0]
+    # weights under WEIGHT_MIN are dropped: a fraction of a millimetre at most
+    assert (means - p["means"]).norm(dim=-1).max() < 2e-4
+    rel = (covs - p["covars"]).flatten(1).norm(dim=1) / p["covars"].flatten(1).norm(dim=1)
+    assert rel.max() < 1e-3
+    assert torch.allclose(colors, ref_colors, atol=2e-3)
+    assert torch.allclose(opacities, p["opacities"])
+    assert (torch.linalg.eigvalsh(covs) > -1e-9).all()
+
+
+def test_default_avatar_frame_matches_pose(body):
+    avatar = build_default_avatar(body, num_gaussians=2000)
+    poses, trans = random_poses(4)[0], torch.tensor([1.0, 0.0, -2.0])
+    means, covs, colors, _ = avatar.frame(poses, trans, torch.zeros(3))
+    ref_means, ref_covs = avatar.pose(poses[None], trans[None])
+    assert torch.allclose(means, ref_means[0], atol=1e-5)
+    assert torch.allclose(covs, ref_covs[0], rtol=1e-4, atol=1e-9)
+    assert colors is avatar.colors
+
+
+def _floor_reference(view, K, level, bg, spots, H, W):
+    """The floor as `avatar.floor` documents it, evaluated per pixel in float64 numpy."""
+    R, eye = view[:3, :3], -view[:3, :3].T @ view[:3, 3]
+    j, i = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    d = np.stack([(j - K[0, 2]) / K[0, 0], (i - K[1, 2]) / K[1, 1], np.ones_like(i)], -1) @ R  # Rᵀ per pixel
+    h = eye[1] - level
+    hit = d[..., 1] < -1e-4
+    along = np.where(hit, h / np.where(hit, -d[..., 1], 1), 0)
+    px, pz = eye[0] + along * d[..., 0], eye[2] + along * d[..., 2]
+    norm = np.linalg.norm(d, axis=-1)
+    reach = along * norm
+    w = np.maximum(reach / (K[0, 0] * CELL) / np.maximum(-d[..., 1] / norm, 0.02), 1e-3)
+
+    def tri(x):
+        return np.abs(x / 2 - np.floor(x / 2) - 0.5)
+
+    def square(x):
+        return (tri(x - w / 2) - tri(x + w / 2)) * (2 / w)
+
+    checker = square(px / CELL) * square(pz / CELL)
+    tone = np.exp(-(reach / FADE) ** 2) * ((TONE_A + TONE_B) / 2 - (TONE_B - TONE_A) / 2 * checker)
+    lit = np.ones_like(px)
+    for x, z, k, o in spots:
+        lit *= 1 - o * np.exp(-((px - x) ** 2 + (pz - z) ** 2) * k)
+    floor = bg + (0.5 - bg) * tone[..., None]
+    floor = floor * lit[..., None] + np.asarray(SHADOW_RGB) * (1 - lit[..., None])
+    return np.where(hit[..., None], floor, bg)
+
+
+def test_floor_from_cached_rays_matches_a_direct_evaluation():
+    """A follow camera moves without turning: the second frame reuses the first's rays, and
+    both frames match the floor evaluated from scratch (contact shadows included)."""
+    from avatar.cameras import intrinsics, look_at
+
+    H = W = 64
+    K = intrinsics(W, H)
+    bg = np.array([1.0, 1.0, 1.0])
+    backdrop = Backdrop(bg, level=0.0)
+    joints = np.zeros((24, 3))
+    joints[:, 1] = 0.9
+    joints[[7, 8, 10, 11], 1] = 0.08
+    empty = np.zeros((H, W, 3), np.float32), np.zeros((H, W, 1), np.float32)
+    for x in (0.0, 0.37):
+        joints[:, 0] = x
+        view = look_at(np.array([x, 1.3, 4.0]), np.array([x, 0.9, 0.0]))
+        got = backdrop.composite(*empty, view, K, joints)
+        spots, _ = backdrop.spots(joints, view, K, W, H)
+        want = _floor_reference(view, K, 0.0, bg, spots, H, W)
+        # spots are evaluated to 3 sigma (exp(-9) ≈ 1e-4)
+        assert np.abs(got - want).max() < 2e-3, x
+        assert (got < 0.9).any()  # a floor with squares and shadows in view, not only background
