@@ -176,14 +176,16 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         checkpoint_every: int = 500, progress: bool = True, log=None,
         body_source: str = "default", densify: bool = True, model: str = "lean",
         timings: dict | None = None, encoding: str = "frequency", dssim: float = 0.2,
-        views_per_iteration: int = VIEWS_PER_ITERATION, loss_weights: dict | None = None):
+        views_per_iteration: int = VIEWS_PER_ITERATION, loss_weights: dict | None = None,
+        model_options: dict | None = None):
     """Fit and save to `out` (a .pt file holding the model's kind, state and configuration, the
     body it was fitted on (`body_source`: "default" or an SMPL file's path), the training poses
     and the training curve). Returns the model. `timings`, if given, accumulates seconds spent
     on data, posing, rasterizing (colours included), the losses, the backward pass, the
     optimiser step, neighbours and densification. `log`, if given, is called after every
     iteration as log(iteration, {loss name: value}, masked PSNR of the crops, model).
-    `loss_weights` overrides entries of WEIGHTS (for ablations)."""
+    `loss_weights` overrides entries of WEIGHTS and `model_options` are passed to the model's
+    constructor (both for ablations)."""
     from tqdm import tqdm
 
     if model not in MODELS:
@@ -195,7 +197,8 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     state = _load_checkpoint(out, model) if resume and out.exists() else None
     n_now = num_gaussians if state is None else state["model"]["xyz"].shape[0]
     net = MODELS[model](body, n_now, len(dataset.frames), seed,
-                        betas=None if betas is None else betas[: body.num_betas], encoding=encoding)
+                        betas=None if betas is None else betas[: body.num_betas], encoding=encoding,
+                        **(model_options or {}))
     views = TrainingViews(dataset)
     if state is not None:
         net.load_state_dict(state["model"])

@@ -63,6 +63,28 @@ def test_lean_skinning_starts_as_the_bodys(body):
     assert float(err.median()) < 0.15
 
 
+def test_pose_dropout_acts_in_training_steps_only(body):
+    """With pose-code dropout, a training step (grad on) may deform as for the rest pose; a
+    render (no grad) always uses the frame's own pose code."""
+    torch.manual_seed(0)
+    model = GaussianAvatarModel(body, num_gaussians=200, pose_dropout=0.5)
+    torch.nn.init.normal_(model.non_rigid[-1].weight, std=0.1)  # a deformer that depends on the pose
+    poses = torch.zeros(24, 3)
+    poses[16, 2] = 1.0
+
+    def offsets(**kw):
+        return model.pose(poses, torch.zeros(3), **kw)["means"] - model.pose(poses, torch.zeros(3), non_rigid=False)["means"]
+
+    with torch.no_grad():
+        seen = offsets()
+        assert all(torch.equal(seen, offsets()) for _ in range(5))
+    trained = [offsets().detach() for _ in range(20)]
+    assert any(not torch.allclose(t, seen) for t in trained)  # some steps drop the code
+    assert any(torch.allclose(t, seen) for t in trained)  # and some keep it
+    with pytest.raises(ValueError, match="pose_dropout"):
+        GaussianAvatarModel(body, num_gaussians=10, pose_dropout=1.0)
+
+
 def test_subject_box_and_crop_batch(data):
     from avatar.fit import TrainingViews, subject_box
 
