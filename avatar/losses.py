@@ -46,15 +46,109 @@ def cov6(cov: torch.Tensor) -> torch.Tensor:
 def as_isometric_as_possible(canonical: torch.Tensor, deformed: torch.Tensor,
                              neighbours: torch.Tensor) -> torch.Tensor:
     """AIAP: L1 between each point's distances to its canonical neighbours before and after
-    deformation. (N, C) points (C = 3 for positions, 6 for covariances), (N, k) neighbours."""
-    # index_select's backward is an index_add, several times faster than advanced indexing's
-    # accumulating index_put on these sizes
+    deformation. (N, C) points (C = 3 for positions, 6 for covariances), (N, k) neighbours.
+
+    One warp kernel each way (`_Aiap`): in torch, the gathers, norms and their backward
+    (scatters into every neighbour) were the largest part of a fitting iteration's autograd.
+    `as_isometric_as_possible_torch` is the same loss in plain torch, the reference."""
+    from splat_cpu import init_warp
+
+    init_warp()
+    return _Aiap.apply(canonical, deformed, neighbours)
+
+
+def as_isometric_as_possible_torch(canonical: torch.Tensor, deformed: torch.Tensor,
+                                   neighbours: torch.Tensor) -> torch.Tensor:
+    """`as_isometric_as_possible` in plain torch."""
     flat = neighbours.reshape(-1)
 
     def spread(x):
         return (x[:, None] - x.index_select(0, flat).view(*neighbours.shape, x.shape[-1])).norm(dim=-1)
 
     return (spread(canonical) - spread(deformed)).abs().mean()
+
+
+_CHUNK = 1024
+
+
+def _aiap_kernels():
+    import warp as wp
+
+    from splat_cpu import KERNEL_OPTIONS
+
+    @wp.func
+    def dist(x: wp.array2d(dtype=wp.float32), i: int, j: int):
+        acc = float(0.0)
+        for c in range(x.shape[1]):
+            d = x[i, c] - x[j, c]
+            acc = acc + d * d
+        return wp.sqrt(acc)
+
+    @wp.kernel(module="unique", module_options=KERNEL_OPTIONS)
+    def forward(a: wp.array2d(dtype=wp.float32), b: wp.array2d(dtype=wp.float32), nb: wp.array2d(dtype=wp.int64),
+                partial: wp.array(dtype=wp.float32)):
+        chunk = wp.tid()
+        total = float(0.0)
+        for i in range(chunk * _CHUNK, wp.min((chunk + 1) * _CHUNK, a.shape[0])):
+            for k in range(nb.shape[1]):
+                j = int(nb[i, k])
+                total = total + wp.abs(dist(a, i, j) - dist(b, i, j))
+        partial[chunk] = total
+
+    @wp.kernel(module="unique", module_options=KERNEL_OPTIONS)
+    def backward(a: wp.array2d(dtype=wp.float32), b: wp.array2d(dtype=wp.float32), nb: wp.array2d(dtype=wp.int64),
+                 g: float, ga: wp.array2d(dtype=wp.float32), gb: wp.array2d(dtype=wp.float32)):
+        # the Gaussians are walked in order on one thread (warp runs a CPU launch serially),
+        # so the scatters into neighbours need no atomics
+        chunk = wp.tid()
+        for i in range(chunk * _CHUNK, wp.min((chunk + 1) * _CHUNK, a.shape[0])):
+            for k in range(nb.shape[1]):
+                j = int(nb[i, k])
+                da = dist(a, i, j)
+                db = dist(b, i, j)
+                e = da - db
+                s = wp.where(e > 0.0, g, wp.where(e < 0.0, -g, 0.0))
+                if da > 0.0:
+                    for c in range(a.shape[1]):
+                        v = s * (a[i, c] - a[j, c]) / da
+                        ga[i, c] = ga[i, c] + v
+                        ga[j, c] = ga[j, c] - v
+                if db > 0.0:
+                    for c in range(b.shape[1]):
+                        v = s * (b[i, c] - b[j, c]) / db
+                        gb[i, c] = gb[i, c] - v
+                        gb[j, c] = gb[j, c] + v
+
+    return forward, backward
+
+
+class _Aiap(torch.autograd.Function):
+    kernels = None
+
+    @staticmethod
+    def forward(ctx, canonical, deformed, neighbours):
+        import warp as wp
+
+        if _Aiap.kernels is None:
+            _Aiap.kernels = _aiap_kernels()
+        a, b, nb = canonical.detach().contiguous(), deformed.detach().contiguous(), neighbours.contiguous()
+        chunks = (a.shape[0] + _CHUNK - 1) // _CHUNK
+        partial = torch.zeros(chunks)
+        wp.launch(_Aiap.kernels[0], dim=chunks, device="cpu",
+                  inputs=[wp.from_torch(a), wp.from_torch(b), wp.from_torch(nb), wp.from_torch(partial)])
+        ctx.save_for_backward(a, b, nb)
+        return partial.sum() / max(nb.numel(), 1)
+
+    @staticmethod
+    def backward(ctx, g_out):
+        import warp as wp
+
+        a, b, nb = ctx.saved_tensors
+        ga, gb = torch.zeros_like(a), torch.zeros_like(b)
+        wp.launch(_Aiap.kernels[1], dim=(a.shape[0] + _CHUNK - 1) // _CHUNK, device="cpu",
+                  inputs=[wp.from_torch(a), wp.from_torch(b), wp.from_torch(nb), float(g_out) / max(nb.numel(), 1),
+                          wp.from_torch(ga), wp.from_torch(gb)])
+        return ga, gb, None
 
 
 def _window(size: int = 11, sigma: float = 1.5) -> torch.Tensor:

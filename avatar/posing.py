@@ -1,18 +1,20 @@
-"""Posing an avatar's Gaussians for rendering, in one warp kernel.
+"""Posing an avatar's Gaussians in warp kernels: for rendering, and for fitting the lean model.
 
-Per Gaussian, the same maths as `model.common.blend_skinning` and the lean model's `colors`
-(the torch code that fitting differentiates through, and the reference the tests hold this
-to):
+Per Gaussian, the maths of `model.common.blend_skinning` and `canonical_directions` and the
+lean model's `colors` (the torch reference the tests hold these kernels to):
 
 1. T = Σⱼ wⱼ Aⱼ, the blend of the body's 24 skinning transforms (3 × 4);
-2. centre T·[x, 1] + trans, covariance L Lᵀ with L = T[:, :3] · (R S) (positive semi-definite
-   by construction);
+2. centre T·[x, 1] + trans, covariance L Lᵀ with L = T[:, :3] · R(q) S (positive
+   semi-definite by construction);
 3. with SH coefficients, colour Σ basis(d)·c + 0.5 clamped at 0, d the unit view direction
    taken back into canonical space by T[:, :3]ᵀ (degree ≤ 1: what the lean model stores).
 
-Rendering needs no gradients, and in torch these are some twenty small ops per frame, each
-a pass over every Gaussian (45 ms a frame for 25k Gaussians on the CI machine). Here they
-are one pass over sparse skinning weights (see WEIGHT_MIN).
+In torch these are some twenty small ops a frame, each a pass over every Gaussian, and as
+many again in autograd's backward: 45 ms a frame to render 25k Gaussians on the CI machine,
+and the largest part of a fitting iteration. Here a frame is one pass (`GaussianPoser`, over
+sparse skinning weights: see WEIGHT_MIN), and fitting has two autograd functions with
+hand-written backward passes (`skin_gaussians`, `view_colors`), one thread walking the Gaussians
+in order, so gradients accumulate without atomics.
 """
 
 from __future__ import annotations
@@ -107,3 +109,251 @@ class GaussianPoser:
                           wp.from_torch(means, dtype=wp.vec3), wp.from_torch(covs, dtype=wp.mat33),
                           wp.from_torch(colors, dtype=wp.vec3)])
         return means, covs, colors if self.n_sh else None
+
+
+# ------------------------------------------------------------------------------- fitting
+
+
+@wp.func
+def _rot(q: wp.vec4):
+    """R(q) for a unit quaternion w, x, y, z."""
+    w = q[0]
+    x = q[1]
+    y = q[2]
+    z = q[3]
+    return wp.mat33(
+        1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
+        2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
+        2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y),
+    )
+
+
+@wp.func
+def _rot_vjp(q: wp.vec4, G: wp.mat33):
+    """Σ G ∘ ∂R/∂q at q (the derivative of `_rot`'s polynomial)."""
+    w = q[0]
+    x = q[1]
+    y = q[2]
+    z = q[3]
+    return 2.0 * wp.vec4(
+        -z * G[0, 1] + y * G[0, 2] + z * G[1, 0] - x * G[1, 2] - y * G[2, 0] + x * G[2, 1],
+        y * G[0, 1] + z * G[0, 2] + y * G[1, 0] - 2.0 * x * G[1, 1] - w * G[1, 2] + z * G[2, 0]
+        + w * G[2, 1] - 2.0 * x * G[2, 2],
+        -2.0 * y * G[0, 0] + x * G[0, 1] + w * G[0, 2] + x * G[1, 0] + z * G[1, 2] - w * G[2, 0]
+        + z * G[2, 1] - 2.0 * y * G[2, 2],
+        -2.0 * z * G[0, 0] - w * G[0, 1] + x * G[0, 2] + w * G[1, 0] - 2.0 * z * G[1, 1]
+        + y * G[1, 2] + x * G[2, 0] + y * G[2, 1],
+    )
+
+
+@wp.func
+def _rs(q: wp.vec4, s: wp.vec3):
+    R = _rot(q)
+    return wp.mat33(R[0, 0] * s[0], R[0, 1] * s[1], R[0, 2] * s[2],
+                    R[1, 0] * s[0], R[1, 1] * s[1], R[1, 2] * s[2],
+                    R[2, 0] * s[0], R[2, 1] * s[1], R[2, 2] * s[2])
+
+
+@wp.kernel
+def _skin_forward(w: wp.array2d(dtype=float), xyz: wp.array(dtype=wp.vec3), quats: wp.array(dtype=wp.vec4),
+                  log_scales: wp.array(dtype=wp.vec3), A: wp.array(dtype=wp.mat33), At: wp.array(dtype=wp.vec3),
+                  trans: wp.vec3, means: wp.array(dtype=wp.vec3), covs: wp.array(dtype=wp.mat33),
+                  covs_canonical: wp.array(dtype=wp.mat33), Ms: wp.array(dtype=wp.mat33)):
+    start = wp.tid() * CHUNK
+    for i in range(start, wp.min(start + CHUNK, xyz.shape[0])):
+        M = wp.mat33(0.0)
+        t = wp.vec3(0.0)
+        for j in range(w.shape[1]):
+            M = M + w[i, j] * A[j]
+            t = t + w[i, j] * At[j]
+        s = log_scales[i]
+        RS = _rs(wp.normalize(quats[i]), wp.vec3(wp.exp(s[0]), wp.exp(s[1]), wp.exp(s[2])))
+        L = M * RS
+        means[i] = M * xyz[i] + t + trans
+        covs[i] = L * wp.transpose(L)
+        covs_canonical[i] = RS * wp.transpose(RS)
+        Ms[i] = M
+
+
+@wp.kernel
+def _skin_backward(w: wp.array2d(dtype=float), xyz: wp.array(dtype=wp.vec3), quats: wp.array(dtype=wp.vec4),
+                   log_scales: wp.array(dtype=wp.vec3), A: wp.array(dtype=wp.mat33), At: wp.array(dtype=wp.vec3),
+                   Ms: wp.array(dtype=wp.mat33), g_means: wp.array(dtype=wp.vec3), g_covs: wp.array(dtype=wp.mat33),
+                   g_covs_canonical: wp.array(dtype=wp.mat33), g_Ms: wp.array(dtype=wp.mat33),
+                   g_w: wp.array2d(dtype=float), g_xyz: wp.array(dtype=wp.vec3), g_quats: wp.array(dtype=wp.vec4),
+                   g_log_scales: wp.array(dtype=wp.vec3)):
+    start = wp.tid() * CHUNK
+    for i in range(start, wp.min(start + CHUNK, xyz.shape[0])):
+        M = Ms[i]
+        x = xyz[i]
+        s = log_scales[i]
+        S = wp.vec3(wp.exp(s[0]), wp.exp(s[1]), wp.exp(s[2]))
+        q = quats[i]
+        qn = wp.normalize(q)
+        R = _rot(qn)
+        RS = _rs(qn, S)
+        L = M * RS
+        gm = g_means[i]
+        gC = g_covs[i]
+        gL = (gC + wp.transpose(gC)) * L  # cov = L Lᵀ
+        gM = g_Ms[i] + wp.outer(gm, x) + gL * wp.transpose(RS)
+        g_xyz[i] = wp.transpose(M) * gm
+        gc = g_covs_canonical[i]
+        gRS = wp.transpose(M) * gL + (gc + wp.transpose(gc)) * RS
+        gR = wp.mat33(0.0)
+        gs = wp.vec3(0.0)
+        for r in range(3):
+            for k in range(3):
+                gR[r, k] = gRS[r, k] * S[k]
+                gs[k] = gs[k] + gRS[r, k] * R[r, k] * S[k]  # d exp(s) / ds = exp(s)
+        g_log_scales[i] = gs
+        gqn = _rot_vjp(qn, gR)
+        g_quats[i] = (gqn - qn * wp.dot(qn, gqn)) / wp.length(q)
+        for j in range(w.shape[1]):
+            Aj = A[j]
+            acc = wp.dot(gm, At[j])
+            for r in range(3):
+                for c in range(3):
+                    acc = acc + gM[r, c] * Aj[r, c]
+            g_w[i, j] = acc
+
+
+@wp.kernel
+def _colors_forward(sh: wp.array3d(dtype=float), means: wp.array(dtype=wp.vec3), Ms: wp.array(dtype=wp.mat33),
+                    centres: wp.array(dtype=wp.vec3), n_sh: int, colors: wp.array2d(dtype=wp.vec3)):
+    start = wp.tid() * CHUNK
+    for i in range(start, wp.min(start + CHUNK, means.shape[0])):
+        base = SH_C0 * wp.vec3(sh[i, 0, 0], sh[i, 0, 1], sh[i, 0, 2]) + wp.vec3(0.5, 0.5, 0.5)
+        for c in range(centres.shape[0]):
+            rgb = base
+            if n_sh > 1:
+                d = wp.normalize(wp.transpose(Ms[i]) * (means[i] - centres[c]))
+                for k in range(3):
+                    rgb[k] = rgb[k] + SH_C1 * (-d[1] * sh[i, 1, k] + d[2] * sh[i, 2, k] - d[0] * sh[i, 3, k])
+            colors[c, i] = wp.vec3(wp.max(rgb[0], 0.0), wp.max(rgb[1], 0.0), wp.max(rgb[2], 0.0))
+
+
+@wp.kernel
+def _colors_backward(sh: wp.array3d(dtype=float), means: wp.array(dtype=wp.vec3), Ms: wp.array(dtype=wp.mat33),
+                     centres: wp.array(dtype=wp.vec3), n_sh: int, colors: wp.array2d(dtype=wp.vec3),
+                     g_colors: wp.array2d(dtype=wp.vec3), g_sh: wp.array3d(dtype=float),
+                     g_means: wp.array(dtype=wp.vec3), g_Ms: wp.array(dtype=wp.mat33)):
+    start = wp.tid() * CHUNK
+    for i in range(start, wp.min(start + CHUNK, means.shape[0])):
+        M = Ms[i]
+        gm = wp.vec3(0.0)
+        gM = wp.mat33(0.0)
+        g0 = wp.vec3(0.0)
+        g1 = wp.vec3(0.0)
+        g2 = wp.vec3(0.0)
+        g3 = wp.vec3(0.0)
+        for c in range(centres.shape[0]):
+            col = colors[c, i]
+            gc = g_colors[c, i]
+            g = wp.vec3(wp.where(col[0] > 0.0, gc[0], 0.0), wp.where(col[1] > 0.0, gc[1], 0.0),
+                        wp.where(col[2] > 0.0, gc[2], 0.0))  # through the clamp at 0
+            g0 = g0 + SH_C0 * g
+            if n_sh > 1:
+                v = means[i] - centres[c]
+                d = wp.transpose(M) * v
+                n = wp.length(d)
+                dn = d / n
+                g1 = g1 - SH_C1 * dn[1] * g
+                g2 = g2 + SH_C1 * dn[2] * g
+                g3 = g3 - SH_C1 * dn[0] * g
+                s1 = wp.vec3(sh[i, 1, 0], sh[i, 1, 1], sh[i, 1, 2])
+                s2 = wp.vec3(sh[i, 2, 0], sh[i, 2, 1], sh[i, 2, 2])
+                s3 = wp.vec3(sh[i, 3, 0], sh[i, 3, 1], sh[i, 3, 2])
+                g_dn = SH_C1 * wp.vec3(-wp.dot(s3, g), -wp.dot(s1, g), wp.dot(s2, g))
+                g_d = (g_dn - dn * wp.dot(dn, g_dn)) / n
+                gM = gM + wp.outer(v, g_d)  # d = Mᵀ v
+                gm = gm + M * g_d
+        for k in range(3):
+            g_sh[i, 0, k] = g0[k]
+            if n_sh > 1:
+                g_sh[i, 1, k] = g1[k]
+                g_sh[i, 2, k] = g2[k]
+                g_sh[i, 3, k] = g3[k]
+        g_means[i] = gm
+        g_Ms[i] = gM
+
+
+def _vec(t: torch.Tensor, dtype):
+    return wp.from_torch(t.detach().contiguous(), dtype=dtype)
+
+
+def _launch(kernel, n, inputs):
+    wp.launch(kernel, dim=(n + CHUNK - 1) // CHUNK, device="cpu", inputs=inputs)
+
+
+class _SkinGaussians(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, w, xyz, quats, log_scales, transforms, trans):
+        n = xyz.shape[0]
+        A = transforms[:, :3, :3].contiguous()
+        At = transforms[:, :3, 3].contiguous()
+        means, covs, covc, Ms = torch.empty(n, 3), torch.empty(n, 3, 3), torch.empty(n, 3, 3), torch.empty(n, 3, 3)
+        _launch(_skin_forward, n, [_vec(w, wp.float32), _vec(xyz, wp.vec3), _vec(quats, wp.vec4),
+                                   _vec(log_scales, wp.vec3), _vec(A, wp.mat33), _vec(At, wp.vec3),
+                                   wp.vec3(*trans.tolist()), _vec(means, wp.vec3), _vec(covs, wp.mat33),
+                                   _vec(covc, wp.mat33), _vec(Ms, wp.mat33)])
+        ctx.save_for_backward(w, xyz, quats, log_scales, A, At, Ms)
+        return means, covs, Ms, covc
+
+    @staticmethod
+    def backward(ctx, g_means, g_covs, g_Ms, g_covc):
+        w, xyz, quats, log_scales, A, At, Ms = ctx.saved_tensors
+        n = xyz.shape[0]
+        zero = (lambda g, *shape: torch.zeros(n, *shape) if g is None else g.contiguous())
+        g_w, g_xyz, g_q, g_s = torch.empty_like(w), torch.empty_like(xyz), torch.empty_like(quats), torch.empty_like(log_scales)
+        _launch(_skin_backward, n, [_vec(w, wp.float32), _vec(xyz, wp.vec3), _vec(quats, wp.vec4),
+                                    _vec(log_scales, wp.vec3), _vec(A, wp.mat33), _vec(At, wp.vec3), _vec(Ms, wp.mat33),
+                                    _vec(zero(g_means, 3), wp.vec3), _vec(zero(g_covs, 3, 3), wp.mat33),
+                                    _vec(zero(g_covc, 3, 3), wp.mat33), _vec(zero(g_Ms, 3, 3), wp.mat33),
+                                    _vec(g_w, wp.float32), _vec(g_xyz, wp.vec3), _vec(g_q, wp.vec4), _vec(g_s, wp.vec3)])
+        return g_w, g_xyz, g_q, g_s, None, None
+
+
+class _ViewColors(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, sh, means, Ms, centres):
+        n, C = means.shape[0], centres.shape[0]
+        colors = torch.empty(C, n, 3)
+        sh = sh.contiguous()
+        _launch(_colors_forward, n, [_vec(sh, wp.float32), _vec(means, wp.vec3), _vec(Ms, wp.mat33),
+                                     _vec(centres.float(), wp.vec3), sh.shape[1], _vec(colors, wp.vec3)])
+        ctx.save_for_backward(sh, means, Ms, centres, colors)
+        return colors
+
+    @staticmethod
+    def backward(ctx, g_colors):
+        sh, means, Ms, centres, colors = ctx.saved_tensors
+        n = means.shape[0]
+        g_sh, g_means, g_Ms = torch.zeros_like(sh), torch.empty_like(means), torch.empty_like(Ms)
+        _launch(_colors_backward, n, [_vec(sh, wp.float32), _vec(means, wp.vec3), _vec(Ms, wp.mat33),
+                                      _vec(centres.float(), wp.vec3), sh.shape[1], _vec(colors, wp.vec3),
+                                      _vec(g_colors.contiguous(), wp.vec3), _vec(g_sh, wp.float32), _vec(g_means, wp.vec3),
+                                      _vec(g_Ms, wp.mat33)])
+        return g_sh, g_means, g_Ms, None
+
+
+def skin_gaussians(weights, xyz, quats, log_scales, transforms, trans):
+    """`model.common.blend_skinning` in one kernel each way: weights (N, 24), xyz (N, 3), quats
+    (N, 4) (any norm), log_scales (N, 3), transforms (24, 4, 4) and trans (3,) (no gradients
+    for these two) -> posed means (N, 3), covariances (N, 3, 3), the blended linear parts M
+    (N, 3, 3) and the canonical covariances (N, 3, 3)."""
+    from splat_cpu import init_warp
+
+    init_warp()
+    return _SkinGaussians.apply(weights, xyz, quats, log_scales, transforms.detach().float(), trans.detach().float())
+
+
+def view_colors(sh, means, Ms, centres):
+    """SH colours of degree 0 or 1 ((N, 1 or 4, 3) coefficients) seen from camera centres
+    (C, 3), view directions taken into canonical space by Mᵀ: (C, N, 3)."""
+    if sh.shape[1] not in (1, 4):
+        raise ValueError(f"view_colors: SH of degree 0 or 1 ((N, 1 or 4, 3)), got {tuple(sh.shape)}")
+    from splat_cpu import init_warp
+
+    init_warp()
+    return _ViewColors.apply(sh, means, Ms, centres.detach())

@@ -34,7 +34,8 @@ from splat_cpu.sh import sh_bases
 
 from ..body import BodyModel
 from ..surface import sample_surface
-from .common import blend_skinning, canonical_directions
+from ..posing import skin_gaussians
+from .common import canonical_directions
 from .skinning import SkinningField
 
 
@@ -176,7 +177,7 @@ class GaussianAvatarModel(nn.Module):
             nr_feat = h[:, 10:]
         w = self.skinning(self.xyz)  # weights from the undeformed canonical position
         A = self.body.transforms(poses[None], None if self.betas is None else self.betas[None])[0]
-        means, cov, M, cov_can = blend_skinning(w, A, xyz, q, log_s, trans)
+        means, cov, M, cov_can = skin_gaussians(w, xyz, q, log_s, A, trans)
         if isinstance(frame, str):
             if frame not in ("mean", "zero"):
                 raise ValueError(f"frame: expected an index, None, 'mean' or 'zero', got {frame!r}")

@@ -49,7 +49,8 @@ def blend_skinning(weights: torch.Tensor, transforms: torch.Tensor, xyz: torch.T
     """LBS of Gaussians. weights (N, 24), transforms (24, 4, 4) (the body's skinning transforms),
     canonical xyz (N, 3), quats (N, 4), log_scales (N, 3), trans (3,). Returns posed means (N, 3),
     covariances (N, 3, 3), the blended linear parts M (N, 3, 3), and the canonical covariances.
-    Σ' = M R S² Rᵀ Mᵀ, computed as L Lᵀ with L = M R S so it stays positive semi-definite."""
+    Σ' = M R S² Rᵀ Mᵀ, computed as L Lᵀ with L = M R S so it stays positive semi-definite.
+    The torch reference of `avatar.posing.skin_gaussians`, which the models use."""
     T = torch.einsum("nj,jrc->nrc", weights, transforms[:, :3, :])
     M = T[..., :3]
     rot = quat_to_matrix(quats / quats.norm(dim=-1, keepdim=True))
@@ -66,3 +67,14 @@ def canonical_directions(means: torch.Tensor, M: torch.Tensor, centres: torch.Te
     d = means[None] - centres[:, None]
     d = torch.einsum("nrc,knr->knc", M, d)  # Mᵀ d
     return d / d.norm(dim=-1, keepdim=True).clamp(min=1e-8)
+
+
+def sh_view_colors(sh: torch.Tensor, means: torch.Tensor, M: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
+    """(C, N, 3) colours from SH coefficients (N, K, 3) seen from camera centres (C, 3), with
+    view directions taken into canonical space: gsplat's rule, Σ basis·coeffs + 0.5 clamped
+    at 0. The torch reference of `avatar.posing.view_colors`."""
+    from splat_cpu.sh import sh_bases
+
+    degree = int(round(math.sqrt(sh.shape[1]))) - 1
+    d = canonical_directions(means, M, centres)
+    return torch.clamp_min((sh_bases(degree, d)[..., None] * sh[None]).sum(-2) + 0.5, 0.0)

@@ -12,6 +12,7 @@ on a GPU by dropping 3DGS-Avatar's per-Gaussian MLPs. Each canonical Gaussian on
 
 Posing a frame is a softmax and a blend of 24 transforms per Gaussian: there is no pose- or
 frame-dependent term, so unseen motions get exactly the appearance the training frames gave.
+The blend and the colours run in `avatar.posing`'s kernels, forward and backward.
 """
 
 from __future__ import annotations
@@ -21,10 +22,9 @@ import math
 import torch
 from torch import nn
 
-from splat_cpu.sh import sh_bases
-
 from ..body import BodyModel
-from .common import blend_skinning, canonical_directions, surface_gaussians
+from ..posing import skin_gaussians, view_colors
+from .common import surface_gaussians
 
 SH_DEGREE = 1
 
@@ -74,19 +74,18 @@ class LeanAvatarModel(nn.Module):
         (N, 3), covars (N, 3, 3), opacities (N,), the posing rotations M (N, 3, 3), and the
         canonical / deformed centres and covariances the isometry losses compare. `frame` and
         `non_rigid` are accepted for the interface's sake: nothing here depends on them."""
-        A = self.body_transforms(poses)
         w = self.skinning_weights()
-        means, cov, M, cov_can = blend_skinning(w, A, self.xyz, self.quats, self.log_scales, trans)
+        means, cov, M, cov_can = skin_gaussians(w, self.xyz, self.quats, self.log_scales, self.body_transforms(poses),
+                                                trans)
         return {"means": means, "covars": cov, "opacities": torch.sigmoid(self.opacity_logits), "M": M,
                 "xyz_canonical": self.xyz, "xyz_deformed": means, "cov_canonical": cov_can, "cov_deformed": cov,
                 "weights": w}
 
     def colors(self, posed: dict, centres: torch.Tensor) -> torch.Tensor:
         """(C, N, 3) colours seen from camera centres (C, 3): gsplat's SH rule, Σ basis·coeffs
-        + 0.5 clamped at 0, with canonical view directions."""
-        d = canonical_directions(posed["means"], posed["M"], centres)
-        sh = torch.cat([self.sh_dc, self.sh_rest], 1)
-        return torch.clamp_min((sh_bases(SH_DEGREE, d)[..., None] * sh[None]).sum(-2) + 0.5, 0.0)
+        + 0.5 clamped at 0, with canonical view directions (`common.sh_view_colors`, in one
+        kernel)."""
+        return view_colors(torch.cat([self.sh_dc, self.sh_rest], 1), posed["means"], posed["M"], centres)
 
     def poser(self):
         """The Gaussians as they are now, made ready for `avatar.posing` (rendering without

@@ -86,3 +86,19 @@ def test_hash_grid_encoding_is_smooth_and_trainable():
     assert (near - y).abs().max() < 0.05  # trilinear: continuous
     y.square().sum().backward()
     assert enc.tables.grad.abs().sum() > 0
+
+
+def test_aiap_kernel_matches_torch_value_and_gradients():
+    from avatar.losses import as_isometric_as_possible, as_isometric_as_possible_torch, knn
+
+    g = torch.Generator().manual_seed(0)
+    for C in (3, 6):
+        a = torch.randn(500, C, generator=g).requires_grad_()
+        b = (a.detach() * 1.1 + 0.05 * torch.randn(500, C, generator=g)).requires_grad_()
+        nb = knn(a, 5)
+        got = as_isometric_as_possible(a, b, nb)
+        want = as_isometric_as_possible_torch(a, b, nb)
+        assert torch.allclose(got, want, rtol=1e-5)
+        ga, gb = torch.autograd.grad(got * 3.0, (a, b))
+        wa, wb = torch.autograd.grad(want * 3.0, (a, b))
+        assert torch.allclose(ga, wa, atol=1e-6) and torch.allclose(gb, wb, atol=1e-6)

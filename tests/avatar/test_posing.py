@@ -116,3 +116,41 @@ def test_floor_from_cached_rays_matches_a_direct_evaluation():
         # spots are evaluated to 3 sigma (exp(-9) ≈ 1e-4)
         assert np.abs(got - want).max() < 2e-3, x
         assert (got < 0.9).any()  # a floor with squares and shadows in view, not only background
+
+
+def test_fitting_kernels_match_torch_values_and_gradients():
+    """skin_gaussians and view_colors against blend_skinning and sh_view_colors: the same outputs
+    and the same gradients for every input fitting learns, through a loss on every output."""
+    from avatar.model.common import blend_skinning, sh_view_colors
+    from avatar.posing import skin_gaussians, view_colors
+
+    g = torch.Generator().manual_seed(5)
+    n = 700
+    w = torch.softmax(torch.randn(n, 24, generator=g) * 2, -1).requires_grad_()
+    xyz = (torch.randn(n, 3, generator=g) * 0.4).requires_grad_()
+    quats = (torch.randn(n, 4, generator=g) * 0.7).requires_grad_()
+    log_scales = (torch.randn(n, 3, generator=g) * 0.3 - 4).requires_grad_()
+    sh = (torch.randn(n, 4, 3, generator=g) * 0.4).requires_grad_()
+    body = BodyModel.default()
+    A = body.transforms(random_poses(6))[0]
+    trans = torch.tensor([0.2, 0.1, -0.3])
+    centres = torch.tensor([[0.0, 1.0, 3.0], [2.5, 0.5, -1.0], [-1.0, 2.0, 1.0]])
+    weights = [torch.randn(s, generator=g) for s in ((n, 3), (n, 3, 3), (n, 3, 3), (3, n, 3))]
+
+    def run(kernels: bool):
+        if kernels:
+            means, cov, M, cov_can = skin_gaussians(w, xyz, quats, log_scales, A, trans)
+            colors = view_colors(sh, means, M, centres)
+        else:
+            means, cov, M, cov_can = blend_skinning(w, A, xyz, quats, log_scales, trans)
+            colors = sh_view_colors(sh, means, M, centres)
+        outs = (means, cov * 1e4, cov_can * 1e4, colors)
+        loss = sum((o * k).sum() for o, k in zip(outs, weights))
+        grads = torch.autograd.grad(loss, (w, xyz, quats, log_scales, sh))
+        return [o.detach() for o in outs], grads
+
+    (got, got_g), (want, want_g) = run(True), run(False)
+    for a, b in zip(got, want):
+        assert torch.allclose(a, b, rtol=1e-4, atol=1e-5)
+    for name, a, b in zip(("weights", "xyz", "quats", "log_scales", "sh"), got_g, want_g):
+        assert torch.allclose(a, b, rtol=1e-3, atol=1e-3 * b.abs().max()), name
