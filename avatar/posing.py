@@ -23,7 +23,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from splat_cpu import KERNEL_OPTIONS
+from splat_cpu import KERNEL_OPTIONS, quat_to_rotmat, rotmat_vjp
 
 wp.set_module_options(KERNEL_OPTIONS)
 
@@ -115,40 +115,8 @@ class GaussianPoser:
 
 
 @wp.func
-def _rot(q: wp.vec4):
-    """R(q) for a unit quaternion w, x, y, z."""
-    w = q[0]
-    x = q[1]
-    y = q[2]
-    z = q[3]
-    return wp.mat33(
-        1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
-        2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x),
-        2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y),
-    )
-
-
-@wp.func
-def _rot_vjp(q: wp.vec4, G: wp.mat33):
-    """Σ G ∘ ∂R/∂q at q (the derivative of `_rot`'s polynomial)."""
-    w = q[0]
-    x = q[1]
-    y = q[2]
-    z = q[3]
-    return 2.0 * wp.vec4(
-        -z * G[0, 1] + y * G[0, 2] + z * G[1, 0] - x * G[1, 2] - y * G[2, 0] + x * G[2, 1],
-        y * G[0, 1] + z * G[0, 2] + y * G[1, 0] - 2.0 * x * G[1, 1] - w * G[1, 2] + z * G[2, 0]
-        + w * G[2, 1] - 2.0 * x * G[2, 2],
-        -2.0 * y * G[0, 0] + x * G[0, 1] + w * G[0, 2] + x * G[1, 0] + z * G[1, 2] - w * G[2, 0]
-        + z * G[2, 1] - 2.0 * y * G[2, 2],
-        -2.0 * z * G[0, 0] - w * G[0, 1] + x * G[0, 2] + w * G[1, 0] - 2.0 * z * G[1, 1]
-        + y * G[1, 2] + x * G[2, 0] + y * G[2, 1],
-    )
-
-
-@wp.func
 def _rs(q: wp.vec4, s: wp.vec3):
-    R = _rot(q)
+    R = quat_to_rotmat(q)
     return wp.mat33(R[0, 0] * s[0], R[0, 1] * s[1], R[0, 2] * s[2],
                     R[1, 0] * s[0], R[1, 1] * s[1], R[1, 2] * s[2],
                     R[2, 0] * s[0], R[2, 1] * s[1], R[2, 2] * s[2])
@@ -190,7 +158,7 @@ def _skin_backward(w: wp.array2d(dtype=float), xyz: wp.array(dtype=wp.vec3), qua
         S = wp.vec3(wp.exp(s[0]), wp.exp(s[1]), wp.exp(s[2]))
         q = quats[i]
         qn = wp.normalize(q)
-        R = _rot(qn)
+        R = quat_to_rotmat(qn)
         RS = _rs(qn, S)
         L = M * RS
         gm = g_means[i]
@@ -207,7 +175,7 @@ def _skin_backward(w: wp.array2d(dtype=float), xyz: wp.array(dtype=wp.vec3), qua
                 gR[r, k] = gRS[r, k] * S[k]
                 gs[k] = gs[k] + gRS[r, k] * R[r, k] * S[k]  # d exp(s) / ds = exp(s)
         g_log_scales[i] = gs
-        gqn = _rot_vjp(qn, gR)
+        gqn = rotmat_vjp(qn, gR)
         g_quats[i] = (gqn - qn * wp.dot(qn, gqn)) / wp.length(q)
         for j in range(w.shape[1]):
             Aj = A[j]

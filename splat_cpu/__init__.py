@@ -4,7 +4,9 @@
 `splat_cpu.reference` is the same maths in plain torch, for reading and testing. Knows
 Gaussians and cameras, nothing of humans. `init_warp` starts warp on the CPU, quietly (code
 that launches its own warp kernels beside splat_cpu's calls it first), and `KERNEL_OPTIONS`
-are the module options its kernels compile with (for such code's own modules).
+are the module options its kernels compile with (for such code's own modules);
+`quat_to_rotmat` and `rotmat_vjp` are its `wp.func`s for a unit quaternion's rotation and
+that rotation's vector-Jacobian product, for such code's kernels.
 `configure_threads` chooses thread settings for a process that runs the rasterizer beside
 torch; it must run before torch is imported, so importing this package imports neither torch
 nor warp: the rest loads on first use.
@@ -12,7 +14,8 @@ nor warp: the rest loads on first use.
 
 from ._threads import WAIT_POLICY, configure_threads
 
-__all__ = ["rasterization", "init_warp", "KERNEL_OPTIONS", "configure_threads", "WAIT_POLICY"]
+__all__ = ["rasterization", "init_warp", "KERNEL_OPTIONS", "quat_to_rotmat", "rotmat_vjp", "configure_threads",
+           "WAIT_POLICY"]
 
 
 def __getattr__(name):
@@ -28,4 +31,8 @@ def __getattr__(name):
         from ._warp import MODULE_OPTIONS
 
         return MODULE_OPTIONS
+    if name in ("quat_to_rotmat", "rotmat_vjp"):
+        from . import project
+
+        return getattr(project, name)
     raise AttributeError(f"module 'splat_cpu' has no attribute {name!r}")
