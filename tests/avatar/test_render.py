@@ -51,6 +51,17 @@ def test_video_has_expected_size_and_frames(tmp_path, avatar, walk, ext):
     assert not list(tmp_path.glob(".*"))  # no temporary file left
 
 
+@pytest.mark.parametrize("ext", [".mp4", ".webm"])
+def test_video_colours_match_the_frames(tmp_path, avatar, walk, ext):
+    """A decoded video frame is the PNG frame of the same render, to within the codec's loss."""
+    render_motion(walk, avatar, tmp_path / f"walk{ext}", size=96, fps=30.0, progress=False, quality=10)
+    render_motion(walk, avatar, tmp_path / "frames", size=96, fps=30.0, progress=False)
+    video = video_frames(tmp_path / f"walk{ext}")[1].astype(float)
+    png = cv2.imread(str(tmp_path / "frames" / "000001.png"), cv2.IMREAD_COLOR).astype(float)
+    assert np.abs(video - png).mean() < 2.0
+    assert np.abs(video.mean((0, 1)) - png.mean((0, 1))).max() < 1.0  # no colour cast
+
+
 def test_png_frames_have_alpha_and_a_person_in_frame(tmp_path, avatar, walk):
     out = tmp_path / "frames"
     render_motion(walk, avatar, out, size=64, camera="follow", background="transparent", progress=False)
