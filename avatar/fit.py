@@ -185,7 +185,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     optimiser step, neighbours and densification. `log`, if given, is called after every
     iteration as log(iteration, {loss name: value}, masked PSNR of the crops, model).
     `loss_weights` overrides entries of WEIGHTS and `model_options` are passed to the model's
-    constructor (both for ablations)."""
+    constructor (for ablations, e.g. {"pose_dropout": 0.0})."""
     from tqdm import tqdm
 
     if model not in MODELS:

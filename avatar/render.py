@@ -25,7 +25,7 @@ from bridge.skeleton import forward_kinematics
 from .cameras import CAMERAS, CameraPath, resolve_camera
 from .export import body_trans
 from .floor import Backdrop, floor_level
-from .writers import frame_writer
+from .writers import BackgroundWriter, frame_writer
 
 MAX_SIZE = 8192
 FLOORS = ("checker", "none")
@@ -131,14 +131,17 @@ def render_motion(motion: Motion, avatar, out, *, size: int = 512, fps: float = 
     `inputs`: paths the output must not be (the motion and avatar files); `quality`: the
     video's CRF (`avatar.writers`).
     Returns the number of frames rendered. `timings`, if given, accumulates seconds spent
-    drawing (posing, rasterizing, compositing over the floor: 'draw') and encoding ('encode')."""
+    drawing (posing, rasterizing, compositing over the floor: 'draw') and waiting for the
+    encoder, which works on the previous frame meanwhile ('encode')."""
     from tqdm import tqdm
 
     check_size(size)
     bg, transparent = parse_background(background)
     scene = prepare(motion, avatar, size=size, fps=fps, camera=camera, background=bg,
                     floor="none" if transparent else floor)
-    writer = frame_writer(out, size, size, fps, exr=exr, total=scene.num_frames, inputs=inputs, quality=quality)
+    # each frame is a new array, so it can be encoded while the next is drawn
+    writer = BackgroundWriter(frame_writer(out, size, size, fps, exr=exr, total=scene.num_frames, inputs=inputs,
+                                           quality=quality))
     clock = {"draw": 0.0, "encode": 0.0} if timings is None else timings
     try:
         with torch.no_grad():

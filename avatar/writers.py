@@ -163,6 +163,47 @@ class FolderWriter:
         outputs.remove(self.tmp)
 
 
+class BackgroundWriter:
+    """Hands each frame to `writer` on one background thread, so that encoding (which releases
+    the GIL in OpenCV and FFmpeg) overlaps the drawing of the next frame. At most one frame is
+    in flight; the caller must not change a frame it has written. An error in the thread is
+    raised by the next `write` or by `close`; `abort` waits for the frame in flight, then
+    aborts the writer."""
+
+    def __init__(self, writer):
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.writer = writer
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="m2a-writer")
+        self._pending = None
+
+    @property
+    def count(self) -> int:
+        return self.writer.count
+
+    def _wait(self) -> None:
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending.result()
+
+    def write(self, image, layer=None, depth=None) -> None:
+        self._wait()
+        self._pending = self._pool.submit(self.writer.write, image, layer, depth)
+
+    def close(self) -> None:
+        self._wait()
+        self._pool.shutdown()
+        self.writer.close()
+
+    def abort(self) -> None:
+        try:
+            self._wait()
+        except BaseException:  # noqa: BLE001 - the frame's own error; the output goes anyway
+            pass
+        self._pool.shutdown()
+        self.writer.abort()
+
+
 def frame_writer(out, width: int, height: int, fps: float, exr: bool = False, total: int = 0, inputs=(),
                  quality: int | None = None):
     """The writer for OUT: .mp4, .webm, .png (contact sheet), or no extension (a folder of

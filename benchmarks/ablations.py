@@ -10,8 +10,8 @@ lines, one per variant and split:
 - with `--train`, avatars fitted again with one change each (`--iters`, default 1200), the
   defaults first as the baseline at the same iteration count: lean with no isometry losses
   (AIAP weights 0), the AIAP weights at 4× and at ¼, frozen skinning (the body's weights,
-  not learnt); 3dgs-avatar with and without pose-code dropout (the non-rigid deformer's pose
-  code replaced by the rest pose's in half the training steps);
+  not learnt); 3dgs-avatar with (its default) and without pose-code dropout (the non-rigid
+  deformer's pose code replaced by the rest pose's in half the training steps);
 - with `--train --variant pseudo-gt`: the seed project's pseudo-ground-truth retraining. The
   lean default (DIR/lean-default.pt, fitted first if missing) renders `PSEUDO_FRAMES` new
   poses (its training poses with random limb rotations of up to 0.6 rad) at the training
@@ -36,8 +36,8 @@ VARIANTS = {  # fit() keyword arguments of each retrained variant
     "aiap-x4": {"loss_weights": {"isopos": 4.0, "isocov": 400.0}},
     "aiap-x0.25": {"loss_weights": {"isopos": 0.25, "isocov": 25.0}},
     "frozen-skinning": {"lr": 0.0},
-    "3dgs-default": {"model": "3dgs-avatar"},
-    "3dgs-pose-dropout": {"model": "3dgs-avatar", "model_options": {"pose_dropout": 0.5}},
+    "3dgs-default": {"model": "3dgs-avatar"},  # with pose-code dropout (0.5) since session 7
+    "3dgs-no-pose-dropout": {"model": "3dgs-avatar", "model_options": {"pose_dropout": 0.0}},
     "pseudo-gt": None,  # see pseudo_gt()
 }
 PSEUDO_FRAMES = 30

@@ -5,8 +5,9 @@ body; a frame poses them in three steps:
 
 1. non-rigid (after a warm-up): an MLP of the frequency-encoded canonical position and the
    pose code (the body joints' R − I) predicts Δposition, Δlog-scale, Δrotation (a quaternion
-   added to the identity) and a feature. `pose_dropout` (an ablation, 0 by default) gives it
-   the rest pose's code in that share of training steps;
+   added to the identity) and a feature. In training, `pose_dropout` of the steps (half by
+   default) give it the rest pose's code instead: measured (benchmarks/ablations.py), this
+   adds 0.1–0.6 dB on held-out frames and on an unseen motion;
 2. rigid: the skinning field gives 24 weights; T = Σ wⱼ Aⱼ (the body's skinning transforms)
    moves centres and turns covariances (R' = T[:3, :3]·R);
 3. colour: an MLP of the per-Gaussian feature, the degree-3 SH basis of the view direction
@@ -96,7 +97,7 @@ class GaussianAvatarModel(nn.Module):
     LATENT = 16
 
     def __init__(self, body: BodyModel, num_gaussians: int = 20_000, num_frames: int = 1,
-                 seed: int = 0, betas=None, encoding: str = "frequency", pose_dropout: float = 0.0, **_):
+                 seed: int = 0, betas=None, encoding: str = "frequency", pose_dropout: float = 0.5, **_):
         super().__init__()
         if not 0.0 <= pose_dropout < 1.0:
             raise ValueError(f"pose_dropout: expected a probability in [0, 1), got {pose_dropout}")
@@ -164,7 +165,7 @@ class GaussianAvatarModel(nn.Module):
         R_pose = axis_angle_to_matrix(poses)
         code = (R_pose[1:] - torch.eye(3)).reshape(1, -1)
         if self.pose_dropout and self.training and torch.is_grad_enabled() and float(torch.rand(())) < self.pose_dropout:
-            code = torch.zeros_like(code)  # this training step deforms as for the rest pose (an ablation)
+            code = torch.zeros_like(code)  # this training step deforms as for the rest pose
         xyz, log_s, q = self.xyz, self.log_scales, self.quats
         nr_feat = torch.zeros(self.num_gaussians, self.NR_FEATURE)
         if non_rigid:

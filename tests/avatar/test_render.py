@@ -141,3 +141,41 @@ def test_videos_play_in_browsers(tmp_path, avatar, walk, ext, codec):
     if ext == ".mp4":
         data = out.read_bytes()
         assert data.index(b"moov") < data.index(b"mdat")
+
+
+def test_background_writer_keeps_order_and_reports_errors():
+    """Frames reach the writer in order; a failed frame's error comes out of the next call,
+    and abort still aborts the writer."""
+    from avatar.writers import BackgroundWriter
+
+    class Recorder:
+        def __init__(self, fail_at=None):
+            self.count, self.seen, self.fail_at, self.ended = 0, [], fail_at, None
+
+        def write(self, image, layer=None, depth=None):
+            if self.count == self.fail_at:
+                raise OSError("disk full")
+            self.seen.append(int(image[0, 0, 0]))
+            self.count += 1
+
+        def close(self):
+            self.ended = "closed"
+
+        def abort(self):
+            self.ended = "aborted"
+
+    ok = Recorder()
+    w = BackgroundWriter(ok)
+    for i in range(20):
+        w.write(np.full((2, 2, 3), i, np.float32))
+    w.close()
+    assert ok.seen == list(range(20)) and ok.ended == "closed" and w.count == 20
+
+    bad = Recorder(fail_at=3)
+    w = BackgroundWriter(bad)
+    with pytest.raises(OSError, match="disk full"):
+        for i in range(10):
+            w.write(np.zeros((2, 2, 3), np.float32))
+        w.close()
+    w.abort()
+    assert bad.ended == "aborted" and bad.count == 3
