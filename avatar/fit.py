@@ -356,11 +356,13 @@ class FittedAvatar:
         self.model = model
         self.body = model.body
         self._poser = model.poser() if hasattr(model, "poser") else None
+        if self._poser is not None:
+            self._opacities = torch.sigmoid(model.opacity_logits.detach())
 
     def frame(self, poses, trans, cam_centre):
         if self._poser is not None:
             means, covs, colors = self._poser(self.model.body_transforms(poses), trans, cam_centre)
-            return means, covs, colors, torch.sigmoid(self.model.opacity_logits.detach())
+            return means, covs, colors, self._opacities
         with torch.no_grad():
             p = self.model.pose(poses, trans, None, non_rigid=True)
             colors = self.model.colors(p, cam_centre[None])[0]

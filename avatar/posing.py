@@ -27,18 +27,31 @@ from splat_cpu import KERNEL_OPTIONS, quat_to_rotmat, rotmat_vjp
 
 wp.set_module_options(KERNEL_OPTIONS)
 
-# A weight this small moves a Gaussian by at most 24 × 1e-5 of the distance between two
-# joints' transforms of it (under 0.1 mm on a body); dropping them leaves 2.4 weights a
-# Gaussian on average instead of 24 in a fitted avatar's dense softmax.
+# Dropping the weights below this (and rescaling the rest) moves a Gaussian by the dropped
+# mass (at most 24 × 1e-5) times the distance between two joints' transforms of it: under
+# 0.2 mm on a fitted avatar, which keeps 2.4 weights a Gaussian on average of its softmax's 24.
 WEIGHT_MIN = 1e-5
 CHUNK = 512  # Gaussians per warp thread: warp's CPU threads cost too much to spend one each
 SH_C0 = wp.constant(0.28209479177387814)
 SH_C1 = wp.constant(0.4886025119029199)
 
 
+@wp.func
+def _sh_color(sh: wp.array3d(dtype=float), i: int, n_sh: int, M: wp.mat33, v: wp.vec3):
+    """Gaussian i's colour from its degree-0 or 1 SH seen along world direction v (taken into
+    canonical space by Mᵀ): gsplat's Σ basis·coeffs + 0.5, clamped at 0."""
+    rgb = SH_C0 * wp.vec3(sh[i, 0, 0], sh[i, 0, 1], sh[i, 0, 2])
+    if n_sh > 1:
+        d = wp.normalize(wp.transpose(M) * v)
+        for k in range(3):
+            rgb[k] = rgb[k] + SH_C1 * (-d[1] * sh[i, 1, k] + d[2] * sh[i, 2, k] - d[0] * sh[i, 3, k])
+    return wp.vec3(wp.max(rgb[0] + 0.5, 0.0), wp.max(rgb[1] + 0.5, 0.0), wp.max(rgb[2] + 0.5, 0.0))
+
+
 @wp.kernel
-def _pose(offsets: wp.array(dtype=int), joints: wp.array(dtype=int), weights: wp.array(dtype=float), xyz: wp.array(dtype=wp.vec3), RS: wp.array(dtype=wp.mat33),
-          A: wp.array(dtype=wp.mat33), At: wp.array(dtype=wp.vec3), trans: wp.vec3, eye: wp.vec3,
+def _pose(offsets: wp.array(dtype=int), joints: wp.array(dtype=int), weights: wp.array(dtype=float),
+          xyz: wp.array(dtype=wp.vec3), RS: wp.array(dtype=wp.mat33), A: wp.array(dtype=wp.mat33),
+          At: wp.array(dtype=wp.vec3), trans: wp.vec3, eye: wp.vec3,
           sh: wp.array3d(dtype=float), n_sh: int, means: wp.array(dtype=wp.vec3), covs: wp.array(dtype=wp.mat33),
           colors: wp.array(dtype=wp.vec3)):
     start = wp.tid() * CHUNK
@@ -55,13 +68,7 @@ def _pose(offsets: wp.array(dtype=int), joints: wp.array(dtype=int), weights: wp
         L = M * RS[i]
         covs[i] = L * wp.transpose(L)
         if n_sh > 0:
-            rgb = SH_C0 * wp.vec3(sh[i, 0, 0], sh[i, 0, 1], sh[i, 0, 2])
-            if n_sh > 1:
-                d = wp.transpose(M) * (m - eye)
-                d = d / wp.max(wp.length(d), 1.0e-8)
-                for c in range(3):
-                    rgb[c] = rgb[c] + SH_C1 * (-d[1] * sh[i, 1, c] + d[2] * sh[i, 2, c] - d[0] * sh[i, 3, c])
-            colors[i] = wp.vec3(wp.max(rgb[0] + 0.5, 0.0), wp.max(rgb[1] + 0.5, 0.0), wp.max(rgb[2] + 0.5, 0.0))
+            colors[i] = _sh_color(sh, i, n_sh, M, m - eye)
 
 
 class GaussianPoser:
@@ -191,14 +198,8 @@ def _colors_forward(sh: wp.array3d(dtype=float), means: wp.array(dtype=wp.vec3),
                     centres: wp.array(dtype=wp.vec3), n_sh: int, colors: wp.array2d(dtype=wp.vec3)):
     start = wp.tid() * CHUNK
     for i in range(start, wp.min(start + CHUNK, means.shape[0])):
-        base = SH_C0 * wp.vec3(sh[i, 0, 0], sh[i, 0, 1], sh[i, 0, 2]) + wp.vec3(0.5, 0.5, 0.5)
         for c in range(centres.shape[0]):
-            rgb = base
-            if n_sh > 1:
-                d = wp.normalize(wp.transpose(Ms[i]) * (means[i] - centres[c]))
-                for k in range(3):
-                    rgb[k] = rgb[k] + SH_C1 * (-d[1] * sh[i, 1, k] + d[2] * sh[i, 2, k] - d[0] * sh[i, 3, k])
-            colors[c, i] = wp.vec3(wp.max(rgb[0], 0.0), wp.max(rgb[1], 0.0), wp.max(rgb[2], 0.0))
+            colors[c, i] = _sh_color(sh, i, n_sh, Ms[i], means[i] - centres[c])
 
 
 @wp.kernel
@@ -273,12 +274,13 @@ class _SkinGaussians(torch.autograd.Function):
         w, xyz, quats, log_scales, A, At, Ms = ctx.saved_tensors
         n = xyz.shape[0]
         zero = (lambda g, *shape: torch.zeros(n, *shape) if g is None else g.contiguous())
-        g_w, g_xyz, g_q, g_s = torch.empty_like(w), torch.empty_like(xyz), torch.empty_like(quats), torch.empty_like(log_scales)
+        g_w, g_xyz, g_q, g_s = (torch.empty_like(x) for x in (w, xyz, quats, log_scales))
         _launch(_skin_backward, n, [_vec(w, wp.float32), _vec(xyz, wp.vec3), _vec(quats, wp.vec4),
                                     _vec(log_scales, wp.vec3), _vec(A, wp.mat33), _vec(At, wp.vec3), _vec(Ms, wp.mat33),
                                     _vec(zero(g_means, 3), wp.vec3), _vec(zero(g_covs, 3, 3), wp.mat33),
                                     _vec(zero(g_covc, 3, 3), wp.mat33), _vec(zero(g_Ms, 3, 3), wp.mat33),
-                                    _vec(g_w, wp.float32), _vec(g_xyz, wp.vec3), _vec(g_q, wp.vec4), _vec(g_s, wp.vec3)])
+                                    _vec(g_w, wp.float32), _vec(g_xyz, wp.vec3), _vec(g_q, wp.vec4),
+                                    _vec(g_s, wp.vec3)])
         return g_w, g_xyz, g_q, g_s, None, None
 
 
@@ -300,8 +302,8 @@ class _ViewColors(torch.autograd.Function):
         g_sh, g_means, g_Ms = torch.zeros_like(sh), torch.empty_like(means), torch.empty_like(Ms)
         _launch(_colors_backward, n, [_vec(sh, wp.float32), _vec(means, wp.vec3), _vec(Ms, wp.mat33),
                                       _vec(centres.float(), wp.vec3), sh.shape[1], _vec(colors, wp.vec3),
-                                      _vec(g_colors.contiguous(), wp.vec3), _vec(g_sh, wp.float32), _vec(g_means, wp.vec3),
-                                      _vec(g_Ms, wp.mat33)])
+                                      _vec(g_colors.contiguous(), wp.vec3), _vec(g_sh, wp.float32),
+                                      _vec(g_means, wp.vec3), _vec(g_Ms, wp.mat33)])
         return g_sh, g_means, g_Ms, None
 
 

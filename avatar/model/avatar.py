@@ -164,7 +164,8 @@ class GaussianAvatarModel(nn.Module):
         (None: the last one; "mean": the mean of them; "zero": none), used by `colors`."""
         R_pose = axis_angle_to_matrix(poses)
         code = (R_pose[1:] - torch.eye(3)).reshape(1, -1)
-        if self.pose_dropout and self.training and torch.is_grad_enabled() and float(torch.rand(())) < self.pose_dropout:
+        training = self.training and torch.is_grad_enabled()
+        if self.pose_dropout and training and float(torch.rand(())) < self.pose_dropout:
             code = torch.zeros_like(code)  # this training step deforms as for the rest pose
         xyz, log_s, q = self.xyz, self.log_scales, self.quats
         nr_feat = torch.zeros(self.num_gaussians, self.NR_FEATURE)
