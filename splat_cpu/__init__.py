@@ -6,7 +6,8 @@ Gaussians and cameras, nothing of humans. `init_warp` starts warp on the CPU, qu
 that launches its own warp kernels beside splat_cpu's calls it first), and `KERNEL_OPTIONS`
 are the module options its kernels compile with (for such code's own modules);
 `quat_to_rotmat` and `rotmat_vjp` are its `wp.func`s for a unit quaternion's rotation and
-that rotation's vector-Jacobian product, for such code's kernels.
+that rotation's vector-Jacobian product, and `exp_neg` its e^(−s) for s in [0, 6] as code
+clang can vectorise, for such code's kernels.
 `configure_threads` chooses thread settings for a process that runs the rasterizer beside
 torch; it must run before torch is imported, so importing this package imports neither torch
 nor warp: the rest loads on first use.
@@ -14,7 +15,8 @@ nor warp: the rest loads on first use.
 
 from ._threads import WAIT_POLICY, configure_threads
 
-__all__ = ["rasterization", "init_warp", "KERNEL_OPTIONS", "quat_to_rotmat", "rotmat_vjp", "configure_threads",
+__all__ = ["rasterization", "init_warp", "KERNEL_OPTIONS", "quat_to_rotmat", "rotmat_vjp", "exp_neg",
+           "configure_threads",
            "WAIT_POLICY"]
 
 
@@ -31,6 +33,10 @@ def __getattr__(name):
         from ._warp import MODULE_OPTIONS
 
         return MODULE_OPTIONS
+    if name == "exp_neg":
+        from ._warp import exp_neg
+
+        return exp_neg
     if name in ("quat_to_rotmat", "rotmat_vjp"):
         from . import project
 

@@ -14,8 +14,10 @@ data-dependent branch that mispredicts, where whole rows almost always hit.
 
 Each Gaussian of a tile's front-to-back list is tested against the rows it can reach (its
 ellipse's row span, then per row whether the chord meets the tile) before any exp is taken;
-every 32 blends, rows whose pixels have all stopped are retired, and the tile ends once all
-are. Each list entry carries its Gaussian and its first four colour channels
+every 32 blends, each row's live pixels are recorded as bits, a row is skipped when none of
+them lies in the columns of the Gaussian's box (where a figure's inside has stopped but the
+background beside it has not, most of a tile's list is such blends: compositing −7 % on the
+default avatar), and the tile ends once no row has any. Each list entry carries its Gaussian and its first four colour channels
 (`tiles.pair_vec`), so a tile reads its list in sequence. Channels go through in groups of up
 to 4, read from and written to the callers' [.., D] tensors in place (groups after the first
 gather their colours by id); the group size is fixed when a kernel is compiled
@@ -41,6 +43,8 @@ wp.set_module_options(_OPTIONS)
 
 tile_mat = wp.types.matrix(shape=(TILE, TILE), dtype=wp.float32)
 row_vec = wp.types.vector(length=TILE, dtype=wp.float32)
+row_bits_vec = wp.types.vector(length=TILE, dtype=wp.int32)
+ALL_LIVE = wp.constant((1 << 16) - 1)
 
 
 @wp.func
@@ -128,7 +132,9 @@ def forward_kernel(nch: int):
         # alpha as Σ wᵢ, not 1 − T: where T ≈ 1, 1 − T keeps few significant bits, and ED mode
         # divides by alpha
         acc = tile_mat(0.0)
-        row_live = row_vec(1.0)
+        # per row, its pixels still live, as bits (refreshed every 32 blends: a stale bit only
+        # costs blends that change nothing)
+        row_bits = row_bits_vec(ALL_LIVE)
         n_rows = int(TILE)
 
         for k in range(start, end):
@@ -137,11 +143,11 @@ def forward_kernel(nch: int):
             if (k - start) % 32 == 31:
                 n_rows = int(0)
                 for r in range(TILE):
-                    alive = float(0.0)
+                    bits = int(0)
                     for i in range(TILE):
-                        alive += live[r, i]
-                    row_live[r] = wp.where(alive > 0.0, 1.0, 0.0)
-                    n_rows += int(alive > 0.0)
+                        bits = bits | (int(live[r, i] > 0.0) << i)
+                    row_bits[r] = bits
+                    n_rows += int(bits != 0)
                 if n_rows == 0:
                     break
             g = flatten_ids[k]
@@ -154,8 +160,14 @@ def forward_kernel(nch: int):
             r0, r1 = reach_rows(m[1], hy, y0)
             kf = float(k - start)
             inv_a = 1.0 / q[0]
+            # the tile columns the ellipse's box spans, as bits: a row none of whose live pixels
+            # lies in them is skipped (its blends would change nothing)
+            hx = wp.sqrt(thr * q[2] / (q[0] * q[2] - q[1] * q[1]))
+            i0 = int(wp.floor(wp.max(m[0] - hx - x0 - 0.5, 0.0)))
+            i1 = int(wp.ceil(wp.min(m[0] + hx - x0 - 0.5, 15.0)))
+            cols = ((2 << i1) - 1) ^ ((1 << i0) - 1)
             for r in range(r0, r1 + 1):
-                if row_live[r] > 0.0:
+                if row_bits[r] & cols != 0:
                     dy = y0 + float(r) + 0.5 - m[1]
                     if row_hits(m[0], q, thr, inv_a, dy, x0):
                         for i in range(TILE):
