@@ -194,10 +194,10 @@ def _render_options(p: argparse.ArgumentParser) -> None:
                    help="white, black, #rrggbb or transparent (PNG frames only) (default white)")
     p.add_argument("--exr", action="store_true", help="also write EXR frames (OUT must be a folder)")
     p.add_argument("--quality", type=int, metavar="CRF",
-                   help="video quality as the encoder's CRF, lower is better (default 20 for .mp4, 32 for .webm)")
+                   help="video quality as the encoder's CRF, lower is better (default 23 for .mp4, 32 for .webm)")
     p.add_argument("--gaussians", type=int,
-                   help="Gaussians on the default avatar (default: 40000 at 512 pixels and above, fewer for smaller "
-                        "frames or tiles, at least 10000)")
+                   help="Gaussians on the default avatar (default: 30000 at 512 pixels and above, fewer for smaller "
+                        "frames or tiles, at least 7500)")
 
 
 def _avatar_option(p: argparse.ArgumentParser) -> None:

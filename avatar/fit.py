@@ -356,13 +356,21 @@ class FittedAvatar:
         self.model = model
         self.body = model.body
         self._poser = model.poser() if hasattr(model, "poser") else None
-        if self._poser is not None:
-            self._opacities = torch.sigmoid(model.opacity_logits.detach())
 
-    def frame(self, poses, trans, cam_centre):
+    def body_transforms(self, poses):
+        """(T, 24, 4, 4) skinning transforms of the avatar's body for poses (T, 24, 3)."""
+        if hasattr(self.model, "body_transforms"):
+            return self.model.body_transforms(poses)
+        return self.body.transforms(poses)
+
+    def frame(self, poses, trans, cam_centre, transforms=None):
+        """means, covariances, colours, opacities for poses (24, 3), trans (3,), seen from
+        cam_centre (3,); `transforms` (24, 4, 4): `body_transforms` of poses, if the caller
+        has them."""
         if self._poser is not None:
-            means, covs, colors = self._poser(self.model.body_transforms(poses), trans, cam_centre)
-            return means, covs, colors, self._opacities
+            if transforms is None:
+                transforms = self.model.body_transforms(poses)
+            return self._poser(transforms, trans, cam_centre)[:4]
         with torch.no_grad():
             p = self.model.pose(poses, trans, None, non_rigid=True)
             colors = self.model.colors(p, cam_centre[None])[0]

@@ -15,7 +15,7 @@ import math
 import numpy as np
 import warp as wp
 
-from splat_cpu import KERNEL_OPTIONS
+from splat_cpu import KERNEL_OPTIONS, exp_neg
 
 CELL = wp.constant(0.5)  # metres per checker square
 FADE = wp.constant(9.0)  # metres from the camera at which the floor has faded to 1/e
@@ -34,7 +34,8 @@ def floor_level(joints: np.ndarray, sole: float) -> float:
     return float(joints[:, [7, 8, 10, 11], 1].min()) + sole
 
 
-wp.set_module_options(KERNEL_OPTIONS)
+# lane loops stay loops, for the vectoriser (as in splat_cpu.raster)
+wp.set_module_options({**KERNEL_OPTIONS, "max_unroll": 1})
 
 
 @wp.func
@@ -51,61 +52,114 @@ def _filtered_square(x: float, w: float):
 
 
 @wp.kernel
-def _floor_rays(Rt: wp.mat33, lens: wp.vec4, height: float, rays: wp.array2d(dtype=wp.vec4)):
+def _floor_rays(Rt: wp.mat33, lens: wp.vec4, height: float, rays: wp.array3d(dtype=float)):
     # where each pixel's ray meets the floor, relative to the point below the eye (x, z, in
     # metres), the pixel's footprint there (in cells) and the distance fade; fade −1: no hit.
+    # One plane each (4, H, W), so the composite reads each as contiguous vectors.
     # Depends on the camera's rotation, lens and height only: a follow camera moves without
     # turning, so this is computed once for a whole motion (see Backdrop._rays).
     i = wp.tid()
     v = (float(i) + 0.5 - lens[3]) / lens[1]
-    for j in range(rays.shape[1]):
+    for j in range(rays.shape[2]):
         d = Rt * wp.vec3((float(j) + 0.5 - lens[2]) / lens[0], v, 1.0)
         if height <= 1.0e-3 or d[1] >= -1.0e-4:
-            rays[i, j] = wp.vec4(0.0, 0.0, 0.0, -1.0)
+            for c in range(3):
+                rays[c, i, j] = 0.0
+            rays[3, i, j] = -1.0
             continue
         along = height / -d[1]
         norm = wp.length(d)
         reach = along * norm
         # the ray's spread on the plane, stretched at grazing angles
         w = wp.max(reach / (lens[0] * CELL) / wp.max(-d[1] / norm, 0.02), 1.0e-3)
-        rays[i, j] = wp.vec4(along * d[0], along * d[2], w, wp.exp(-(reach / FADE) * (reach / FADE)))
+        rays[0, i, j] = along * d[0]
+        rays[1, i, j] = along * d[2]
+        rays[2, i, j] = w
+        rays[3, i, j] = wp.exp(-(reach / FADE) * (reach / FADE))
+
+
+LANES = 16  # pixels of a row composited at once: one AVX-512 vector (see `_composite`)
+lane_row = wp.types.vector(length=LANES, dtype=float)
+
+
+@wp.func
+def _spot_falloff(e: float):
+    """e^(−e) for e < 9 (a spot's reach, 3 sigma), else 0, in code that vectorises: splat_cpu's
+    exp_neg covers [0, 6], so e beyond 6 takes a second factor."""
+    g = exp_neg(wp.min(e, 6.0)) * exp_neg(wp.min(wp.max(e - 6.0, 0.0), 6.0))
+    return wp.where(e < 9.0, g, 0.0)
+
+
+@wp.func
+def _floor_over(bg: float, shadow: float, tone: float, lit: float, shows: float):
+    """One channel behind a pixel: the background moved toward mid-grey by the checker's tone,
+    darkened toward the shadow colour where unlit, wherever the floor shows (shows 1), else
+    the background (shows 0)."""
+    floor = bg + (0.5 - bg) * tone
+    return bg + shows * (floor * lit + shadow * (1.0 - lit) - bg)
 
 
 @wp.kernel
-def _composite(premul: wp.array2d(dtype=wp.vec3), alpha: wp.array2d(dtype=float), rays: wp.array2d(dtype=wp.vec4),
+def _composite(premul: wp.array2d(dtype=wp.vec3), alpha: wp.array2d(dtype=float), rays: wp.array3d(dtype=float),
                eye_x: float, eye_z: float, has_floor: int, bg: wp.vec3, spots: wp.array(dtype=wp.vec4),
                boxes: wp.array(dtype=wp.vec4i), out: wp.array2d(dtype=wp.vec3)):
-    # one thread per row (warp's CPU threads cost too much to spend one a pixel); spots: x, z,
-    # 1 / (2 r²), opacity, each only inside its pixel box
+    # One thread per row (warp's CPU threads cost too much to spend one a pixel), LANES pixels
+    # at a time: the lane loops have a constant trip count and no branches, so clang turns
+    # each step into one vector op (the per-pixel branches of a plain loop kept it scalar:
+    # 8.6 -> 2 ms a 512² frame). spots: x, z, 1 / (2 r²), opacity, each only inside its pixel
+    # box (first and last row, first and last column).
     i = wp.tid()
+    width = out.shape[1]
     active = int(0)  # the spots whose boxes take in this row, as bits
     for k in range(spots.shape[0]):
         if i >= boxes[k][0] and i <= boxes[k][1]:
             active = active | (1 << k)
-    for j in range(out.shape[1]):
-        clear = 1.0 - alpha[i, j]
-        back = bg
-        # behind a pixel the figure covers to within 1/1024 the floor cannot show in 8 bits
-        if has_floor != 0 and clear > 0.0009765625:
-            r = rays[i, j]
-            if r[3] >= 0.0:
-                px = eye_x + r[0]
-                pz = eye_z + r[1]
-                checker = _filtered_square(px / CELL, r[2]) * _filtered_square(pz / CELL, r[2])
-                tone = r[3] * (0.5 * (TONE_A + TONE_B) - 0.5 * (TONE_B - TONE_A) * checker)
-                lit = float(1.0)
-                for k in range(spots.shape[0]):
-                    # boxes: first and last row, first and last column
-                    if (active >> k) & 1 != 0 and j >= boxes[k][2] and j <= boxes[k][3]:
-                        s = spots[k]
-                        dx = px - s[0]
-                        dz = pz - s[1]
-                        e = (dx * dx + dz * dz) * s[2]
-                        if e < 9.0:  # beyond 3 sigma a spot is invisible: skip its exp
-                            lit = lit * (1.0 - s[3] * wp.exp(-e))
-                floor = bg + (wp.vec3(0.5, 0.5, 0.5) - bg) * tone
-                back = floor * lit + SHADOW_RGB * (1.0 - lit)
-        out[i, j] = premul[i, j] + clear * back
+    for c in range(0, width, LANES):
+        # the last chunk ends at the row's end, overlapping the one before when the width is no
+        # multiple of LANES (it computes the same pixels again): every chunk is whole, so its
+        # loads and stores are contiguous vectors rather than gathers
+        j0 = wp.min(c, width - LANES)
+        clear = lane_row()
+        rx = lane_row()
+        rz = lane_row()
+        rw = lane_row(1.0)  # (1 where the ray misses: the checker's filter divides by it)
+        fade = lane_row(-1.0)
+        for l in range(LANES):
+            clear[l] = 1.0 - alpha[i, j0 + l]
+        if has_floor != 0:
+            for l in range(LANES):
+                j = j0 + l
+                rx[l] = eye_x + rays[0, i, j]
+                rz[l] = eye_z + rays[1, i, j]
+                fade[l] = rays[3, i, j]
+                rw[l] = wp.where(fade[l] >= 0.0, rays[2, i, j], 1.0)
+        # behind a pixel the figure covers to within 1/1024 the floor cannot show in 8 bits;
+        # fade < 0: the pixel's ray misses the floor
+        shows = lane_row()
+        n_show = float(0.0)
+        for l in range(LANES):
+            shows[l] = wp.where(clear[l] > 0.0009765625, wp.where(fade[l] >= 0.0, 1.0, 0.0), 0.0)
+            n_show += shows[l]
+        back_r = lane_row(bg[0])
+        back_g = lane_row(bg[1])
+        back_b = lane_row(bg[2])
+        if n_show > 0.0:
+            lit = lane_row(1.0)
+            for k in range(spots.shape[0]):
+                if (active >> k) & 1 != 0 and j0 + LANES - 1 >= boxes[k][2] and j0 <= boxes[k][3]:
+                    s = spots[k]
+                    for l in range(LANES):
+                        dx = rx[l] - s[0]
+                        dz = rz[l] - s[1]
+                        lit[l] = lit[l] * (1.0 - s[3] * _spot_falloff((dx * dx + dz * dz) * s[2]))
+            for l in range(LANES):
+                checker = _filtered_square(rx[l] / CELL, rw[l]) * _filtered_square(rz[l] / CELL, rw[l])
+                tone = fade[l] * (0.5 * (TONE_A + TONE_B) - 0.5 * (TONE_B - TONE_A) * checker)
+                back_r[l] = _floor_over(bg[0], SHADOW_RGB[0], tone, lit[l], shows[l])
+                back_g[l] = _floor_over(bg[1], SHADOW_RGB[1], tone, lit[l], shows[l])
+                back_b[l] = _floor_over(bg[2], SHADOW_RGB[2], tone, lit[l], shows[l])
+        for l in range(LANES):
+            out[i, j0 + l] = premul[i, j0 + l] + clear[l] * wp.vec3(back_r[l], back_g[l], back_b[l])
 
 
 class Backdrop:
@@ -148,7 +202,7 @@ class Backdrop:
         if key is None or not (key[3] == shape and abs(key[2] - height) < 1e-7 and np.array_equal(key[1], K)
                                and np.abs(key[0] - R).max() < 1e-7):
             self._ray_key = (R.copy(), np.array(K), height, shape)
-            self._ray_cache = wp.empty(shape, dtype=wp.vec4, device="cpu")
+            self._ray_cache = wp.empty((4, *shape), dtype=float, device="cpu")
             wp.launch(_floor_rays, dim=shape[0], device="cpu",
                       inputs=[wp.mat33(*R.T.reshape(-1).tolist()),
                               wp.vec4(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])), height],
@@ -161,6 +215,8 @@ class Backdrop:
         seen by camera (view (4, 4), K (3, 3)) in the frame whose joints are (24, 3): rgb
         (H, W, 3) float32."""
         H, W = alpha.shape[:2]
+        if W < LANES:
+            raise ValueError(f"Backdrop.composite: frames at least {LANES} pixels wide, got {W}")
         R = view[:3, :3]
         eye = -R.T @ view[:3, 3]
         if self.level is not None:
@@ -168,7 +224,7 @@ class Backdrop:
             rays = self._rays(R, K, float(eye[1] - self.level), (H, W))
         else:
             spots, boxes = np.zeros((0, 4), np.float32), np.zeros((0, 4), np.int32)
-            rays = wp.empty((1, 1), dtype=wp.vec4, device="cpu")
+            rays = wp.empty((4, 1, 1), dtype=float, device="cpu")
         out = np.empty((H, W, 3), dtype=np.float32)
         wp.launch(_composite, dim=H, device="cpu",
                   inputs=[wp.array(np.ascontiguousarray(premul, dtype=np.float32), dtype=wp.vec3, device="cpu",

@@ -29,6 +29,7 @@ from .writers import BackgroundWriter, frame_writer
 
 MAX_SIZE = 8192
 FLOORS = ("checker", "none")
+BLOCK = 256  # frames whose skinning transforms are computed at once (`Scene.transforms`)
 
 
 def parse_background(text: str):
@@ -63,10 +64,20 @@ class Scene:
     backdrop: Backdrop
     width: int
     height: int
+    _block: tuple = (-1, None)  # (block number, its skinning transforms)
 
     @property
     def num_frames(self) -> int:
         return len(self.joints)
+
+    def transforms(self, avatar, t: int) -> torch.Tensor:
+        """The avatar's skinning transforms (24, 4, 4) at frame t, computed for BLOCK frames at a
+        time: one batched pass costs about what a single frame's does (the kinematic chain is
+        24 small steps either way)."""
+        b = t // BLOCK
+        if self._block[0] != b:
+            self._block = (b, avatar.body_transforms(self.poses[b * BLOCK:(b + 1) * BLOCK]))
+        return self._block[1][t - b * BLOCK]
 
 
 def prepare(motion: Motion, avatar, *, size: int, fps: float, camera: str = "auto",
@@ -92,21 +103,34 @@ def prepare(motion: Motion, avatar, *, size: int, fps: float, camera: str = "aut
 def draw(scene: Scene, avatar, t: int, transparent: bool = False, depth: bool = False):
     """Frame t of a scene: (image, the figure's straight-colour RGBA layer, depth (H, W) or
     None), numpy float32. The image is rgb (H, W, 3) over the backdrop, or with `transparent`
-    the layer itself; the layer is computed only for `transparent` or `depth` (EXR)."""
+    the layer itself; the layer is computed only for `transparent` or `depth` (EXR).
+    `rasterize`, then `finish`."""
+    return finish(scene, t, *rasterize(scene, avatar, t, depth), transparent)
+
+
+def rasterize(scene: Scene, avatar, t: int, depth: bool = False):
+    """The figure alone at frame t: premultiplied rgb (H, W, 3), alpha (H, W, 1), and with
+    `depth` its expected depth (H, W) (else None), numpy float32 arrays of their own."""
     import splat_cpu
 
     V = torch.from_numpy(scene.path.views[t]).float()
     K = torch.from_numpy(scene.path.K[t]).float()
-    means, covs, colors, opacities = avatar.frame(scene.poses[t], scene.trans[t], -(V[:3, :3].T @ V[:3, 3]))
+    means, covs, colors, opacities = avatar.frame(scene.poses[t], scene.trans[t], -(V[:3, :3].T @ V[:3, 3]),
+                                                  scene.transforms(avatar, t))
     img, alpha, _ = splat_cpu.rasterization(means, None, None, opacities, colors, V[None], K[None],
                                             scene.width, scene.height, render_mode="RGB+ED" if depth else "RGB",
                                             covars=covs)
-    premul, a = img[0, ..., :3].numpy(), alpha[0].numpy()
-    z = img[0, ..., 3].numpy() if depth else None
-    layer = np.concatenate([premul / np.maximum(a, 1e-6), a], -1) if transparent or depth else None
+    return img[0, ..., :3].numpy(), alpha[0].numpy(), img[0, ..., 3].numpy() if depth else None
+
+
+def finish(scene: Scene, t: int, premul: np.ndarray, alpha: np.ndarray, z: np.ndarray | None,
+           transparent: bool = False):
+    """`draw`'s result from frame t's figure (`rasterize`): the layer, and the figure over the
+    backdrop unless `transparent`."""
+    layer = np.concatenate([premul / np.maximum(alpha, 1e-6), alpha], -1) if transparent or z is not None else None
     if transparent:
         return layer, layer, z
-    return scene.backdrop.composite(premul, a, scene.path.views[t], scene.path.K[t], scene.joints[t]), layer, z
+    return scene.backdrop.composite(premul, alpha, scene.path.views[t], scene.path.K[t], scene.joints[t]), layer, z
 
 
 def check_size(size) -> None:
@@ -123,23 +147,26 @@ def render_motion(motion: Motion, avatar, out, *, size: int = 512, fps: float = 
                   progress: bool = True, timings: dict | None = None, inputs=(), quality: int | None = None) -> int:
     """Render `motion` on `avatar` to `out` (.mp4, .webm, a folder of PNG frames with alpha,
     plus EXR frames with `exr`, or a .png contact sheet of 8 frames), retimed to `fps`.
-    `avatar`: anything with `.body` and `.frame(poses (24, 3), trans (3,), camera centre (3,))`
-    returning means, covariances, colours and opacities (the default avatar, a fitted one).
+    `avatar`: anything with `.body`, `.body_transforms(poses (T, 24, 3))` giving its skinning
+    transforms (T, 24, 4, 4), and `.frame(poses (24, 3), trans (3,), camera centre (3,),
+    transforms (24, 4, 4))` returning means, covariances, colours and opacities (the default
+    avatar, a fitted one).
     `camera`: a name in CAMERAS, a camera .json or DATA:N (`avatar.cameras`); `floor`:
     'checker' (a ground plane with contact shadows behind the figure) or 'none'; with a
     transparent background the frames hold the figure alone.
     `inputs`: paths the output must not be (the motion and avatar files); `quality`: the
     video's CRF (`avatar.writers`).
     Returns the number of frames rendered. `timings`, if given, accumulates seconds spent
-    drawing (posing, rasterizing, compositing over the floor: 'draw') and waiting for the
-    encoder, which works on the previous frame meanwhile ('encode')."""
+    drawing the figure (posing, rasterizing: 'draw') and waiting for the writer's thread,
+    which meanwhile composites the previous frame over the floor and encodes it ('encode')."""
     from tqdm import tqdm
 
     check_size(size)
     bg, transparent = parse_background(background)
     scene = prepare(motion, avatar, size=size, fps=fps, camera=camera, background=bg,
                     floor="none" if transparent else floor)
-    # each frame is a new array, so it can be encoded while the next is drawn
+    # each figure is a new array, so it can be finished (composited over the floor) and
+    # encoded on the writer's thread while the next is rasterized
     writer = BackgroundWriter(frame_writer(out, size, size, fps, exr=exr, total=scene.num_frames, inputs=inputs,
                                            quality=quality))
     clock = {"draw": 0.0, "encode": 0.0} if timings is None else timings
@@ -147,9 +174,9 @@ def render_motion(motion: Motion, avatar, out, *, size: int = 512, fps: float = 
         with torch.no_grad():
             for t in tqdm(range(scene.num_frames), desc="render", unit="frame", disable=not progress):
                 t0 = time.perf_counter()
-                image, layer, depth = draw(scene, avatar, t, transparent, exr)
+                figure = rasterize(scene, avatar, t, exr)
                 t1 = time.perf_counter()
-                writer.write(image, layer, depth)
+                writer.submit(finish, scene, t, *figure, transparent)
                 t2 = time.perf_counter()
                 for key, dt in (("draw", t1 - t0), ("encode", t2 - t1)):
                     clock[key] = clock.get(key, 0.0) + dt

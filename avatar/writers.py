@@ -22,10 +22,17 @@ SHEET_FRAMES = 8  # a .png output is a contact sheet of this many frames, evenly
 FRAME_NAME = re.compile(r"^\d{6}\.(png|exr)$")  # what a folder of frames holds (besides the marker)
 # codec, pixel format, options: H.264 for players everywhere (browsers, QuickTime, chat tools);
 # VP9 in WebM for browsers. CRF picks the quality; faststart puts the index first for streaming.
+# One encoder thread: the encoder shares the machine with the renderer drawing the next frame,
+# and its own threads only add their overhead (x264: 16 -> 11 ms of CPU a 512² frame). x264's
+# ultrafast motion search with CABAC, the deblocking filter, B-frames and 4x4 intra partitions
+# turned back on: 5 ms of CPU a frame against veryfast's 11 (superfast: 7), and at CRF 23 a
+# closer match to the frames than veryfast at 20 (44.0 against 42.6 dB PSNR), in files 1.8
+# times larger (benchmarks/RESULTS.md, session 8).
 VIDEO = {
-    ".mp4": ("libx264", "yuv420p", {"crf": "20", "preset": "veryfast"}),
+    ".mp4": ("libx264", "yuv420p", {"crf": "23", "preset": "ultrafast", "threads": "1",
+                                     "x264-params": "cabac=1:deblock=1:bframes=3:partitions=i4x4"}),
     ".webm": ("libvpx-vp9", "yuv420p", {"crf": "32", "b": "0", "deadline": "realtime", "cpu-used": "8",
-                                         "row-mt": "1"}),
+                                         "row-mt": "1", "threads": "1"}),
 }
 
 
@@ -164,11 +171,11 @@ class FolderWriter:
 
 
 class BackgroundWriter:
-    """Hands each frame to `writer` on one background thread, so that encoding (which releases
-    the GIL in OpenCV and FFmpeg) overlaps the drawing of the next frame. At most one frame is
-    in flight; the caller must not change a frame it has written. An error in the thread is
-    raised by the next `write` or by `close`; `abort` waits for the frame in flight, then
-    aborts the writer."""
+    """Finishes and writes each frame on one background thread, so that compositing and
+    encoding (which release the GIL in warp, OpenCV and FFmpeg) overlap the drawing of the
+    next frame. At most one frame is in flight; the caller must not change what it has
+    submitted. An error in the thread is raised by the next `submit` or by `close`; `abort`
+    waits for the frame in flight, then aborts the writer."""
 
     def __init__(self, writer):
         from concurrent.futures import ThreadPoolExecutor
@@ -186,9 +193,14 @@ class BackgroundWriter:
         if pending is not None:
             pending.result()
 
-    def write(self, image, layer=None, depth=None) -> None:
+    def _finish_and_write(self, make, args) -> None:
+        self.writer.write(*make(*args))
+
+    def submit(self, make, *args) -> None:
+        """Queue a frame: make(*args) -> (image, layer, depth) runs on the thread, then the
+        frame goes to the writer."""
         self._wait()
-        self._pending = self._pool.submit(self.writer.write, image, layer, depth)
+        self._pending = self._pool.submit(self._finish_and_write, make, args)
 
     def close(self) -> None:
         self._wait()
@@ -208,7 +220,7 @@ def frame_writer(out, width: int, height: int, fps: float, exr: bool = False, to
                  quality: int | None = None):
     """The writer for OUT: .mp4, .webm, .png (contact sheet), or no extension (a folder of
     frames), for frames of width x height. `inputs`: paths the output must not be. `quality`:
-    the video's CRF (lower is better; defaults 20 for H.264, 32 for VP9)."""
+    the video's CRF (lower is better; defaults 23 for H.264, 32 for VP9)."""
     out = Path(out)
     suffix = out.suffix.lower()
     if quality is not None and not 0 <= quality <= 63:

@@ -1,7 +1,7 @@
 """End-to-end rendering speed, and the demo's wall time.
 
 Prints JSON lines:
-- render: a 300-frame procedural walk (10 s at 30 fps) at 512² on the default avatar (40,000
+- render: a 300-frame procedural walk (10 s at 30 fps) at 512² on the default avatar (30,000
   Gaussians), front camera, to .mp4 (H.264) and to .webm (VP9): frames per second end to end
   (avatar build, camera path and writer included) and the split between posing, rasterizing
   and encoding;
@@ -15,7 +15,8 @@ Prints JSON lines:
 - demo: wall time of `motion2avatar demo` in a fresh process with an empty warp kernel cache
   (so first-run kernel compilation is included).
 
-Run: python benchmarks/render.py [--avatar A.pt] [--grid]
+Run: python benchmarks/render.py [--avatar A.pt] [--grid]; thread settings as the CLI's
+`render` verb has them.
 """
 
 from __future__ import annotations
@@ -75,6 +76,12 @@ def main():
     ap.add_argument("--avatar", help="a fitted avatar (.pt) to render MDM's throw on")
     ap.add_argument("--grid", action="store_true", help="also time the 30-motion grid")
     args = ap.parse_args()
+    # the thread settings `motion2avatar render` runs with (OMP_WAIT_POLICY=PASSIVE, torch on
+    # one thread), before torch loads: the figures are what the command gets
+    from avatar.cli import THREADS
+    from splat_cpu import configure_threads
+
+    configure_threads(**THREADS["render"])
     from avatar.default_avatar import build_default_avatar
     from avatar.demo import procedural_walk
     from avatar.render import render_motion

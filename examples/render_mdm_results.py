@@ -19,7 +19,7 @@ parser.add_argument("--sample", type=int, default=0)
 parser.add_argument("--repetition", type=int, default=0)
 args = parser.parse_args()
 
-avatar = build_default_avatar()  # 40,000 Gaussians on the embedded default body
+avatar = build_default_avatar()  # 30,000 Gaussians on the embedded default body
 motion = load_motion(args.results, sample=args.sample, repetition=args.repetition,
                      rest_joints=avatar.body.rest_joints.numpy())
 print(f"{motion.num_frames} frames at {motion.fps:g} fps: {motion.text!r}")

@@ -98,11 +98,13 @@ class LeanAvatarModel(nn.Module):
         with torch.no_grad():
             R = quat_to_matrix(self.quats / self.quats.norm(dim=-1, keepdim=True))
             return GaussianPoser(self.skinning_weights(), self.xyz, R * torch.exp(self.log_scales)[:, None, :],
-                                 torch.cat([self.sh_dc, self.sh_rest], 1))
+                                 torch.cat([self.sh_dc, self.sh_rest], 1), torch.sigmoid(self.opacity_logits))
 
     def body_transforms(self, poses: torch.Tensor) -> torch.Tensor:
-        """(24, 4, 4) skinning transforms of the avatar's body for poses (24, 3)."""
-        return self.body.transforms(poses[None], None if self.betas is None else self.betas[None])[0]
+        """(..., 24, 4, 4) skinning transforms of the avatar's body for poses (..., 24, 3)."""
+        flat = poses.reshape(-1, poses.shape[-2], 3)
+        A = self.body.transforms(flat, None if self.betas is None else self.betas[None])
+        return A.reshape(poses.shape[:-2] + A.shape[1:])
 
     def set_base_colors(self, rgb: torch.Tensor) -> None:
         """Start the colours at `rgb` (N, 3) in [0, 1], without view dependence."""

@@ -55,14 +55,71 @@ def test_lean_avatar_posed_by_the_kernel_matches_torch(body):
     assert (torch.linalg.eigvalsh(covs) > -1e-9).all()
 
 
-def test_default_avatar_frame_matches_pose(body):
+def test_default_avatar_frame_matches_pose_on_the_discs_it_keeps(body):
+    """The frame holds exactly the discs whose posed normal does not face away from the camera
+    by more than their cull cosine, each posed as `pose` poses it, with its own colour and
+    opacity."""
     avatar = build_default_avatar(body, num_gaussians=2000)
-    poses, trans = random_poses(4)[0], torch.tensor([1.0, 0.0, -2.0])
-    means, covs, colors, _ = avatar.frame(poses, trans, torch.zeros(3))
+    poses, trans, eye = random_poses(4)[0], torch.tensor([1.0, 0.0, -2.0]), torch.tensor([0.5, 1.0, 2.0])
+    means, covs, colors, opacities, ids = avatar._poser(body.transforms(poses[None])[0], trans, eye)
     ref_means, ref_covs = avatar.pose(poses[None], trans[None])
-    assert torch.allclose(means, ref_means[0], atol=1e-5)
-    assert torch.allclose(covs, ref_covs[0], rtol=1e-4, atol=1e-9)
-    assert colors is avatar.colors
+    A = body.transforms(poses[None])[0]
+    n = (torch.einsum("nj,jrc->nrc", avatar.weights, A[:, :3, :3]) @ avatar.rotations[:, :, 2:])[..., 0]
+    to_eye = eye - ref_means[0]
+    cos = (n * to_eye).sum(1) / (n.norm(dim=1) * to_eye.norm(dim=1))
+    kept = torch.nonzero(cos >= avatar.cull_cos).flatten()
+    assert 0 < len(kept) < avatar.num_gaussians  # some discs face away, and go
+    assert torch.equal(ids.long(), kept)
+    assert torch.allclose(means, ref_means[0][kept], atol=1e-5)
+    assert torch.allclose(covs, ref_covs[0][kept], rtol=1e-4, atol=1e-9)
+    assert torch.allclose(colors, avatar.colors[kept], atol=1e-6)
+    assert torch.equal(opacities, avatar.opacities[kept])
+    got = avatar.frame(poses, trans, eye)
+    assert all(torch.equal(a, b) for a, b in zip(got, (means, covs, colors, opacities)))
+
+
+def test_back_face_culling_leaves_the_picture_as_it_was(body):
+    """Culled discs are hidden by the body in front: renders with and without culling agree,
+    from several sides, in poses that bend the limbs."""
+    import dataclasses
+
+    import splat_cpu
+    from avatar.cameras import intrinsics, look_at
+
+    culled = build_default_avatar(body)
+    full = dataclasses.replace(culled, cull_cos=None)
+    size = 256
+    K = torch.from_numpy(intrinsics(size, size)).float()
+    diffs, kept = [], []
+    for k, angle in enumerate(np.linspace(0, 2 * np.pi, 6, endpoint=False)):
+        poses = random_poses(10 + k)[0] * 0.8
+        eye = np.array([3.2 * np.sin(angle), 1.1, 3.2 * np.cos(angle)])
+        V = torch.from_numpy(look_at(eye, np.array([0.0, 0.4, 0.0]))).float()
+        images = []
+        for avatar in (full, culled):
+            means, covs, colors, opacities = avatar.frame(poses, torch.zeros(3), torch.from_numpy(eye).float())
+            img, alpha, _ = splat_cpu.rasterization(means, None, None, opacities, colors, V[None], K[None], size, size,
+                                                    covars=covs)
+            images.append(torch.cat([img[0], alpha[0]], -1).numpy())
+            kept.append(len(means))
+        diffs.append(np.abs(images[0] - images[1]).max(-1))
+    d = np.stack(diffs)
+    assert np.mean(kept[1::2]) < 0.9 * np.mean(kept[0::2])  # a tenth or more culled
+    # (culling by half the bound, or everything facing away: 0.5 % and 1.2 % of pixels, up to 0.4-0.8)
+    assert (d > 2 / 255).mean() < 1e-3 and np.percentile(d, 99.99) < 0.1
+
+
+def test_cull_cosines_bound_what_the_front_hides():
+    from avatar.default_avatar import cull_cosines
+
+    # flat: every disc facing away is hidden; thin next to the disc's reach: none is
+    assert cull_cosines(np.array([0.0]), np.array([0.01]))[0] == 0.0
+    assert cull_cosines(np.array([200.0]), np.array([0.01]))[0] == -1.0
+    # a disc turned just past the bound still reaches out of the silhouette of a cylinder
+    R, reach = 0.05, 0.01
+    c = cull_cosines(np.array([1 / R]), np.array([reach]))[0]
+    for phi, outside in ((np.arcsin(-c) - 0.05, True), (np.arcsin(-c) + 0.05, False)):
+        assert (R * np.cos(phi) + reach * np.sin(phi) > R) == outside
 
 
 def _floor_reference(view, K, level, bg, spots, H, W):
@@ -118,6 +175,31 @@ def test_floor_from_cached_rays_matches_a_direct_evaluation():
         assert (got < 0.9).any()  # a floor with squares and shadows in view, not only background
 
 
+def test_floor_behind_a_figure_of_any_width():
+    """The figure goes over the floor (premultiplied: rgb + (1 - alpha)·floor) at widths that
+    are no multiple of the kernel's 16 lanes, and where the figure is opaque nothing shows."""
+    from avatar.cameras import intrinsics, look_at
+
+    rng = np.random.default_rng(3)
+    joints = np.zeros((24, 3))
+    joints[:, 1] = 0.9
+    joints[[7, 8, 10, 11], 1] = 0.05
+    for H, W in ((40, 16), (48, 75), (33, 130)):
+        K = intrinsics(W, H)
+        view = look_at(np.array([0.2, 1.4, 3.5]), np.array([0.0, 0.8, 0.0]))
+        bg = rng.random(3)
+        backdrop = Backdrop(bg, level=0.0)
+        alpha = rng.random((H, W, 1)).astype(np.float32)
+        alpha[:, : W // 3] = 1.0
+        premul = (rng.random((H, W, 3)) * alpha).astype(np.float32)
+        got = backdrop.composite(premul, alpha, view, K, joints)
+        spots, _ = backdrop.spots(joints, view, K, W, H)
+        floor = _floor_reference(view, K, 0.0, bg, spots, H, W)
+        want = premul + np.where(1 - alpha > 1 / 1024, 1 - alpha, 0) * floor
+        assert np.abs(got - want).max() < 2e-3, (H, W)
+        assert np.array_equal(got[:, : W // 3], premul[:, : W // 3])
+
+
 def test_fitting_kernels_match_torch_values_and_gradients():
     """skin_gaussians and view_colors against blend_skinning and sh_view_colors: the same outputs
     and the same gradients for every input fitting learns, through a loss on every output."""
@@ -154,3 +236,18 @@ def test_fitting_kernels_match_torch_values_and_gradients():
         assert torch.allclose(a, b, rtol=1e-4, atol=1e-5)
     for name, a, b in zip(("weights", "xyz", "quats", "log_scales", "sh"), got_g, want_g):
         assert torch.allclose(a, b, rtol=1e-3, atol=1e-3 * b.abs().max()), name
+
+
+def test_scene_transforms_by_blocks_are_each_frames_own(body):
+    """The renderer computes skinning transforms for BLOCK frames at a time: every frame, on
+    either side of a block's end, gets its own pose's, for the default and lean avatars."""
+    from avatar.demo import procedural_walk
+    from avatar.render import BLOCK, prepare
+
+    motion = procedural_walk(seconds=(BLOCK + 20) / 30.0, fps=30.0)
+    lean = LeanAvatarModel(body, num_gaussians=500, seed=0)
+    for avatar in (build_default_avatar(body, num_gaussians=500), FittedAvatar(lean)):
+        scene = prepare(motion, avatar, size=16, fps=30.0, floor="none")
+        for t in (0, BLOCK - 1, BLOCK, scene.num_frames - 1):
+            want = avatar.body_transforms(scene.poses[t:t + 1])[0]
+            assert torch.allclose(scene.transforms(avatar, t), want, atol=1e-6), t

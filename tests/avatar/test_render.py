@@ -167,7 +167,7 @@ def test_background_writer_keeps_order_and_reports_errors():
     ok = Recorder()
     w = BackgroundWriter(ok)
     for i in range(20):
-        w.write(np.full((2, 2, 3), i, np.float32))
+        w.submit(lambda v: (np.full((2, 2, 3), v, np.float32), None, None), i)
     w.close()
     assert ok.seen == list(range(20)) and ok.ended == "closed" and w.count == 20
 
@@ -175,7 +175,7 @@ def test_background_writer_keeps_order_and_reports_errors():
     w = BackgroundWriter(bad)
     with pytest.raises(OSError, match="disk full"):
         for i in range(10):
-            w.write(np.zeros((2, 2, 3), np.float32))
+            w.submit(lambda: (np.zeros((2, 2, 3), np.float32), None, None))
         w.close()
     w.abort()
     assert bad.ended == "aborted" and bad.count == 3
