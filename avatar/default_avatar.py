@@ -5,11 +5,6 @@ placed by even (blue-noise) sampling of the surface, skinned with the barycentri
 triangle's vertex weights, and coloured by its triangle's segment (skin, hair, shirt,
 trousers, shoes) with soft shading baked in from a fixed key light and a sky/ground ambient
 term, so form reads in a render without any lighting model at render time.
-
-The body is a closed surface, so a disc facing away from the camera is hidden by the surface
-in front of it unless it reaches past the silhouette: such discs are culled before
-rasterizing (`cull_cosines`): 16 % of them in a walk at 512², which saves a tenth of the
-rasterizer's time (benchmarks/RESULTS.md, session 8).
 """
 
 from __future__ import annotations
@@ -21,7 +16,7 @@ import numpy as np
 import torch
 
 from .body import SEGMENT_NAMES, BodyModel
-from .surface import face_areas, is_closed, sample_surface_evenly, vertex_curvature, vertex_normals
+from .surface import face_areas, sample_surface_evenly, vertex_normals
 
 # sRGB-ish base colours: a neutral mannequin in a blue shirt and dark trousers
 PALETTE = {
@@ -32,7 +27,6 @@ PALETTE = {
     "shoes": (0.12, 0.12, 0.13),
 }
 KEY_LIGHT = np.array([0.35, 0.75, 0.55])
-OPACITY = 0.95
 
 
 @dataclass
@@ -40,9 +34,7 @@ class GaussianAvatar:
     """Canonical (rest-pose) Gaussians of an avatar and the body that skins them.
 
     means (N, 3), rotations (N, 3, 3) (columns: tangent, bitangent, normal), scales (N, 3),
-    opacities (N,), colors (N, 3), weights (N, 24), all float32 torch tensors; cull_cos (N,) or
-    None: a disc whose normal makes a cosine below this with the direction to the camera is
-    hidden by the body in front of it, and left out of a rendered frame.
+    opacities (N,), colors (N, 3), weights (N, 24), all float32 torch tensors.
     """
 
     body: BodyModel
@@ -52,7 +44,6 @@ class GaussianAvatar:
     opacities: torch.Tensor
     colors: torch.Tensor
     weights: torch.Tensor
-    cull_cos: torch.Tensor | None = None
 
     @property
     def num_gaussians(self) -> int:
@@ -74,15 +65,9 @@ class GaussianAvatar:
 
     @functools.cached_property
     def _poser(self):
-        from splat_cpu.sh import C0
-
         from .posing import GaussianPoser
 
-        # the fixed colours as degree-0 SH, which the poser turns back into them
-        sh = ((self.colors - 0.5) / C0)[:, None, :]
-        cull = {} if self.cull_cos is None else {"normals": self.rotations[:, :, 2], "cull_cos": self.cull_cos}
-        return GaussianPoser(self.weights, self.means, self.rotations * self.scales[:, None, :], sh,
-                             self.opacities, **cull)
+        return GaussianPoser(self.weights, self.means, self.rotations * self.scales[:, None, :])
 
     def body_transforms(self, poses: torch.Tensor) -> torch.Tensor:
         """(T, 24, 4, 4) skinning transforms of the body for poses (T, 24, 3)."""
@@ -90,27 +75,14 @@ class GaussianAvatar:
 
     def frame(self, poses: torch.Tensor, trans: torch.Tensor, cam_centre: torch.Tensor,
               transforms: torch.Tensor | None = None):
-        """One frame for the renderer: means, covariances, colours, opacities of the Gaussians
-        that can show from cam_centre (poses (24, 3), trans (3,); `transforms` (24, 4, 4) the
-        body's for those poses, if the caller has them); colours do not depend on the view.
-        `pose`'s maths in one kernel (`avatar.posing`)."""
+        """One frame for the renderer: means, covariances, colours, opacities (poses (24, 3),
+        trans (3,); `transforms` (24, 4, 4) the body's for those poses, if the caller has
+        them); colours do not depend on the view. `pose`'s maths in one kernel
+        (`avatar.posing`)."""
         if transforms is None:
             transforms = self.body.transforms(poses[None])[0]
-        return self._poser(transforms, trans, cam_centre)[:4]
-
-
-def cull_cosines(curvature: np.ndarray, reach: np.ndarray) -> np.ndarray:
-    """Per disc, the cosine between its normal and the direction to the camera below which the
-    surface in front of it hides it: curvature (N,) the surface's largest curvature there
-    (1 / m), reach (N,) the disc's visible radius (m).
-
-    On a surface of radius R = 1/κ, a disc turned φ past the silhouette projects to R cos φ +
-    reach·sin φ from the axis at most, beyond the silhouette R exactly while tan(φ/2) < κ·reach.
-    A disc turned further, its cosine to the camera below −sin(2 atan(κ·reach)), projects
-    inside the silhouette of the surface in front, which hides it. On thin parts (fingers,
-    toes, κ·reach ≥ 1) nothing is culled.
-    """
-    return -np.sin(np.minimum(2.0 * np.arctan(curvature * reach), np.pi / 2))
+        means, covs, _ = self._poser(transforms, trans, cam_centre)
+        return means, covs, self.colors, self.opacities
 
 
 def _frames(normals: np.ndarray) -> np.ndarray:
@@ -157,13 +129,6 @@ def build_default_avatar(body: BodyModel | None = None, num_gaussians: int = 30_
     ambient = 0.55 + 0.2 * normals[:, 1]  # brighter facing the sky than the ground
     colors = np.clip(base * (ambient + 0.45 * key)[:, None], 0.0, 1.0)
 
-    # a disc shows where its alpha passes 1/255: out to sqrt(2 ln(255 o)) standard deviations
-    reach = scales[:, 0] * np.sqrt(2 * np.log(255 * OPACITY))
-    # the largest curvature at its triangle's corners: the bound holds in the most curved direction
-    # (only a closed surface hides what faces away)
-    cull = cull_cosines(vertex_curvature(v, f)[idx].max(1), reach) if is_closed(f) else None
-
     as_t = (lambda a: torch.from_numpy(np.ascontiguousarray(a)).float())
     return GaussianAvatar(body, as_t(means), as_t(_frames(normals)), as_t(scales),
-                          torch.full((num_gaussians,), OPACITY), as_t(colors), as_t(weights),
-                          None if cull is None else as_t(cull))
+                          torch.full((num_gaussians,), 0.95), as_t(colors), as_t(weights))

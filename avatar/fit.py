@@ -356,6 +356,8 @@ class FittedAvatar:
         self.model = model
         self.body = model.body
         self._poser = model.poser() if hasattr(model, "poser") else None
+        if self._poser is not None:
+            self._opacities = torch.sigmoid(model.opacity_logits.detach())
 
     def body_transforms(self, poses):
         """(T, 24, 4, 4) skinning transforms of the avatar's body for poses (T, 24, 3)."""
@@ -370,7 +372,7 @@ class FittedAvatar:
         if self._poser is not None:
             if transforms is None:
                 transforms = self.model.body_transforms(poses)
-            return self._poser(transforms, trans, cam_centre)[:4]
+            return (*self._poser(transforms, trans, cam_centre), self._opacities)
         with torch.no_grad():
             p = self.model.pose(poses, trans, None, non_rigid=True)
             colors = self.model.colors(p, cam_centre[None])[0]

@@ -50,13 +50,10 @@ def _sh_color(sh: wp.array3d(dtype=float), i: int, n_sh: int, M: wp.mat33, v: wp
 
 @wp.kernel
 def _pose(offsets: wp.array(dtype=int), joints: wp.array(dtype=int), weights: wp.array(dtype=float),
-          xyz: wp.array(dtype=wp.vec3), RS: wp.array(dtype=wp.mat33), sh: wp.array3d(dtype=float), n_sh: int,
-          opacity: wp.array(dtype=float), normals: wp.array(dtype=wp.vec3), cull_cos: wp.array(dtype=float),
-          cull: int, A: wp.array(dtype=wp.mat33), At: wp.array(dtype=wp.vec3), trans: wp.vec3, eye: wp.vec3,
-          count: wp.array(dtype=int), means: wp.array(dtype=wp.vec3), covs: wp.array(dtype=wp.mat33),
-          colors: wp.array(dtype=wp.vec3), opacities: wp.array(dtype=float), ids: wp.array(dtype=int)):
-    # a CPU launch runs its tasks in order on one thread, so the kept Gaussians are written in
-    # index order, each at the next free slot (warp's CPU atomic_add is a plain add)
+          xyz: wp.array(dtype=wp.vec3), RS: wp.array(dtype=wp.mat33), A: wp.array(dtype=wp.mat33),
+          At: wp.array(dtype=wp.vec3), trans: wp.vec3, eye: wp.vec3,
+          sh: wp.array3d(dtype=float), n_sh: int, means: wp.array(dtype=wp.vec3), covs: wp.array(dtype=wp.mat33),
+          colors: wp.array(dtype=wp.vec3)):
     start = wp.tid() * CHUNK
     stop = wp.min(start + CHUNK, xyz.shape[0])
     for i in range(start, stop):
@@ -67,21 +64,11 @@ def _pose(offsets: wp.array(dtype=int), joints: wp.array(dtype=int), weights: wp
             M = M + w * A[joints[k]]
             t = t + w * At[joints[k]]
         m = M * xyz[i] + t + trans
-        if cull != 0:
-            # cos(n, v) < c, for c <= 0, without square roots: n·v < 0 and (n·v)² > c²|n|²|v|²
-            n = M * normals[i]
-            v = eye - m
-            nv = wp.dot(n, v)
-            c = cull_cos[i]
-            if nv < 0.0 and nv * nv > c * c * wp.dot(n, n) * wp.dot(v, v):
-                continue
-        j = wp.atomic_add(count, 0, 1)
-        means[j] = m
+        means[i] = m
         L = M * RS[i]
-        covs[j] = L * wp.transpose(L)
-        colors[j] = _sh_color(sh, i, n_sh, M, m - eye)
-        opacities[j] = opacity[i]
-        ids[j] = i
+        covs[i] = L * wp.transpose(L)
+        if n_sh > 0:
+            colors[i] = _sh_color(sh, i, n_sh, M, m - eye)
 
 
 class GaussianPoser:
@@ -89,22 +76,14 @@ class GaussianPoser:
 
     weights (N, 24) skinning weights, xyz (N, 3) canonical centres, RS (N, 3, 3) the canonical
     rotation times the scales (Σ = RS RSᵀ), sh (N, K, 3) SH coefficients with K = 1 or 4
-    (degree 0 or 1), opacities (N,); float32 torch tensors, copied once.
+    (degree 0 or 1) or None (colours stay the caller's); float32 torch tensors, copied once."""
 
-    Back-face culling, for Gaussians that are discs on a closed surface (`default_avatar`):
-    normals (N, 3), each disc's canonical normal, and cull_cos (N,) in [−1, 0]: a disc whose
-    posed normal (M·n, M the blended skinning transform) makes a cosine below cull_cos with
-    the direction to the camera is left out of the frame. The surface in front hides it; what
-    cull_cos must be for that is the caller's to know (see `default_avatar.cull_cosines`)."""
-
-    def __init__(self, weights, xyz, RS, sh, opacities, normals=None, cull_cos=None):
+    def __init__(self, weights, xyz, RS, sh=None):
         from splat_cpu import init_warp
 
         init_warp()
-        if sh.shape[1] not in (1, 4):
+        if sh is not None and sh.shape[1] not in (1, 4):
             raise ValueError(f"GaussianPoser: SH of degree 0 or 1 ((N, 1 or 4, 3)), got {tuple(sh.shape)}")
-        if (normals is None) != (cull_cos is None):
-            raise ValueError("GaussianPoser: back-face culling takes both normals and cull_cos")
         f32 = (lambda x: np.ascontiguousarray(x.detach().cpu().numpy(), dtype=np.float32))
         self.n = xyz.shape[0]
         # each Gaussian's weights as a sparse row: those above WEIGHT_MIN, rescaled to sum to 1
@@ -114,31 +93,29 @@ class GaussianPoser:
         rows, cols = np.nonzero(keep)
         offsets = np.zeros(self.n + 1, np.int32)
         np.cumsum(np.bincount(rows, minlength=self.n), out=offsets[1:])
-        array = (lambda x, dtype: wp.array(x, dtype=dtype, device="cpu"))
-        self.cull = normals is not None
-        self._inputs = [array(offsets, int), array(cols.astype(np.int32), int),
-                        array(w[rows, cols].astype(np.float32), float), array(f32(xyz), wp.vec3),
-                        array(f32(RS), wp.mat33), array(f32(sh), float), sh.shape[1], array(f32(opacities), float),
-                        array(f32(normals) if self.cull else np.zeros((1, 3), np.float32), wp.vec3),
-                        array(f32(cull_cos) if self.cull else np.zeros(1, np.float32), float), int(self.cull)]
+        self._offsets = wp.array(offsets, dtype=int, device="cpu")
+        self._joints = wp.array(cols.astype(np.int32), dtype=int, device="cpu")
+        self._weights = wp.array(w[rows, cols].astype(np.float32), dtype=float, device="cpu")
+        self._xyz = wp.array(f32(xyz), dtype=wp.vec3, device="cpu")
+        self._RS = wp.array(f32(RS), dtype=wp.mat33, device="cpu")
+        self.n_sh = 0 if sh is None else sh.shape[1]
+        self._sh = wp.array(f32(sh) if sh is not None else np.zeros((1, 1, 3), np.float32), dtype=float, device="cpu")
 
     def __call__(self, transforms: torch.Tensor, trans: torch.Tensor, eye: torch.Tensor):
         """transforms (24, 4, 4) the body's skinning transforms, trans (3,), eye (3,) the camera
-        centre -> the n Gaussians kept (all N without culling): means (n, 3), covariances
-        (n, 3, 3), colours (n, 3), opacities (n,), and which they are, ids (n,) int32 in
-        increasing order."""
+        centre -> means (N, 3), covariances (N, 3, 3), colours (N, 3) (None without SH)."""
         A = np.ascontiguousarray(transforms.detach().numpy()[:, :3, :], dtype=np.float32)
-        count = torch.zeros(1, dtype=torch.int32)
-        out = (torch.empty(self.n, 3), torch.empty(self.n, 3, 3), torch.empty(self.n, 3), torch.empty(self.n),
-               torch.empty(self.n, dtype=torch.int32))
+        means = torch.empty(self.n, 3)
+        covs = torch.empty(self.n, 3, 3)
+        colors = torch.empty(self.n, 3) if self.n_sh else torch.empty(1, 3)
         wp.launch(_pose, dim=(self.n + CHUNK - 1) // CHUNK, device="cpu",
-                  inputs=[*self._inputs, wp.array(np.ascontiguousarray(A[:, :, :3]), dtype=wp.mat33, device="cpu"),
+                  inputs=[self._offsets, self._joints, self._weights, self._xyz, self._RS,
+                          wp.array(np.ascontiguousarray(A[:, :, :3]), dtype=wp.mat33, device="cpu"),
                           wp.array(np.ascontiguousarray(A[:, :, 3]), dtype=wp.vec3, device="cpu"),
-                          wp.vec3(*trans.tolist()), wp.vec3(*eye.tolist()), wp.from_torch(count)],
-                  outputs=[wp.from_torch(o, dtype=d)
-                           for o, d in zip(out, (wp.vec3, wp.mat33, wp.vec3, wp.float32, wp.int32))])
-        n = int(count)
-        return tuple(o[:n] for o in out)
+                          wp.vec3(*trans.tolist()), wp.vec3(*eye.tolist()), self._sh, self.n_sh,
+                          wp.from_torch(means, dtype=wp.vec3), wp.from_torch(covs, dtype=wp.mat33),
+                          wp.from_torch(colors, dtype=wp.vec3)])
+        return means, covs, colors if self.n_sh else None
 
 
 # ------------------------------------------------------------------------------- fitting

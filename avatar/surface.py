@@ -1,4 +1,4 @@
-"""Sampling points on triangle meshes, and the meshes' normals, curvature and closure."""
+"""Sampling points on triangle meshes, and their normals."""
 
 from __future__ import annotations
 
@@ -102,23 +102,3 @@ def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     n = np.zeros_like(vertices, dtype=np.float64)
     np.add.at(n, faces.ravel(), np.repeat(cross, 3, axis=0))
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-
-
-def vertex_curvature(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(V,) the largest curvature at each vertex (1 / length): the fastest its normal turns along
-    one of its edges, |n_i − n_j| / |x_i − x_j|, a discrete bound on its principal curvatures."""
-    n = vertex_normals(vertices, faces)
-    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
-    turn = np.linalg.norm(n[e[:, 0]] - n[e[:, 1]], axis=1)
-    k = turn / np.maximum(np.linalg.norm(vertices[e[:, 0]] - vertices[e[:, 1]], axis=1), 1e-12)
-    out = np.zeros(len(vertices))
-    np.maximum.at(out, e[:, 0], k)
-    np.maximum.at(out, e[:, 1], k)
-    return out
-
-
-def is_closed(faces: np.ndarray) -> bool:
-    """Whether every edge of the mesh borders exactly two faces (a closed surface)."""
-    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1).astype(np.int64)
-    _, counts = np.unique(e[:, 0] * (int(faces.max()) + 1) + e[:, 1], return_counts=True)
-    return bool((counts == 2).all())

@@ -98,7 +98,7 @@ class LeanAvatarModel(nn.Module):
         with torch.no_grad():
             R = quat_to_matrix(self.quats / self.quats.norm(dim=-1, keepdim=True))
             return GaussianPoser(self.skinning_weights(), self.xyz, R * torch.exp(self.log_scales)[:, None, :],
-                                 torch.cat([self.sh_dc, self.sh_rest], 1), torch.sigmoid(self.opacity_logits))
+                                 torch.cat([self.sh_dc, self.sh_rest], 1))
 
     def body_transforms(self, poses: torch.Tensor) -> torch.Tensor:
         """(..., 24, 4, 4) skinning transforms of the avatar's body for poses (..., 24, 3)."""

@@ -55,71 +55,14 @@ def test_lean_avatar_posed_by_the_kernel_matches_torch(body):
     assert (torch.linalg.eigvalsh(covs) > -1e-9).all()
 
 
-def test_default_avatar_frame_matches_pose_on_the_discs_it_keeps(body):
-    """The frame holds exactly the discs whose posed normal does not face away from the camera
-    by more than their cull cosine, each posed as `pose` poses it, with its own colour and
-    opacity."""
+def test_default_avatar_frame_matches_pose(body):
     avatar = build_default_avatar(body, num_gaussians=2000)
-    poses, trans, eye = random_poses(4)[0], torch.tensor([1.0, 0.0, -2.0]), torch.tensor([0.5, 1.0, 2.0])
-    means, covs, colors, opacities, ids = avatar._poser(body.transforms(poses[None])[0], trans, eye)
+    poses, trans = random_poses(4)[0], torch.tensor([1.0, 0.0, -2.0])
+    means, covs, colors, _ = avatar.frame(poses, trans, torch.zeros(3))
     ref_means, ref_covs = avatar.pose(poses[None], trans[None])
-    A = body.transforms(poses[None])[0]
-    n = (torch.einsum("nj,jrc->nrc", avatar.weights, A[:, :3, :3]) @ avatar.rotations[:, :, 2:])[..., 0]
-    to_eye = eye - ref_means[0]
-    cos = (n * to_eye).sum(1) / (n.norm(dim=1) * to_eye.norm(dim=1))
-    kept = torch.nonzero(cos >= avatar.cull_cos).flatten()
-    assert 0 < len(kept) < avatar.num_gaussians  # some discs face away, and go
-    assert torch.equal(ids.long(), kept)
-    assert torch.allclose(means, ref_means[0][kept], atol=1e-5)
-    assert torch.allclose(covs, ref_covs[0][kept], rtol=1e-4, atol=1e-9)
-    assert torch.allclose(colors, avatar.colors[kept], atol=1e-6)
-    assert torch.equal(opacities, avatar.opacities[kept])
-    got = avatar.frame(poses, trans, eye)
-    assert all(torch.equal(a, b) for a, b in zip(got, (means, covs, colors, opacities)))
-
-
-def test_back_face_culling_leaves_the_picture_as_it_was(body):
-    """Culled discs are hidden by the body in front: renders with and without culling agree,
-    from several sides, in poses that bend the limbs."""
-    import dataclasses
-
-    import splat_cpu
-    from avatar.cameras import intrinsics, look_at
-
-    culled = build_default_avatar(body)
-    full = dataclasses.replace(culled, cull_cos=None)
-    size = 256
-    K = torch.from_numpy(intrinsics(size, size)).float()
-    diffs, kept = [], []
-    for k, angle in enumerate(np.linspace(0, 2 * np.pi, 6, endpoint=False)):
-        poses = random_poses(10 + k)[0] * 0.8
-        eye = np.array([3.2 * np.sin(angle), 1.1, 3.2 * np.cos(angle)])
-        V = torch.from_numpy(look_at(eye, np.array([0.0, 0.4, 0.0]))).float()
-        images = []
-        for avatar in (full, culled):
-            means, covs, colors, opacities = avatar.frame(poses, torch.zeros(3), torch.from_numpy(eye).float())
-            img, alpha, _ = splat_cpu.rasterization(means, None, None, opacities, colors, V[None], K[None], size, size,
-                                                    covars=covs)
-            images.append(torch.cat([img[0], alpha[0]], -1).numpy())
-            kept.append(len(means))
-        diffs.append(np.abs(images[0] - images[1]).max(-1))
-    d = np.stack(diffs)
-    assert np.mean(kept[1::2]) < 0.9 * np.mean(kept[0::2])  # a tenth or more culled
-    # (culling by half the bound, or everything facing away: 0.5 % and 1.2 % of pixels, up to 0.4-0.8)
-    assert (d > 2 / 255).mean() < 1e-3 and np.percentile(d, 99.99) < 0.1
-
-
-def test_cull_cosines_bound_what_the_front_hides():
-    from avatar.default_avatar import cull_cosines
-
-    # flat: every disc facing away is hidden; thin next to the disc's reach: none is
-    assert cull_cosines(np.array([0.0]), np.array([0.01]))[0] == 0.0
-    assert cull_cosines(np.array([200.0]), np.array([0.01]))[0] == -1.0
-    # a disc turned just past the bound still reaches out of the silhouette of a cylinder
-    R, reach = 0.05, 0.01
-    c = cull_cosines(np.array([1 / R]), np.array([reach]))[0]
-    for phi, outside in ((np.arcsin(-c) - 0.05, True), (np.arcsin(-c) + 0.05, False)):
-        assert (R * np.cos(phi) + reach * np.sin(phi) > R) == outside
+    assert torch.allclose(means, ref_means[0], atol=1e-5)
+    assert torch.allclose(covs, ref_covs[0], rtol=1e-4, atol=1e-9)
+    assert colors is avatar.colors
 
 
 def _floor_reference(view, K, level, bg, spots, H, W):

@@ -1,30 +1,16 @@
-"""Surface sampling and the mesh measures the default avatar is built from."""
+"""Surface sampling, even and uniform, that the avatars are built from."""
 
 from __future__ import annotations
 
 import numpy as np
 import trimesh
 
-from avatar.surface import (face_areas, is_closed, nearest_neighbours, sample_surface, sample_surface_evenly,
-                            vertex_curvature)
+from avatar.surface import face_areas, nearest_neighbours, sample_surface, sample_surface_evenly
 
 
 def sphere(radius=0.3):
     m = trimesh.creation.icosphere(subdivisions=4, radius=radius)
     return np.asarray(m.vertices, dtype=np.float64), np.asarray(m.faces, dtype=np.int64)
-
-
-def test_curvature_of_a_sphere_is_one_over_its_radius():
-    v, f = sphere(0.3)
-    k = vertex_curvature(v, f)
-    # (vertex normals from face normals: within 10 %)
-    assert np.allclose(k, 1 / 0.3, rtol=0.12) and abs(np.median(k) * 0.3 - 1) < 0.05
-
-
-def test_closed_meshes():
-    v, f = sphere()
-    assert is_closed(f)
-    assert not is_closed(f[1:])
 
 
 def test_nearest_neighbours_match_brute_force():
