@@ -51,43 +51,21 @@ def _filtered_square(x: float, w: float):
     return (_tri(x - 0.5 * w) - _tri(x + 0.5 * w)) * (2.0 / w)
 
 
-@wp.kernel
-def _floor_rays(Rt: wp.mat33, lens: wp.vec4, height: float, rays: wp.array3d(dtype=float)):
-    # where each pixel's ray meets the floor, relative to the point below the eye (x, z, in
-    # metres), the pixel's footprint there (in cells) and the distance fade; fade −1: no hit.
-    # One plane each (4, H, W), so the composite reads each as contiguous vectors.
-    # Depends on the camera's rotation, lens and height only: a follow camera moves without
-    # turning, so this is computed once for a whole motion (see Backdrop._rays).
-    i = wp.tid()
-    v = (float(i) + 0.5 - lens[3]) / lens[1]
-    for j in range(rays.shape[2]):
-        d = Rt * wp.vec3((float(j) + 0.5 - lens[2]) / lens[0], v, 1.0)
-        if height <= 1.0e-3 or d[1] >= -1.0e-4:
-            for c in range(3):
-                rays[c, i, j] = 0.0
-            rays[3, i, j] = -1.0
-            continue
-        along = height / -d[1]
-        norm = wp.length(d)
-        reach = along * norm
-        # the ray's spread on the plane, stretched at grazing angles
-        w = wp.max(reach / (lens[0] * CELL) / wp.max(-d[1] / norm, 0.02), 1.0e-3)
-        rays[0, i, j] = along * d[0]
-        rays[1, i, j] = along * d[2]
-        rays[2, i, j] = w
-        rays[3, i, j] = wp.exp(-(reach / FADE) * (reach / FADE))
-
-
 LANES = 16  # pixels of a row composited at once: one AVX-512 vector (see `_composite`)
 lane_row = wp.types.vector(length=LANES, dtype=float)
 
 
 @wp.func
+def _exp_neg(x: float):
+    """e^(−x) for x ≥ 0, in code that vectorises: splat_cpu's exp_neg covers [0, 6], so beyond
+    6 a second factor; beyond 12 it stays at e^(−12) (6e-6, nothing in 8 bits)."""
+    return exp_neg(wp.min(x, 6.0)) * exp_neg(wp.min(wp.max(x - 6.0, 0.0), 6.0))
+
+
+@wp.func
 def _spot_falloff(e: float):
-    """e^(−e) for e < 9 (a spot's reach, 3 sigma), else 0, in code that vectorises: splat_cpu's
-    exp_neg covers [0, 6], so e beyond 6 takes a second factor."""
-    g = exp_neg(wp.min(e, 6.0)) * exp_neg(wp.min(wp.max(e - 6.0, 0.0), 6.0))
-    return wp.where(e < 9.0, g, 0.0)
+    """A contact shadow's e^(−e) within its reach (e < 9, 3 sigma), else 0."""
+    return wp.where(e < 9.0, _exp_neg(e), 0.0)
 
 
 @wp.func
@@ -100,16 +78,19 @@ def _floor_over(bg: float, shadow: float, tone: float, lit: float, shows: float)
 
 
 @wp.kernel
-def _composite(premul: wp.array2d(dtype=wp.vec3), alpha: wp.array2d(dtype=float), rays: wp.array3d(dtype=float),
-               eye_x: float, eye_z: float, has_floor: int, bg: wp.vec3, spots: wp.array(dtype=wp.vec4),
+def _composite(premul: wp.array2d(dtype=wp.vec3), alpha: wp.array2d(dtype=float), Rt: wp.mat33, lens: wp.vec4,
+               eye: wp.vec3, height: float, has_floor: int, bg: wp.vec3, spots: wp.array(dtype=wp.vec4),
                boxes: wp.array(dtype=wp.vec4i), out: wp.array2d(dtype=wp.vec3)):
     # One thread per row (warp's CPU threads cost too much to spend one a pixel), LANES pixels
     # at a time: the lane loops have a constant trip count and no branches, so clang turns
     # each step into one vector op (the per-pixel branches of a plain loop kept it scalar:
     # 8.6 -> 2 ms a 512² frame). spots: x, z, 1 / (2 r²), opacity, each only inside its pixel
-    # box (first and last row, first and last column).
+    # box (first and last row, first and last column). Rt: the camera's rotation to the world,
+    # lens: fx, fy, cx, cy; height: the eye's above the floor.
     i = wp.tid()
     width = out.shape[1]
+    # the row's rays, d = Rt·((j + 0.5 − cx)/fx, v, 1) = u·Rt[:, 0] + row
+    row = Rt * wp.vec3(0.0, (float(i) + 0.5 - lens[3]) / lens[1], 1.0)
     active = int(0)  # the spots whose boxes take in this row, as bits
     for k in range(spots.shape[0]):
         if i >= boxes[k][0] and i <= boxes[k][1]:
@@ -127,12 +108,20 @@ def _composite(premul: wp.array2d(dtype=wp.vec3), alpha: wp.array2d(dtype=float)
         for l in range(LANES):
             clear[l] = 1.0 - alpha[i, j0 + l]
         if has_floor != 0:
+            # where each pixel's ray meets the floor, the pixel's footprint there (in cells,
+            # stretched at grazing angles) and the distance fade; fade −1: the ray misses
             for l in range(LANES):
-                j = j0 + l
-                rx[l] = eye_x + rays[0, i, j]
-                rz[l] = eye_z + rays[1, i, j]
-                fade[l] = rays[3, i, j]
-                rw[l] = wp.where(fade[l] >= 0.0, rays[2, i, j], 1.0)
+                u = (float(j0 + l) + 0.5 - lens[2]) / lens[0]
+                d = wp.vec3(u * Rt[0, 0] + row[0], u * Rt[1, 0] + row[1], u * Rt[2, 0] + row[2])
+                hit = wp.where(height > 1.0e-3, wp.where(d[1] < -1.0e-4, 1.0, 0.0), 0.0)
+                along = height / wp.where(hit > 0.0, -d[1], 1.0)
+                norm = wp.length(d)
+                reach = along * norm
+                rx[l] = eye[0] + along * d[0]
+                rz[l] = eye[2] + along * d[2]
+                w = reach / (lens[0] * CELL) / wp.max(-d[1] / norm, 0.02)
+                rw[l] = wp.where(hit > 0.0, wp.max(w, 1.0e-3), 1.0)
+                fade[l] = wp.where(hit > 0.0, _exp_neg((reach / FADE) * (reach / FADE)), -1.0)
         # behind a pixel the figure covers to within 1/1024 the floor cannot show in 8 bits;
         # fade < 0: the pixel's ray misses the floor
         shows = lane_row()
@@ -172,7 +161,6 @@ class Backdrop:
         init_warp()
         self.bg = wp.vec3(*[float(c) for c in background])
         self.level = level
-        self._ray_key, self._ray_cache = None, None
 
     def spots(self, joints: np.ndarray, view: np.ndarray, K: np.ndarray, width: int, height: int):
         """The contact shadows of one frame, each widening and fading as its joint rises above
@@ -195,20 +183,6 @@ class Backdrop:
             boxes.append(box)
         return np.asarray(rows, dtype=np.float32), np.asarray(boxes, dtype=np.int32)
 
-    def _rays(self, R: np.ndarray, K: np.ndarray, height: float, shape) -> wp.array:
-        # a follow camera's rotation is the same in every frame up to rounding (look_at of a
-        # moved eye): equal to 1e-7 is the same rays
-        key = self._ray_key
-        if key is None or not (key[3] == shape and abs(key[2] - height) < 1e-7 and np.array_equal(key[1], K)
-                               and np.abs(key[0] - R).max() < 1e-7):
-            self._ray_key = (R.copy(), np.array(K), height, shape)
-            self._ray_cache = wp.empty((4, *shape), dtype=float, device="cpu")
-            wp.launch(_floor_rays, dim=shape[0], device="cpu",
-                      inputs=[wp.mat33(*R.T.reshape(-1).tolist()),
-                              wp.vec4(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])), height],
-                      outputs=[self._ray_cache])
-        return self._ray_cache
-
     def composite(self, premul: np.ndarray, alpha: np.ndarray, view: np.ndarray, K: np.ndarray,
                   joints: np.ndarray) -> np.ndarray:
         """The figure (premultiplied rgb (H, W, 3), alpha (H, W, 1), float32) over the backdrop
@@ -221,17 +195,18 @@ class Backdrop:
         eye = -R.T @ view[:3, 3]
         if self.level is not None:
             spots, boxes = self.spots(joints, view, K, W, H)
-            rays = self._rays(R, K, float(eye[1] - self.level), (H, W))
         else:
             spots, boxes = np.zeros((0, 4), np.float32), np.zeros((0, 4), np.int32)
-            rays = wp.empty((4, 1, 1), dtype=float, device="cpu")
         out = np.empty((H, W, 3), dtype=np.float32)
         wp.launch(_composite, dim=H, device="cpu",
                   inputs=[wp.array(np.ascontiguousarray(premul, dtype=np.float32), dtype=wp.vec3, device="cpu",
                                    copy=False),
                           wp.array(np.ascontiguousarray(alpha[..., 0], dtype=np.float32), dtype=float, device="cpu",
                                    copy=False),
-                          rays, float(eye[0]), float(eye[2]), int(self.level is not None), self.bg,
-                          wp.array(spots, dtype=wp.vec4, device="cpu"), wp.array(boxes, dtype=wp.vec4i, device="cpu"),
+                          wp.mat33(*R.T.reshape(-1).tolist()),
+                          wp.vec4(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])),
+                          wp.vec3(*eye.tolist()), float(eye[1] - (self.level or 0.0)), int(self.level is not None),
+                          self.bg, wp.array(spots, dtype=wp.vec4, device="cpu"),
+                          wp.array(boxes, dtype=wp.vec4i, device="cpu"),
                           wp.array(out, dtype=wp.vec3, device="cpu", copy=False)])
         return out

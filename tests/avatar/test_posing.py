@@ -1,5 +1,5 @@
 """The renderer's posing kernel agrees with the torch maths that fitting differentiates through;
-the floor's cached rays give the floor a direct evaluation gives."""
+the floor kernel gives the floor a direct evaluation gives."""
 
 from __future__ import annotations
 
@@ -94,9 +94,9 @@ def _floor_reference(view, K, level, bg, spots, H, W):
     return np.where(hit[..., None], floor, bg)
 
 
-def test_floor_from_cached_rays_matches_a_direct_evaluation():
-    """A follow camera moves without turning: the second frame reuses the first's rays, and
-    both frames match the floor evaluated from scratch (contact shadows included)."""
+def test_floor_matches_a_direct_evaluation():
+    """Two frames of a camera following the figure match the floor evaluated per pixel in
+    float64 (contact shadows included)."""
     from avatar.cameras import intrinsics, look_at
 
     H = W = 64
