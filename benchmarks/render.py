@@ -2,9 +2,10 @@
 
 Prints JSON lines:
 - render: a 300-frame procedural walk (10 s at 30 fps) at 512² on the default avatar (30,000
-  Gaussians), front camera, to .mp4 (H.264) and to .webm (VP9): frames per second end to end
-  (avatar build, camera path and writer included) and the split between posing, rasterizing
-  and encoding;
+  Gaussians), default (auto) camera, to .mp4 (H.264) and to .webm (VP9): frames per second
+  end to end (avatar build, camera path and writer included), the time a frame's drawing
+  takes (posing, rasterizing) and the time spent waiting for the writer's thread (the floor
+  composite and the encoding of the frame before);
 - render_fitted (with `--avatar A.pt`): MDM's throw (`../shared/fixtures`, sample 0) at 512²
   on a fitted avatar, to .mp4;
 - framing: the share of the frame's height the figure's alpha covers, every frame of a 10 s
