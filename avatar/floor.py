@@ -84,7 +84,7 @@ def _composite(premul: wp.array2d(dtype=wp.vec3), alpha: wp.array2d(dtype=float)
     # One thread per row (warp's CPU threads cost too much to spend one a pixel), LANES pixels
     # at a time: the lane loops have a constant trip count and no branches, so clang turns
     # each step into one vector op (the per-pixel branches of a plain loop kept it scalar:
-    # 8.6 -> 2 ms a 512² frame). spots: x, z, 1 / (2 r²), opacity, each only inside its pixel
+    # 8.4-11 -> 4.4-4.8 ms a 512² frame, of which 2.4 the loads and stores alone). spots: x, z, 1 / (2 r²), opacity, each only inside its pixel
     # box (first and last row, first and last column). Rt: the camera's rotation to the world,
     # lens: fx, fy, cx, cy; height: the eye's above the floor.
     i = wp.tid()
@@ -97,8 +97,8 @@ def _composite(premul: wp.array2d(dtype=wp.vec3), alpha: wp.array2d(dtype=float)
             active = active | (1 << k)
     for c in range(0, width, LANES):
         # the last chunk ends at the row's end, overlapping the one before when the width is no
-        # multiple of LANES (it computes the same pixels again): every chunk is whole, so its
-        # loads and stores are contiguous vectors rather than gathers
+        # multiple of LANES (it computes the same pixels again): every chunk is whole, with no
+        # per-lane bounds in the lane loops
         j0 = wp.min(c, width - LANES)
         clear = lane_row()
         rx = lane_row()

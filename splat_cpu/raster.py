@@ -13,15 +13,16 @@ body-shell scene but were no faster: which half of a block row an ellipse reache
 data-dependent branch that mispredicts, where whole rows almost always hit.
 
 Each Gaussian of a tile's front-to-back list is tested against the rows it can reach (its
-ellipse's row span, then per row whether the chord meets the tile) before any exp is taken;
-every 32 blends, each row's live pixels are recorded as bits, a row is skipped when none of
+ellipse's row span, then per row whether the chord meets the tile) before any exp is taken.
+Every 32 blends each row's live pixels are recorded as bits; a row is skipped when none of
 them lies in the columns of the Gaussian's box (where a figure's inside has stopped but the
-background beside it has not, most of a tile's list is such blends: compositing −7 % on the
-default avatar), and the tile ends once no row has any. Each list entry carries its Gaussian and its first four colour channels
-(`tiles.pair_vec`), so a tile reads its list in sequence. Channels go through in groups of up
-to 4, read from and written to the callers' [.., D] tensors in place (groups after the first
-gather their colours by id); the group size is fixed when a kernel is compiled
-(`forward_kernel(nch)`), so RGB does not pay for a fourth channel.
+background beside it has not, a third of a tile's row blends are such: compositing −7 % on
+the default avatar), and the tile ends once no row has any. Each list entry carries its
+Gaussian and its first four colour channels (`tiles.pair_vec`), so a tile reads its list in
+sequence. Channels go through in groups of up to 4, read from and written to the callers'
+[.., D] tensors in place (groups after the first gather their colours by id); the group
+size is fixed when a kernel is compiled (`forward_kernel(nch)`), so RGB does not pay for a
+fourth channel.
 
 The backward walks each tile's list back to front, re-evaluating every α with the same code
 as the forward, so it agrees with the forward's decisions about which blends happened; it
@@ -36,7 +37,7 @@ import warp as wp
 
 from ._warp import DEVICE, MODULE_OPTIONS, exp_neg, kernel_factory, next_task
 from ._constants import ALPHA_MAX, ALPHA_MIN, T_MIN, TILE
-from .tiles import pair_vec
+from .tiles import half_width, pair_vec
 
 _OPTIONS = {**MODULE_OPTIONS, "max_unroll": 1}
 wp.set_module_options(_OPTIONS)
@@ -55,6 +56,20 @@ def row_hits(mx: float, q: wp.vec3, thr: float, inv_a: float, dy: float, x0: flo
     disc = dy * dy * (q[1] * q[1] - q[0] * q[2]) + q[0] * thr
     gap = wp.max(wp.abs(mx - q[1] * dy * inv_a - (x0 + 8.0)) - 7.5, 0.0)
     return disc >= 0.0 and gap * gap * q[0] * q[0] <= disc
+
+
+@wp.func
+def box_columns(mx: float, hx: float, x0: float):
+    """The tile's columns (bit i: column i) whose pixel centres x0 + i + 0.5 the ellipse's box
+    [mx − hx, mx + hx] can reach, widened to whole pixels; 0 if it reaches none."""
+    lo = mx - hx - x0 - 0.5
+    hi = mx + hx - x0 - 0.5
+    bits = int(0)
+    if hi > -1.0 and lo < 16.0:  # (so that the shifts below stay in 0..16)
+        i0 = int(wp.floor(wp.max(lo, 0.0)))
+        i1 = int(wp.ceil(wp.min(hi, 15.0)))
+        bits = ((2 << i1) - 1) ^ ((1 << i0) - 1)
+    return bits
 
 
 @wp.func
@@ -160,12 +175,9 @@ def forward_kernel(nch: int):
             r0, r1 = reach_rows(m[1], hy, y0)
             kf = float(k - start)
             inv_a = 1.0 / q[0]
-            # the tile columns the ellipse's box spans, as bits: a row none of whose live pixels
-            # lies in them is skipped (its blends would change nothing)
-            hx = wp.sqrt(thr * q[2] / (q[0] * q[2] - q[1] * q[1]))
-            i0 = int(wp.floor(wp.max(m[0] - hx - x0 - 0.5, 0.0)))
-            i1 = int(wp.ceil(wp.min(m[0] + hx - x0 - 0.5, 15.0)))
-            cols = ((2 << i1) - 1) ^ ((1 << i0) - 1)
+            # a row none of whose live pixels lies in the box's columns is skipped (its blends
+            # would change nothing)
+            cols = box_columns(m[0], half_width(q, thr), x0)
             for r in range(r0, r1 + 1):
                 if row_bits[r] & cols != 0:
                     dy = y0 + float(r) + 0.5 - m[1]

@@ -60,6 +60,12 @@ def half_height(q: wp.vec3, thr: float):
 
 
 @wp.func
+def half_width(q: wp.vec3, thr: float):
+    """Half the width of the ellipse dᵀQd ≤ thr."""
+    return wp.sqrt(thr * q[2] / (q[0] * q[2] - q[1] * q[1]))
+
+
+@wp.func
 def make_ellipse(m: wp.vec2, q: wp.vec3, thr: float):
     e = Ellipse()
     det = q[0] * q[2] - q[1] * q[1]
@@ -69,7 +75,7 @@ def make_ellipse(m: wp.vec2, q: wp.vec3, thr: float):
     e.inv_a = 1.0 / q[0]
     e.k = -det
     e.a_thr = q[0] * thr
-    e.hx = wp.sqrt(thr * q[2] / det)
+    e.hx = half_width(q, thr)
     e.hy = half_height(q, thr)
     e.yr = -q[1] * e.hx / q[2]  # −b·√(thr / (c·det)), from hx without another root
     return e

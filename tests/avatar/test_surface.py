@@ -28,7 +28,7 @@ def test_nearest_neighbours_match_brute_force():
 
 def test_even_samples_cover_the_surface_without_clumps():
     """Exactly n points on the surface, no two nearly on top of each other as uniform samples
-    are, and the surface's area shared out evenly."""
+    are, and the closest spacings far wider than uniform sampling's."""
     v, f = sphere(0.3)
     area = face_areas(v, f)
     n = 3000
