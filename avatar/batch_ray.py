@@ -2,7 +2,7 @@
 
 Nothing needs a filesystem shared between the nodes. The avatar file goes through Ray's
 object store once; each job's input file goes through it as bytes; an actor renders the job
-with `avatar.batch.run_job` (the local pool's job function) into its own temporary folder and
+with `avatar.jobs.run_job` (the local pool's job function) into its own temporary folder and
 returns the output's bytes, which the driver writes where the user said, atomically. One
 actor per CPU of the cluster (or `--workers`), each keeping its avatar and warp kernels for
 every job it runs.
@@ -18,7 +18,7 @@ from pathlib import Path
 
 from bridge.errors import UsageError
 
-from .batch import Job, Options, done, run_job
+from avatar.jobs import Job, Options, done, run_job
 
 
 def _import_ray():
@@ -93,7 +93,7 @@ class Renderer:
 def _write(job: Job, files: dict) -> None:
     """The output as the actor made it, written atomically where the user said."""
     from bridge import outputs
-    from avatar.writers import is_frame
+    from avatar.render.writers import is_frame
 
     if "" in files:
         with outputs.atomic_output(job.output, [job.input]) as tmp:

@@ -177,7 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _render_options(p: argparse.ArgumentParser) -> None:
-    from avatar.render import FLOORS
+    from avatar.render.motion import FLOORS
 
     p.add_argument("--size", type=int, default=512,
                    help="image width and height in pixels (a grid: each tile's) (default 512)")
@@ -277,7 +277,7 @@ def _convert(args) -> int:
 
 
 def _body(args):
-    from avatar.body import BodyModel
+    from avatar.body.model import BodyModel
 
     return BodyModel.default() if args.body == "default" else BodyModel.from_smpl(args.body)
 
@@ -318,11 +318,11 @@ def _check_memory(flag: str, count: int, per_item: int) -> None:
 
 
 def _avatar(args):
-    from avatar.default_avatar import build_default_avatar, default_gaussians
+    from avatar.model.default import build_default_avatar, default_gaussians
     from bridge.motion import MotionFormatError
 
     if getattr(args, "avatar", "default") != "default":
-        from avatar.fit import FittedAvatar, load_avatar
+        from avatar.fit.train import FittedAvatar, load_avatar
 
         return FittedAvatar(load_avatar(args.avatar))
     if args.gaussians is None:
@@ -336,7 +336,7 @@ def _avatar(args):
 
 
 def _render_to(args, motion, avatar) -> int:
-    from avatar.render import render_motion
+    from avatar.render.motion import render_motion
 
     inputs = [getattr(args, "input", None), None if getattr(args, "avatar", "default") == "default" else args.avatar]
     frames = render_motion(motion, avatar, args.out, size=args.size, fps=args.fps, camera=args.camera,
@@ -370,7 +370,7 @@ def _index_list(text, flag):
 
 
 def _render_grid(args, avatar) -> int:
-    from avatar.render import mdm_grid, render_grid
+    from avatar.render.motion import mdm_grid, render_grid
     from bridge.errors import UsageError
 
     if args.exr:
@@ -395,7 +395,7 @@ def _batch(args) -> int:
         raise UsageError("--exr: batch writes video, contact sheets or PNG frames; use render for EXR")
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"--workers: expected at least 1, got {args.workers}")
-    from avatar.render import check_size
+    from avatar.render.motion import check_size
 
     check_size(args.size)
     if args.avatar != "default" and not Path(args.avatar).is_file():
@@ -420,7 +420,7 @@ def _demo(args) -> int:
 
 def _synth(args) -> int:
     from avatar.demo import procedural_walk
-    from avatar.synth import write_synthetic
+    from avatar.capture.synth import write_synthetic
     from bridge.formats import load_motion
 
     if args.frames < 1:
@@ -438,7 +438,7 @@ def _cam_list(text):
 
 
 def _dataset(path, cams, frames_text, size, body, max_size=None):
-    from avatar.data import camera_keys, load_dataset
+    from avatar.capture.data import camera_keys, load_dataset
     from bridge.errors import UsageError
     from bridge.motion import MotionFormatError
 
@@ -452,7 +452,7 @@ def _dataset(path, cams, frames_text, size, body, max_size=None):
             raise UsageError(f"--frames: the step must be at least 1, got {frames_text!r}")
     if cams:
         cams = camera_keys(path, cams, "--cams")
-    from avatar.render import check_size
+    from avatar.render.motion import check_size
 
     if size is not None:
         check_size(size)
@@ -461,8 +461,8 @@ def _dataset(path, cams, frames_text, size, body, max_size=None):
 
 
 def _fit(args) -> int:
-    from avatar.body import BodyModel
-    from avatar.fit import fit, save_curve_png
+    from avatar.body.model import BodyModel
+    from avatar.fit.train import fit, save_curve_png
     from bridge.motion import MotionFormatError
 
     if args.iters < 1 or args.gaussians < 100:
@@ -482,8 +482,8 @@ def _fit(args) -> int:
 
 
 def _eval(args) -> int:
-    from avatar.evaluate import evaluate
-    from avatar.fit import load_avatar
+    from avatar.fit.evaluate import evaluate
+    from avatar.fit.train import load_avatar
 
     model = load_avatar(args.avatar)
     ds = _dataset(args.data, _cam_list(args.cams), args.frames, args.size, model.body)
@@ -492,7 +492,7 @@ def _eval(args) -> int:
 
 
 def _export_ply(args) -> int:
-    from avatar.fit import export_ply, load_avatar
+    from avatar.fit.train import export_ply, load_avatar
     from bridge.motion import MotionFormatError
     from bridge.outputs import check_file_target
 

@@ -60,11 +60,11 @@ def nearest_latents(model, dataset):
 
 
 def evaluate_per_frame_latent(model, dataset, latents):
-    """`avatar.evaluate.evaluate`'s masked figures with frame f rendered with latent latents[f]."""
+    """`avatar.fit.evaluate.evaluate`'s masked figures with frame f rendered with latent latents[f]."""
     import torch
 
-    from avatar.evaluate import view_metrics
-    from avatar.fit import render
+    from avatar.fit.evaluate import view_metrics
+    from avatar.fit.train import render
 
     rows = []
     with torch.no_grad():
@@ -83,8 +83,8 @@ def pseudo_gt(args, train, body, report):
     import cv2
     import torch
 
-    from avatar.data import MultiViewDataset
-    from avatar.fit import fit, load_avatar, render
+    from avatar.capture.data import MultiViewDataset
+    from avatar.fit.train import fit, load_avatar, render
 
     data = Path(args.data)
     base = data / "lean-default.pt"
@@ -128,9 +128,9 @@ def main():
     ap.add_argument("--iters", type=int, default=1200)
     ap.add_argument("--variant", choices=list(VARIANTS), nargs="*", default=list(VARIANTS))
     args = ap.parse_args()
-    from avatar.body import BodyModel
-    from avatar.evaluate import evaluate
-    from avatar.fit import fit, load_avatar
+    from avatar.body.model import BodyModel
+    from avatar.fit.evaluate import evaluate
+    from avatar.fit.train import fit, load_avatar
     from fit import synthetic_split
 
     body = BodyModel.default()

@@ -129,9 +129,10 @@ def overhead(tmp: Path, n: int = 40) -> dict:
     """Tiny jobs in this process (workers=1): the per-frame cost measured on one long render."""
     import torch
 
-    from avatar.batch import Options, plan, run_batch, _avatar
+    from avatar.batch import Options, plan, run_batch
+    from avatar.jobs import _avatar
     from avatar.demo import procedural_walk
-    from avatar.render import render_motion
+    from avatar.render.motion import render_motion
 
     src = tmp / "tiny"
     src.mkdir()

@@ -22,7 +22,7 @@ from timing import best
 
 def main():
     t = time.perf_counter()
-    from avatar.body import ASSET, BodyModel
+    from avatar.body.model import ASSET, BodyModel
 
     body = BodyModel.default()
     first = time.perf_counter() - t

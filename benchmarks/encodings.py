@@ -25,9 +25,9 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--iters", type=int, default=600)
     args = ap.parse_args()
-    from avatar.body import BodyModel
-    from avatar.evaluate import evaluate
-    from avatar.fit import fit
+    from avatar.body.model import BodyModel
+    from avatar.fit.evaluate import evaluate
+    from avatar.fit.train import fit
     from avatar.model.avatar import HashGridEncoding, frequency_encoding
 
     x = (torch.rand(20_000, 3) * 2 - 1).requires_grad_()

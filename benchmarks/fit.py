@@ -1,6 +1,6 @@
 """Fitting quality and speed on synthetic data (the issue's protocol).
 
-`avatar.synth` data at 512² (the subject about 70 % of the frame's height, stripes, checks
+`avatar.capture.synth` data at 512² (the subject about 70 % of the frame's height, stripes, checks
 and a small print): 8 cameras on a ring; the avatar is fitted on 4 of them, evenly spaced
 (0°, 90°, 180°, 270°), and 30 frames of the built-in walk (done on the spot), and evaluated
 on the 4 cameras between them, at 512², on
@@ -33,9 +33,9 @@ TRAIN_CAMS, TEST_CAMS = [0, 2, 4, 6], [1, 3, 5, 7]
 def synthetic_split(tmp, body, size=512):
     """The protocol's datasets in `tmp` (written there unless already present): train,
     held-out views, held-out frames, unseen motion (None without ../shared)."""
-    from avatar.data import load_zju
+    from avatar.capture.data import load_zju
     from avatar.demo import procedural_walk
-    from avatar.synth import write_synthetic
+    from avatar.capture.synth import write_synthetic
     from bridge.formats import load_motion
 
     root = Path(tmp) / "subject"
@@ -69,9 +69,9 @@ def main():
     ap.add_argument("--data", help="keep the synthetic data and the fitted avatars in this folder, and reuse the "
                                    "data (default: a temporary folder)")
     args = ap.parse_args()
-    from avatar.body import BodyModel
-    from avatar.evaluate import evaluate, view_metrics
-    from avatar.fit import fit, render
+    from avatar.body.model import BodyModel
+    from avatar.fit.evaluate import evaluate, view_metrics
+    from avatar.fit.train import fit, render
 
     body = BodyModel.default()
     with tempfile.TemporaryDirectory() as tmp:

@@ -18,7 +18,7 @@ The machine's own speed drifts by ±20 % over minutes, so settings are measured 
 for each workload and condition, every setting in turn.
 
 Workloads, each in a fresh process:
-- fit: 60 iterations of `avatar.fit.fit` (lean model) on a 4-camera x 10-frame synthetic
+- fit: 60 iterations of `avatar.fit.train.fit` (lean model) on a 4-camera x 10-frame synthetic
   dataset at 256² (made once here); iterations per second after the first 10;
 - render: 120 frames of the procedural walk at 512² to .mp4 on the default avatar; frames/s;
 - raster: in a process that runs torch ops between calls (as fit does), the body shell of
@@ -70,9 +70,9 @@ def _torch_threads(work):
 
 def work_fit(data: str) -> dict:
     _torch_threads("fit")
-    from avatar.body import BodyModel
-    from avatar.data import load_dataset
-    from avatar.fit import fit
+    from avatar.body.model import BodyModel
+    from avatar.capture.data import load_dataset
+    from avatar.fit.train import fit
 
     body = BodyModel.default()
     ds = load_dataset(data, pelvis=body.rest_joints[0].numpy())
@@ -89,9 +89,9 @@ def work_fit(data: str) -> dict:
 
 def work_render(_data) -> dict:
     _torch_threads("render")
-    from avatar.default_avatar import build_default_avatar
+    from avatar.model.default import build_default_avatar
     from avatar.demo import procedural_walk
-    from avatar.render import render_motion
+    from avatar.render.motion import render_motion
 
     avatar = build_default_avatar()
     with tempfile.TemporaryDirectory() as tmp:
@@ -172,7 +172,7 @@ def main():
         if "fit" in args.work:
             sys.path.insert(0, str(HERE.parent))
             from avatar.demo import procedural_walk
-            from avatar.synth import write_synthetic
+            from avatar.capture.synth import write_synthetic
 
             write_synthetic(data, procedural_walk(seconds=1.0, fps=15.0), cameras=4, size=256, frames=10,
                             progress=False)

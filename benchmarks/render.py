@@ -35,7 +35,7 @@ SHARED = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "mdm_huma
 
 
 def timed(motion, make_avatar, out, **kw):
-    from avatar.render import render_motion
+    from avatar.render.motion import render_motion
 
     t = time.perf_counter()
     avatar = make_avatar()
@@ -54,7 +54,7 @@ def framing(avatar, size=256):
     import torch
 
     from avatar.demo import walk_about
-    from avatar.render import draw, prepare
+    from avatar.render.motion import draw, prepare
 
     motion = walk_about()
     root = motion.trans[:, [0, 2]]
@@ -83,9 +83,9 @@ def main():
     from splat_cpu import configure_threads
 
     configure_threads(**THREADS["render"])
-    from avatar.default_avatar import build_default_avatar
+    from avatar.model.default import build_default_avatar
     from avatar.demo import procedural_walk
-    from avatar.render import render_motion
+    from avatar.render.motion import render_motion
 
     with tempfile.TemporaryDirectory() as tmp:
         for ext in (".mp4", ".webm"):  # compile / warm up
@@ -97,7 +97,7 @@ def main():
                                       os.path.join(tmp, "walk" + ext), floor=floor)}), flush=True)
         print(json.dumps(framing(build_default_avatar())), flush=True)
         if args.avatar and SHARED.exists():
-            from avatar.fit import FittedAvatar, load_avatar
+            from avatar.fit.train import FittedAvatar, load_avatar
             from bridge.formats import load_motion
 
             fitted = FittedAvatar(load_avatar(args.avatar))

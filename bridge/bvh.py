@@ -4,7 +4,7 @@ Units are metres (import into Blender at scale 1). The root carries 6 channels, 
 all rotations as ``Zrotation Yrotation Xrotation``, i.e. local R = Rz(a) Ry(b) Rx(c) in
 degrees. The root's OFFSET is the rest pelvis and its position channels are the pelvis' world
 position (``trans + rest_joints[0]``), which is how Blender's importer reads them: Blender 4.2's
-importer reproduces :meth:`Motion.joints` to 2e-6 m (``tests/bridge/test_bvh_blender.py``, run
+importer reproduces :meth:`bridge.motion.Motion.joints` to 2e-6 m (``tests/bridge/test_bvh_blender.py``, run
 when the ``bpy`` wheel is installed).
 """
 
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bridge.motion import Motion, MotionFormatError
+from bridge.errors import MotionFormatError
 from bridge.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from bridge.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, bone_offsets
 
@@ -43,8 +43,8 @@ def euler_zyx_to_matrix(e: np.ndarray) -> np.ndarray:
     ], -2)
 
 
-def write_bvh(motion: Motion, path) -> None:
-    rest = motion.skeleton
+def write_bvh(poses: np.ndarray, trans: np.ndarray, rest: np.ndarray, fps: float, path) -> None:
+    """poses (T, 24, 3) axis-angle, trans (T, 3) SMPL transl, rest (24, 3) rest joints, at fps."""
     off = bone_offsets(rest)
     lines = ["HIERARCHY"]
 
@@ -70,11 +70,11 @@ def write_bvh(motion: Motion, path) -> None:
 
     emit(0, 0)
     order = _depth_first()
-    euler = matrix_to_euler_zyx(axis_angle_to_matrix(motion.poses))  # (T, 24, 3)
+    euler = matrix_to_euler_zyx(axis_angle_to_matrix(poses))  # (T, 24, 3)
     euler = np.degrees(np.unwrap(euler, axis=0))  # continuous curves for animation tools
-    root = motion.trans + rest[0]
-    lines += ["MOTION", f"Frames: {motion.num_frames}", f"Frame Time: {1.0 / motion.fps:.8f}"]
-    for t in range(motion.num_frames):
+    root = trans + rest[0]
+    lines += ["MOTION", f"Frames: {len(poses)}", f"Frame Time: {1.0 / fps:.8f}"]
+    for t in range(len(poses)):
         values = [*root[t]] + [v for j in order for v in euler[t, j]]
         lines.append(" ".join(f"{v:.6f}" for v in values))
     with open(path, "w") as f:
@@ -93,8 +93,9 @@ def _depth_first():
     return out
 
 
-def read_bvh(path) -> Motion:
-    """Read a BVH whose joints carry SMPL's 24 names (as :func:`write_bvh` writes)."""
+def read_bvh(path) -> dict:
+    """Read a BVH whose joints carry SMPL's 24 names (as :func:`write_bvh` writes): the keyword
+    arguments of a `bridge.motion.Motion` (poses, trans, fps, rest_joints)."""
     with open(path, "rb") as f:
         data = f.read()
     try:
@@ -180,7 +181,7 @@ def read_bvh(path) -> Motion:
         rest[j] = rest[PARENTS[j]] + rest_off[j]
     # Frame Time is written with 8 decimals: round the rate so 30 fps reads back as 30.
     fps = round(1.0 / frame_time, 3)
-    return Motion(poses=poses, trans=root_pos - rest[0], fps=fps, rest_joints=rest, source_format="bvh")
+    return dict(poses=poses, trans=root_pos - rest[0], fps=fps, rest_joints=rest)
 
 
 def euler_axis(axis: str, angle: np.ndarray) -> np.ndarray:

@@ -28,3 +28,7 @@ class Interrupted(BaseException):
 
 class UnreadableFileError(UserError):
     """A file that is not what its extension says, is truncated, or claims more data than it holds."""
+
+
+class MotionFormatError(UserError):
+    """A motion file or array is not what its format promises (names file, key, expected, found)."""

@@ -27,7 +27,7 @@ format             content
 =================  ===================================================================
 
 Joint positions go through :func:`bridge.ik.joints_to_smpl`; KIT-ML's 21 joints (in
-``mdm_results``, ``humanml3d`` and ``joints``) are first mapped onto SMPL's by :mod:`bridge.kit`.
+``mdm_results``, ``humanml3d`` and ``joints``) are first mapped onto SMPL's by :mod:`bridge.humanml3d`.
 Pickled inputs are read with :mod:`bridge.safe_pickle`. Every error names the file and key, the expected and found shape.
 """
 
@@ -39,12 +39,11 @@ from pathlib import Path
 
 import numpy as np
 
-from bridge.errors import UserError
-from bridge.motion import Motion, MotionFormatError, check_array
-from bridge.outputs import atomic_output
-from bridge.rotations import axis_angle_to_matrix, matrix_to_axis_angle, rot6d_to_axis_angle
-from bridge.kit import KIT_FPS, KIT_JOINTS, kit_to_smpl_joints
-from bridge.safe_pickle import UnsafePickleError, load_npy, load_npz, load_pickle
+from bridge.errors import MotionFormatError, UserError
+from bridge.motion import Z_UP_TO_Y_UP, Motion, change_frame, check_array, save_motion
+from bridge.rotations import rot6d_to_axis_angle
+from bridge.humanml3d import KIT_FPS, KIT_JOINTS, kit_to_smpl_joints
+from bridge.safe_pickle import load_npy, load_npz, load_pickle
 from bridge.skeleton import NUM_JOINTS
 
 __all__ = ["load_motion", "save_motion", "describe", "mdm_layout", "FORMATS", "LAYOUTS", "change_frame"]
@@ -65,28 +64,7 @@ LAYOUTS = {
     "bvh": "BVH with SMPL joint names",
 }
 FINEDANCE_HANDS = (22, 37)  # SMPL-H's first left- and right-hand joints stand for SMPL's hands
-WRITERS = {".npz": "amass", ".pkl": "aistpp", ".bvh": "bvh"}
 _JOINT_COUNTS = (KIT_JOINTS, 22, NUM_JOINTS)  # position formats: KIT-ML, HumanML3D, SMPL
-
-# AMASS and SMPL-H tools are Z up; ours is Y up. A proper rotation (not HumanML3D's axis swap,
-# which mirrors): (x, y, z)_zup -> (x, z, -y)_yup.
-Z_UP_TO_Y_UP = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
-
-
-def change_frame(motion: Motion, R: np.ndarray) -> Motion:
-    """Express a motion in a world rotated by ``R`` (3, 3).
-
-    The root orientation is pre-multiplied by R; the translation maps about the root joint,
-    ``trans' = R (trans + J0) - J0`` with J0 the rest pelvis, since SMPL rotates the body
-    about J0 before translating it.
-    """
-    J0 = motion.skeleton[0]
-    poses = motion.poses.copy()
-    poses[:, 0] = matrix_to_axis_angle(R @ axis_angle_to_matrix(poses[:, 0]))
-    trans = (motion.trans + J0) @ R.T - J0
-    return Motion(poses=poses, trans=trans, fps=motion.fps, betas=motion.betas, rest_joints=motion.rest_joints,
-                  source_format=motion.source_format, text=motion.text)
-
 
 # --------------------------------------------------------------------------------------------
 # Detection
@@ -333,7 +311,7 @@ def _read_finedance(path, raw, sample, repetition, input_fps=None):
 def _read_bvh(path, raw, sample, repetition, input_fps=None):
     from bridge.bvh import read_bvh
 
-    m = read_bvh(path)
+    m = Motion(**read_bvh(path), source_format="bvh")
     if input_fps:
         m.fps = float(input_fps)
     return m
@@ -430,48 +408,3 @@ def describe(path) -> dict:
     if m.text:
         info["prompt"] = m.text
     return info
-
-
-# --------------------------------------------------------------------------------------------
-# Writers
-
-
-def _write_amass(motion: Motion, path: Path):
-    zup = change_frame(motion, Z_UP_TO_Y_UP.T)
-    poses = np.zeros((motion.num_frames, 156))
-    poses[:, :66] = zup.poses[:, :22].reshape(-1, 66)  # SMPL+H: hands' finger joints stay zero
-    betas = motion.betas if motion.betas is not None else np.zeros(16)
-    with open(path, "wb") as f:
-        np.savez(f, poses=poses, trans=zup.trans, betas=betas, gender=np.array("neutral"),
-                 mocap_framerate=np.array(motion.fps))
-
-
-def _write_aistpp(motion: Motion, path: Path):
-    data = {"smpl_poses": motion.poses.reshape(-1, 72).astype(np.float64),
-            "smpl_trans": motion.trans * 100.0, "smpl_scaling": np.array([100.0])}
-    with open(path, "wb") as f:
-        pickle.dump(data, f, protocol=4)
-
-
-def _write_bvh(motion: Motion, path: Path):
-    from bridge.bvh import write_bvh
-
-    write_bvh(motion, path)
-
-
-_WRITERS = {"amass": _write_amass, "aistpp": _write_aistpp, "bvh": _write_bvh}
-
-
-def save_motion(motion: Motion, path, format: str | None = None, inputs=()) -> None:
-    """Write ``motion`` as AMASS ``.npz``, AIST++ ``.pkl`` or ``.bvh`` (by extension), atomically;
-    ``inputs``: paths the output must not be (see :mod:`bridge.outputs`)."""
-    path = Path(path)
-    fmt = format or WRITERS.get(path.suffix.lower())
-    if fmt not in _WRITERS:
-        raise MotionFormatError(f"{path}: cannot write extension {path.suffix!r}; expected .npz (AMASS), "
-                                ".pkl (AIST++) or .bvh")
-    if motion.num_frames == 0:
-        raise MotionFormatError(f"{path}: the motion has no frames")
-    with atomic_output(path, inputs) as tmp:
-        _WRITERS[fmt](motion, tmp)
-

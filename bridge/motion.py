@@ -2,18 +2,17 @@
 
 from __future__ import annotations
 
+import pickle
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 import torch
 
-from bridge.errors import UserError
-from bridge.rotations import axis_angle_to_quat, quat_to_axis_angle
+from bridge.errors import MotionFormatError
+from bridge.outputs import atomic_output
+from bridge.rotations import axis_angle_to_matrix, axis_angle_to_quat, matrix_to_axis_angle, quat_to_axis_angle
 from bridge.skeleton import NEUTRAL_REST_JOINTS, NUM_JOINTS, pose_joints
-
-
-class MotionFormatError(UserError):
-    """A motion file or array is not what its format promises (names file, key, expected, found)."""
 
 
 def check_array(value, name: str, shape: tuple, *, source: str = "motion") -> np.ndarray:
@@ -103,8 +102,6 @@ class Motion:
 
     def save(self, path, format: str | None = None) -> None:
         """Write by extension (``.npz`` AMASS, ``.pkl`` AIST++, ``.bvh``), atomically."""
-        from bridge.formats import save_motion
-
         save_motion(self, path, format=format)
 
 
@@ -121,3 +118,69 @@ def slerp(q0: np.ndarray, q1: np.ndarray, w: np.ndarray) -> np.ndarray:
     b = np.where(near, w, np.sin(w * theta) / s_safe)
     q = a * q0 + b * q1
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+# AMASS and SMPL-H tools are Z up; ours is Y up. A proper rotation (not HumanML3D's axis swap,
+# which mirrors): (x, y, z)_zup -> (x, z, -y)_yup.
+Z_UP_TO_Y_UP = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
+
+
+def change_frame(motion: Motion, R: np.ndarray) -> Motion:
+    """Express a motion in a world rotated by ``R`` (3, 3).
+
+    The root orientation is pre-multiplied by R; the translation maps about the root joint,
+    ``trans' = R (trans + J0) - J0`` with J0 the rest pelvis, since SMPL rotates the body
+    about J0 before translating it.
+    """
+    J0 = motion.skeleton[0]
+    poses = motion.poses.copy()
+    poses[:, 0] = matrix_to_axis_angle(R @ axis_angle_to_matrix(poses[:, 0]))
+    trans = (motion.trans + J0) @ R.T - J0
+    return Motion(poses=poses, trans=trans, fps=motion.fps, betas=motion.betas, rest_joints=motion.rest_joints,
+                  source_format=motion.source_format, text=motion.text)
+
+
+# --------------------------------------------------------------------------------------------
+# Writers
+
+
+def _write_amass(motion: Motion, path: Path):
+    zup = change_frame(motion, Z_UP_TO_Y_UP.T)
+    poses = np.zeros((motion.num_frames, 156))
+    poses[:, :66] = zup.poses[:, :22].reshape(-1, 66)  # SMPL+H: hands' finger joints stay zero
+    betas = motion.betas if motion.betas is not None else np.zeros(16)
+    with open(path, "wb") as f:
+        np.savez(f, poses=poses, trans=zup.trans, betas=betas, gender=np.array("neutral"),
+                 mocap_framerate=np.array(motion.fps))
+
+
+def _write_aistpp(motion: Motion, path: Path):
+    data = {"smpl_poses": motion.poses.reshape(-1, 72).astype(np.float64),
+            "smpl_trans": motion.trans * 100.0, "smpl_scaling": np.array([100.0])}
+    with open(path, "wb") as f:
+        pickle.dump(data, f, protocol=4)
+
+
+def _write_bvh(motion: Motion, path: Path):
+    from bridge.bvh import write_bvh
+
+    write_bvh(motion.poses, motion.trans, motion.skeleton, motion.fps, path)
+
+
+WRITERS = {".npz": "amass", ".pkl": "aistpp", ".bvh": "bvh"}
+_WRITERS = {"amass": _write_amass, "aistpp": _write_aistpp, "bvh": _write_bvh}
+
+
+def save_motion(motion: Motion, path, format: str | None = None, inputs=()) -> None:
+    """Write ``motion`` as AMASS ``.npz``, AIST++ ``.pkl`` or ``.bvh`` (by extension), atomically;
+    ``inputs``: paths the output must not be (see :mod:`bridge.outputs`)."""
+    path = Path(path)
+    fmt = format or WRITERS.get(path.suffix.lower())
+    if fmt not in _WRITERS:
+        raise MotionFormatError(f"{path}: cannot write extension {path.suffix!r}; expected .npz (AMASS), "
+                                ".pkl (AIST++) or .bvh")
+    if motion.num_frames == 0:
+        raise MotionFormatError(f"{path}: the motion has no frames")
+    with atomic_output(path, inputs) as tmp:
+        _WRITERS[fmt](motion, tmp)
+

@@ -12,7 +12,7 @@ import argparse
 import json
 from pathlib import Path
 
-from avatar.cameras import intrinsics, look_at
+from avatar.render.cameras import intrinsics, look_at
 from avatar.cli import main
 
 parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])

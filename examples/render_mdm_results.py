@@ -8,7 +8,7 @@ load (IK on the avatar's own skeleton), build the avatar, render, write.
 
 import argparse
 
-from avatar.default_avatar import build_default_avatar
+from avatar.model import build_default_avatar
 from avatar.render import render_motion
 from bridge import load_motion
 

@@ -11,7 +11,7 @@ The same as `motion2avatar fit subject/ --out avatar.pt` then
 import argparse
 
 from avatar.body import BodyModel
-from avatar.data import load_dataset
+from avatar.capture import load_dataset
 from avatar.fit import FittedAvatar, fit
 from avatar.render import render_motion
 from bridge import load_motion

@@ -12,7 +12,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("bridge", "splat_cpu", "avatar")
-BUILD_SCRIPTS = {ROOT / "avatar" / "assets" / "build_default_body.py"}  # run by developers, not users
+BUILD_SCRIPTS = {ROOT / "avatar" / "body" / "assets" / "build_default_body.py"}  # run by developers, not users
 # optional extras: module -> (extra, the only files that may import it; they are loaded only for
 # the feature that needs it, and say which extra to install when it is missing)
 OPTIONAL = {"ray": ("ray", {"avatar/batch_ray.py"})}
@@ -59,3 +59,76 @@ def test_every_third_party_import_is_a_declared_dependency():
         if not owners & declared:
             missing[module] = sorted(files)
     assert not missing, f"imported but not declared in pyproject.toml dependencies: {missing}"
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def project_imports() -> dict[str, set[str]]:
+    """module -> the project modules it imports, anywhere in its body (a deferred import inside
+    a function is a dependency too). `from pkg import name` counts as importing pkg.name when
+    that is a module, else pkg."""
+    modules = {module_name(p): p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py") if p not in BUILD_SCRIPTS}
+    graph = {}
+    for name, path in modules.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        deps = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    up = package.split(".")[: len(package.split(".")) - (node.level - 1)]
+                    base = ".".join(up + ([base] if base else []))
+                targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in modules else base for a in node.names]
+            else:
+                continue
+            for t in targets:
+                # importing a.b.c runs a/__init__ and a/b/__init__ too
+                parts = t.split(".")
+                deps |= {".".join(parts[:i]) for i in range(1, len(parts) + 1)} & modules.keys()
+        deps.discard(name)
+        graph[name] = deps
+    return graph
+
+
+def test_no_import_circles():
+    graph = project_imports()
+    state: dict[str, int] = {}
+    stack: list[str] = []
+    circles = []
+
+    def visit(m):
+        state[m] = 1
+        stack.append(m)
+        for d in sorted(graph[m]):
+            if state.get(d) == 1 and not m.startswith(d + "."):  # a package's own modules may load it
+                circles.append(stack[stack.index(d):] + [d])
+            elif d not in state:
+                visit(d)
+        stack.pop()
+        state[m] = 2
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m)
+    assert not circles, "import circles: " + "; ".join(" -> ".join(c) for c in circles)
+
+
+def test_packages_stay_small_and_layered():
+    """At most 12 modules directly in a folder; bridge imports neither splat_cpu nor avatar, and
+    splat_cpu does not import avatar."""
+    for pkg in PACKAGES:
+        for folder in [ROOT / pkg, *(p.parent for p in (ROOT / pkg).rglob("__init__.py"))]:
+            count = len(list(folder.glob("*.py")))
+            assert count <= 12, f"{folder.relative_to(ROOT)} holds {count} modules"
+    graph = project_imports()
+    for m, deps in graph.items():
+        top = {d.split(".")[0] for d in deps}
+        if m.startswith("bridge"):
+            assert not top & {"splat_cpu", "avatar"}, (m, deps)
+        if m.startswith("splat_cpu"):
+            assert "avatar" not in top, (m, deps)

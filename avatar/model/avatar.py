@@ -33,11 +33,11 @@ from torch import nn
 from bridge.rotations import axis_angle_to_matrix
 from splat_cpu.sh import sh_bases
 
-from ..body import BodyModel
-from ..surface import sample_surface
-from ..posing import skin_gaussians
-from .common import canonical_directions
-from .skinning import SkinningField
+from avatar.body.model import BodyModel
+from avatar.body.surface import sample_surface
+from avatar.model.posing import skin_gaussians
+from avatar.model.common import canonical_directions
+from avatar.model.skinning import SkinningField
 
 
 def frequency_encoding(x: torch.Tensor, octaves: int = 6) -> torch.Tensor:

@@ -10,7 +10,7 @@ import torch
 
 from bridge.rotations import matrix_to_quat, quat_to_matrix
 
-from ..surface import face_areas, sample_surface, vertex_normals
+from avatar.body.surface import face_areas, sample_surface, vertex_normals
 
 
 def surface_gaussians(vertices: np.ndarray, faces: np.ndarray, weights: np.ndarray, n: int, seed: int,
@@ -50,7 +50,7 @@ def blend_skinning(weights: torch.Tensor, transforms: torch.Tensor, xyz: torch.T
     canonical xyz (N, 3), quats (N, 4), log_scales (N, 3), trans (3,). Returns posed means (N, 3),
     covariances (N, 3, 3), the blended linear parts M (N, 3, 3), and the canonical covariances.
     Σ' = M R S² Rᵀ Mᵀ, computed as L Lᵀ with L = M R S so it stays positive semi-definite.
-    The torch reference of `avatar.posing.skin_gaussians`, which the models use."""
+    The torch reference of `avatar.model.posing.skin_gaussians`, which the models use."""
     T = torch.einsum("nj,jrc->nrc", weights, transforms[:, :3, :])
     M = T[..., :3]
     rot = quat_to_matrix(quats / quats.norm(dim=-1, keepdim=True))
@@ -72,7 +72,7 @@ def canonical_directions(means: torch.Tensor, M: torch.Tensor, centres: torch.Te
 def sh_view_colors(sh: torch.Tensor, means: torch.Tensor, M: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
     """(C, N, 3) colours from SH coefficients (N, K, 3) seen from camera centres (C, 3), with
     view directions taken into canonical space: gsplat's rule, Σ basis·coeffs + 0.5 clamped
-    at 0. The torch reference of `avatar.posing.view_colors`."""
+    at 0. The torch reference of `avatar.model.posing.view_colors`."""
     from splat_cpu.sh import sh_bases
 
     degree = int(round(math.sqrt(sh.shape[1]))) - 1

@@ -12,7 +12,7 @@ on a GPU by dropping 3DGS-Avatar's per-Gaussian MLPs. Each canonical Gaussian on
 
 Posing a frame is a softmax and a blend of 24 transforms per Gaussian: there is no pose- or
 frame-dependent term, so unseen motions get exactly the appearance the training frames gave.
-The blend and the colours run in `avatar.posing`'s kernels, forward and backward.
+The blend and the colours run in `avatar.model.posing`'s kernels, forward and backward.
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ import math
 import torch
 from torch import nn
 
-from ..body import BodyModel
-from ..posing import skin_gaussians, view_colors
-from .common import surface_gaussians
+from avatar.body.model import BodyModel
+from avatar.model.posing import skin_gaussians, view_colors
+from avatar.model.common import surface_gaussians
 
 SH_DEGREE = 1
 
@@ -88,12 +88,12 @@ class LeanAvatarModel(nn.Module):
         return view_colors(torch.cat([self.sh_dc, self.sh_rest], 1), posed["means"], posed["M"], centres)
 
     def poser(self):
-        """The Gaussians as they are now, made ready for `avatar.posing` (rendering without
+        """The Gaussians as they are now, made ready for `avatar.model.posing` (rendering without
         autograd): `poser(self.body_transforms(poses), trans, eye)` gives what `pose` and
         `colors` give."""
         from bridge.rotations import quat_to_matrix
 
-        from ..posing import GaussianPoser
+        from avatar.model.posing import GaussianPoser
 
         with torch.no_grad():
             R = quat_to_matrix(self.quats / self.quats.norm(dim=-1, keepdim=True))

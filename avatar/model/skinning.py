@@ -18,7 +18,7 @@ from torch import nn
 
 from bridge.skeleton import NUM_JOINTS, PARENTS
 
-from ..surface import sample_surface
+from avatar.body.surface import sample_surface
 
 CHILDREN = [[c for c in range(NUM_JOINTS) if PARENTS[c] == j] for j in range(NUM_JOINTS)]
 PASS_LOGIT = {0: 0, 9: 24}  # joints with several children -> the logit that lets mass through

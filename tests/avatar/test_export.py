@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from avatar.body import BodyModel
+from avatar.body.model import BodyModel
 from avatar.cli import main
 from avatar.export import save_arah_sequence, save_meshes
 from bridge.motion import Motion, MotionFormatError

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+import bridge.motion
 from bridge import formats
 from bridge.formats import load_motion
 from bridge.motion import Motion, MotionFormatError
@@ -85,7 +86,7 @@ def test_joint_arrays(tmp_path):
 
 def smpl_to_kit_mm(joints):
     """KIT-ML's 21 joints (T, 21, 3) in millimetres from SMPL joints (T, 24, 3) in metres:
-    the inverse of bridge.kit's map, toe tips 5 cm ahead of the ball of each foot."""
+    the inverse of bridge.humanml3d's map, toe tips 5 cm ahead of the ball of each foot."""
     smpl_of_kit = [0, 3, 9, 12, 15, 17, 19, 21, 16, 18, 20, 2, 5, 8, 11, 11, 1, 4, 7, 10, 10]
     K = joints[:, smpl_of_kit].copy()
     for toe, ball, ankle in ((15, 11, 8), (20, 10, 7)):
@@ -121,7 +122,7 @@ def test_kit_ml_results_millimetres_and_sides(tmp_path):
 
 
 def test_kit_ml_t_pose_faces_forward():
-    from bridge.kit import kit_to_smpl_joints
+    from bridge.humanml3d import kit_to_smpl_joints
     from bridge.ik import joints_to_smpl
 
     kit = smpl_to_kit_mm(NEUTRAL_REST_JOINTS[None])
@@ -228,7 +229,7 @@ def test_failed_write_leaves_nothing(tmp_path, motion, monkeypatch):
         path.write_text("partial")
         raise RuntimeError("disk full")
 
-    monkeypatch.setitem(formats._WRITERS, "bvh", boom)
+    monkeypatch.setitem(bridge.motion._WRITERS, "bvh", boom)
     with pytest.raises(RuntimeError):
         motion.save(tmp_path / "x.bvh")
     assert os.listdir(tmp_path) == []

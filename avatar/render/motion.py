@@ -1,10 +1,10 @@
 """Render a motion on a Gaussian avatar to video or image frames, streaming frame by frame.
 
 A motion is first made a `Scene` (retimed, posed on the avatar's skeleton, framed by a camera
-path from `avatar.cameras`, with a floor from `avatar.floor`). Per frame: pose the avatar's
+path from `avatar.render.cameras`, with a floor from `avatar.render.floor`). Per frame: pose the avatar's
 Gaussians, rasterize them with splat_cpu, composite the figure over the floor and its contact
 shadows, hand the frame to the writer. Only one frame is in memory at a time; the output
-appears under its final name only once complete (`avatar.writers`). `render_grid` draws many
+appears under its final name only once complete (`avatar.render.writers`). `render_grid` draws many
 scenes as the tiles of one output.
 """
 
@@ -22,10 +22,10 @@ from bridge.motion import Motion, MotionFormatError
 from bridge.rotations import axis_angle_to_matrix
 from bridge.skeleton import forward_kinematics
 
-from .cameras import CAMERAS, CameraPath, resolve_camera
-from .export import body_trans
-from .floor import Backdrop, floor_level
-from .writers import BackgroundWriter, frame_writer
+from avatar.render.cameras import CAMERAS, CameraPath, resolve_camera
+from avatar.body.motion import body_trans
+from avatar.render.floor import Backdrop, floor_level
+from avatar.render.writers import BackgroundWriter, frame_writer
 
 MAX_SIZE = 8192
 FLOORS = ("checker", "none")
@@ -151,11 +151,11 @@ def render_motion(motion: Motion, avatar, out, *, size: int = 512, fps: float = 
     transforms (T, 24, 4, 4), and `.frame(poses (24, 3), trans (3,), camera centre (3,),
     transforms (24, 4, 4))` returning means, covariances, colours and opacities (the default
     avatar, a fitted one).
-    `camera`: a name in CAMERAS, a camera .json or DATA:N (`avatar.cameras`); `floor`:
+    `camera`: a name in CAMERAS, a camera .json or DATA:N (`avatar.render.cameras`); `floor`:
     'checker' (a ground plane with contact shadows behind the figure) or 'none'; with a
     transparent background the frames hold the figure alone.
     `inputs`: paths the output must not be (the motion and avatar files); `quality`: the
-    video's CRF (`avatar.writers`).
+    video's CRF (`avatar.render.writers`).
     Returns the number of frames rendered. `timings`, if given, accumulates seconds spent
     drawing the figure (posing, rasterizing: 'draw') and waiting for the writer's thread,
     which meanwhile composites the previous frame over the floor and encodes it ('encode')."""

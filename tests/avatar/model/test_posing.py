@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
-from avatar.body import BodyModel
-from avatar.default_avatar import build_default_avatar
-from avatar.fit import FittedAvatar
-from avatar.floor import CELL, FADE, SHADOW_RGB, TONE_A, TONE_B, Backdrop
+from avatar.body.model import BodyModel
+from avatar.model.default import build_default_avatar
+from avatar.fit.train import FittedAvatar
+from avatar.render.floor import CELL, FADE, SHADOW_RGB, TONE_A, TONE_B, Backdrop
 from avatar.model.lean import LeanAvatarModel
 
 
@@ -66,7 +66,7 @@ def test_default_avatar_frame_matches_pose(body):
 
 
 def _floor_reference(view, K, level, bg, spots, H, W):
-    """The floor as `avatar.floor` documents it, evaluated per pixel in float64 numpy."""
+    """The floor as `avatar.render.floor` documents it, evaluated per pixel in float64 numpy."""
     R, eye = view[:3, :3], -view[:3, :3].T @ view[:3, 3]
     j, i = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
     d = np.stack([(j - K[0, 2]) / K[0, 0], (i - K[1, 2]) / K[1, 1], np.ones_like(i)], -1) @ R  # Rᵀ per pixel
@@ -97,7 +97,7 @@ def _floor_reference(view, K, level, bg, spots, H, W):
 def test_floor_matches_a_direct_evaluation():
     """Two frames of a camera following the figure match the floor evaluated per pixel in
     float64 (contact shadows included)."""
-    from avatar.cameras import intrinsics, look_at
+    from avatar.render.cameras import intrinsics, look_at
 
     H = W = 64
     K = intrinsics(W, H)
@@ -121,7 +121,7 @@ def test_floor_matches_a_direct_evaluation():
 def test_floor_behind_a_figure_of_any_width():
     """The figure goes over the floor (premultiplied: rgb + (1 - alpha)·floor) at widths that
     are no multiple of the kernel's 16 lanes, and where the figure is opaque nothing shows."""
-    from avatar.cameras import intrinsics, look_at
+    from avatar.render.cameras import intrinsics, look_at
 
     rng = np.random.default_rng(3)
     joints = np.zeros((24, 3))
@@ -147,7 +147,7 @@ def test_fitting_kernels_match_torch_values_and_gradients():
     """skin_gaussians and view_colors against blend_skinning and sh_view_colors: the same outputs
     and the same gradients for every input fitting learns, through a loss on every output."""
     from avatar.model.common import blend_skinning, sh_view_colors
-    from avatar.posing import skin_gaussians, view_colors
+    from avatar.model.posing import skin_gaussians, view_colors
 
     g = torch.Generator().manual_seed(5)
     n = 700
@@ -185,7 +185,7 @@ def test_scene_transforms_by_blocks_are_each_frames_own(body):
     """The renderer computes skinning transforms for BLOCK frames at a time: every frame, on
     either side of a block's end, gets its own pose's, for the default and lean avatars."""
     from avatar.demo import procedural_walk
-    from avatar.render import BLOCK, prepare
+    from avatar.render.motion import BLOCK, prepare
 
     motion = procedural_walk(seconds=(BLOCK + 20) / 30.0, fps=30.0)
     lean = LeanAvatarModel(body, num_gaussians=500, seed=0)

@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .body import SEGMENT_NAMES, BodyModel
-from .surface import face_areas, sample_surface_evenly, vertex_normals
+from avatar.body.model import SEGMENT_NAMES, BodyModel
+from avatar.body.surface import face_areas, sample_surface_evenly, vertex_normals
 
 # sRGB-ish base colours: a neutral mannequin in a blue shirt and dark trousers
 PALETTE = {
@@ -65,7 +65,7 @@ class GaussianAvatar:
 
     @functools.cached_property
     def _poser(self):
-        from .posing import GaussianPoser
+        from avatar.model.posing import GaussianPoser
 
         return GaussianPoser(self.weights, self.means, self.rotations * self.scales[:, None, :])
 
@@ -78,7 +78,7 @@ class GaussianAvatar:
         """One frame for the renderer: means, covariances, colours, opacities (poses (24, 3),
         trans (3,); `transforms` (24, 4, 4) the body's for those poses, if the caller has
         them); colours do not depend on the view. `pose`'s maths in one kernel
-        (`avatar.posing`)."""
+        (`avatar.model.posing`)."""
         if transforms is None:
             transforms = self.body.transforms(poses[None])[0]
         means, covs, _ = self._poser(transforms, trans, cam_centre)

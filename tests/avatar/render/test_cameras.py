@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 import torch
 
-from avatar.cameras import camera_path, load_camera_file, look_at, resolve_camera, standing_fill
+from avatar.render.cameras import camera_path, load_camera_file, look_at, resolve_camera, standing_fill
 from avatar.cli import main
-from avatar.default_avatar import build_default_avatar
+from avatar.model.default import build_default_avatar
 from avatar.demo import procedural_walk, walk_about
-from avatar.render import draw, prepare, render_motion
+from avatar.render.motion import draw, prepare, render_motion
 from bridge.errors import UsageError
 from media import video_frames
 
@@ -96,8 +96,8 @@ def test_camera_json_one_or_per_frame(tmp_path, avatar):
 
 
 def test_dataset_camera_renders_from_the_capture_camera(tmp_path, avatar):
-    from avatar.data import load_dataset
-    from avatar.synth import write_synthetic
+    from avatar.capture.data import load_dataset
+    from avatar.capture.synth import write_synthetic
 
     root = tmp_path / "subject"
     write_synthetic(root, procedural_walk(seconds=0.2, fps=15.0), cameras=3, size=48, frames=1, progress=False)

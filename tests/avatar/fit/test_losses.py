@@ -7,7 +7,7 @@ import math
 import numpy as np
 import torch
 
-from avatar.losses import (as_isometric_as_possible, cov6, knn, mask_l1, psnr, rgb_l1, skinning_mse,
+from avatar.fit.losses import (as_isometric_as_possible, cov6, knn, mask_l1, psnr, rgb_l1, skinning_mse,
                            ssim)
 from avatar.model.skinning import SkinningField, hierarchical_softmax, surface_samples
 
@@ -53,7 +53,7 @@ def test_hierarchical_softmax():
 
 
 def test_skinning_field_learns_body_weights():
-    from avatar.body import BodyModel
+    from avatar.body.model import BodyModel
 
     body = BodyModel.default()
     v = body.v_template.numpy().astype(np.float64)
@@ -89,7 +89,7 @@ def test_hash_grid_encoding_is_smooth_and_trainable():
 
 
 def test_aiap_kernel_matches_torch_value_and_gradients():
-    from avatar.losses import as_isometric_as_possible, as_isometric_as_possible_torch, knn
+    from avatar.fit.losses import as_isometric_as_possible, as_isometric_as_possible_torch, knn
 
     g = torch.Generator().manual_seed(0)
     for C in (3, 6):

@@ -188,7 +188,7 @@ class BodyModel:
     @classmethod
     def default(cls) -> "BodyModel":
         """The embedded default body (derived from Anny's CC0 MakeHuman assets; see
-        avatar/assets/README.md): neutral, in SMPL's T-pose and axes, metres."""
+        avatar/body/assets/README.md): neutral, in SMPL's T-pose and axes, metres."""
         if not ASSET.exists():
             raise BodyModelError(f"{ASSET}: the default body asset is missing from the installation")
         with np.load(ASSET, allow_pickle=False) as z:

@@ -34,8 +34,8 @@ from bridge.rotations import axis_angle_to_matrix
 
 from splat_cpu import init_warp  # importing splat_cpu also quiets warp's start-up banner
 
-from .body import BodyModel
-from .surface import vertex_normals
+from avatar.body.model import BodyModel
+from avatar.body.surface import vertex_normals
 
 wp.set_module_options({"enable_backward": False})
 DEVICE = "cpu"
@@ -131,7 +131,7 @@ def ring_cameras(n: int, size: int, radius: float = 3.0, height: float = 0.3, ta
     of the frame's height (ZJU-MoCap's framing): K (n,3,3), R (n,3,3) world-to-camera,
     centres (n,3)."""
     f = fill * size * radius / subject_height
-    from .cameras import look_at
+    from avatar.capture.data import look_at
 
     Ks, Rs, cs = [], [], []
     for i in range(n):

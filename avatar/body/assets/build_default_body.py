@@ -1,7 +1,7 @@
-"""Build avatar/assets/default_body.npz from the Anny body model (PyPI `anny`).
+"""Build avatar/body/assets/default_body.npz from the Anny body model (PyPI `anny`).
 
 Needs `pip install anny` (0.6.x) only to rebuild; the package never imports anny at run time.
-Run from the repository root:  python avatar/assets/build_default_body.py
+Run from the repository root:  python avatar/body/assets/build_default_body.py
 
 Steps:
 1. Anny's default full-body model (13,718 vertices, 104 bones), neutral phenotype (every
@@ -30,7 +30,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-from avatar.body import SEGMENT_NAMES, BodyModel  # noqa: E402
+from avatar.body.model import SEGMENT_NAMES, BodyModel  # noqa: E402
 from bridge.rotations import matrix_to_axis_angle  # noqa: E402
 from bridge.skeleton import JOINT_NAMES, NEUTRAL_REST_JOINTS, PARENTS  # noqa: E402
 

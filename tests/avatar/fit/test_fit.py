@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from avatar.body import BodyModel
+from avatar.body.model import BodyModel
 from avatar.cli import main
-from avatar.data import load_zju
+from avatar.capture.data import load_zju
 from avatar.demo import procedural_walk
-from avatar.fit import MODELS, export_ply, fit, load_avatar, mean_psnr, render
+from avatar.fit.train import MODELS, export_ply, fit, load_avatar, mean_psnr, render
 from avatar.model.avatar import GaussianAvatarModel
-from avatar.synth import write_synthetic
+from avatar.capture.synth import write_synthetic
 
 pytest.importorskip("cv2")
 
@@ -86,7 +86,7 @@ def test_pose_dropout_acts_in_training_steps_only(body):
 
 
 def test_subject_box_and_crop_batch(data):
-    from avatar.fit import TrainingViews, subject_box
+    from avatar.fit.train import TrainingViews, subject_box
 
     mask = np.zeros((40, 60), bool)
     mask[10:20, 30:35] = True
@@ -156,7 +156,7 @@ def test_fit_eval_export_verbs(tmp_path, data, capsys):
 
 
 def test_density_control_keeps_optimizer_in_step(body):
-    from avatar.model.densify import DensityControl
+    from avatar.fit.densify import DensityControl
 
     model = GaussianAvatarModel(body, 500, 1)
     opt = torch.optim.Adam([model.xyz, model.log_scales, model.quats, model.opacity_logits, model.features])

@@ -1,4 +1,4 @@
-"""avatar.body: SMPL's forward pass, the chumpy-free SMPL loader, and bad input."""
+"""avatar.body.model: SMPL's forward pass, the chumpy-free SMPL loader, and bad input."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from avatar.body import BodyModel, BodyModelError
+from avatar.body.model import BodyModel, BodyModelError
 from bridge.skeleton import NEUTRAL_REST_JOINTS, PARENTS, pose_joints
 
 PER_JOINT = 6  # vertices per joint in the synthetic body
@@ -260,7 +260,7 @@ def test_default_body_weights_and_segments(default_body):
     W = default_body.weights
     torch.testing.assert_close(W.sum(1), torch.ones(W.shape[0]), atol=1e-5, rtol=0)
     assert (W >= 0).all() and (W.max(0).values > 0.3).all()  # every joint column used
-    from avatar.body import SEGMENT_NAMES
+    from avatar.body.model import SEGMENT_NAMES
     counts = torch.bincount(default_body.segments, minlength=len(SEGMENT_NAMES))
     assert (counts > 100).all()
     shoes = default_body.v_template[default_body.segments == SEGMENT_NAMES.index("shoes")]

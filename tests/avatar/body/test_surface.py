@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from avatar.surface import face_areas, nearest_neighbours, sample_surface, sample_surface_evenly
+from avatar.body.surface import face_areas, nearest_neighbours, sample_surface, sample_surface_evenly
 
 
 def sphere(radius=0.3):

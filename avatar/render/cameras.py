@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from avatar.capture.data import look_at
 from bridge.errors import UsageError
 
 CAMERAS = ("auto", "front", "side", "orbit", "follow")
@@ -47,19 +48,6 @@ class CameraPath:
         R, t = self.views[:, :3, :3], self.views[:, :3, 3]
         return -np.einsum("tji,tj->ti", R, t)
 
-
-def look_at(eye, target):
-    """World-to-camera 4x4 (OpenCV: x right, y down, z forward), world up +Y."""
-    eye, target = np.asarray(eye, float), np.asarray(target, float)
-    f = target - eye
-    f /= np.linalg.norm(f)
-    r = np.cross(f, [0.0, 1.0, 0.0])
-    r /= np.linalg.norm(r)
-    d = np.cross(f, r)
-    view = np.eye(4)
-    view[:3, :3] = np.stack([r, d, f])
-    view[:3, 3] = -view[:3, :3] @ eye
-    return view
 
 
 def smooth(x: np.ndarray, sigma_frames: float) -> np.ndarray:
@@ -216,7 +204,7 @@ def dataset_camera(spec: str, frames: int, size: int) -> CameraPath:
     """`DATA:N`: camera N of a ZJU-MoCap (numbered from 1, as Camera_B1...) or ARAH (named in
     cam_params.json) folder. The image is fitted into size² (K scaled by size / the larger
     side, centred); lens distortion is not rendered."""
-    from .data import camera_keys, load_dataset
+    from avatar.capture.data import camera_keys, load_dataset  # reads image files: only for DATA:N
 
     root, _, name = spec.rpartition(":")
     ds = load_dataset(root, pelvis=np.zeros(3), cameras=camera_keys(root, [name], f"--camera {spec}"),

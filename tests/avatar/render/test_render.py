@@ -7,9 +7,9 @@ import pytest
 import torch
 
 from avatar.cli import main
-from avatar.default_avatar import build_default_avatar
+from avatar.model.default import build_default_avatar
 from avatar.demo import procedural_walk
-from avatar.render import render_motion
+from avatar.render.motion import render_motion
 from media import video_frames
 
 cv2 = pytest.importorskip("cv2")
@@ -146,7 +146,7 @@ def test_videos_play_in_browsers(tmp_path, avatar, walk, ext, codec):
 def test_background_writer_keeps_order_and_reports_errors():
     """Frames reach the writer in order; a failed frame's error comes out of the next call,
     and abort still aborts the writer."""
-    from avatar.writers import BackgroundWriter
+    from avatar.render.writers import BackgroundWriter
 
     class Recorder:
         def __init__(self, fail_at=None):

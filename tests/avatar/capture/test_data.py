@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from avatar.body import BodyModel
-from avatar.data import DatasetError, load_arah, load_dataset, load_zju
+from avatar.body.model import BodyModel
+from avatar.capture.data import DatasetError, load_arah, load_dataset, load_zju
 from avatar.demo import procedural_walk
-from avatar.synth import write_synthetic
+from avatar.capture.synth import write_synthetic
 
 cv2 = pytest.importorskip("cv2")
 

@@ -16,8 +16,8 @@ import torch
 
 from bridge.errors import OutputError
 
-from .fit import render, subject_box
-from .losses import psnr, ssim
+from avatar.fit.train import render, subject_box
+from avatar.fit.losses import psnr, ssim
 
 KEYS = ("psnr", "psnr_masked", "psnr_crop", "ssim", "ssim_masked", "ssim_crop")
 

@@ -33,6 +33,20 @@ class DatasetError(MotionFormatError):
     """A dataset folder is missing files or holds inconsistent ones."""
 
 
+def look_at(eye, target):
+    """World-to-camera 4x4 (OpenCV: x right, y down, z forward), world up +Y."""
+    eye, target = np.asarray(eye, float), np.asarray(target, float)
+    f = target - eye
+    f /= np.linalg.norm(f)
+    r = np.cross(f, [0.0, 1.0, 0.0])
+    r /= np.linalg.norm(r)
+    d = np.cross(f, r)
+    view = np.eye(4)
+    view[:3, :3] = np.stack([r, d, f])
+    view[:3, 3] = -view[:3, :3] @ eye
+    return view
+
+
 @dataclass
 class Camera:
     name: str

@@ -40,14 +40,14 @@ import torch
 from bridge.errors import Interrupted, UserError
 from bridge.outputs import atomic_output, check_file_target
 
-from .body import BodyModel
-from .data import MultiViewDataset
-from .losses import as_isometric_as_possible, cov6, knn, mask_l1, psnr, rgb_l1, skinning_mse, ssim
-from .model.avatar import GaussianAvatarModel
-from .model.densify import DensityControl
-from .model.lean import LeanAvatarModel
-from .model.skinning import surface_samples
-from .surface import face_areas
+from avatar.body.model import BodyModel
+from avatar.capture.data import MultiViewDataset
+from avatar.fit.losses import as_isometric_as_possible, cov6, knn, mask_l1, psnr, rgb_l1, skinning_mse, ssim
+from avatar.model.avatar import GaussianAvatarModel
+from avatar.fit.densify import DensityControl
+from avatar.model.lean import LeanAvatarModel
+from avatar.model.skinning import surface_samples
+from avatar.body.surface import face_areas
 
 MODELS = {LeanAvatarModel.KIND: LeanAvatarModel, GaussianAvatarModel.KIND: GaussianAvatarModel}
 KNN_EVERY = 100
@@ -349,7 +349,7 @@ def _load_checkpoint(path: Path, model: str) -> dict:
 
 class FittedAvatar:
     """A fitted model as the renderer takes it: unseen poses use the last frame latent. The
-    lean model is posed by `avatar.posing`'s kernel, from a snapshot of its Gaussians taken
+    lean model is posed by `avatar.model.posing`'s kernel, from a snapshot of its Gaussians taken
     here (so build this after fitting)."""
 
     def __init__(self, model):
