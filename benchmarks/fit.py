@@ -1,18 +1,38 @@
-"""Fitting quality and speed on synthetic data (the issue's protocol).
+"""Fitting quality and speed on synthetic data: an easy protocol and a hard one. Decide by the hard one.
 
-`avatar.capture.synth` data at 512² (the subject about 70 % of the frame's height, stripes, checks
-and a small print): 8 cameras on a ring; the avatar is fitted on 4 of them, evenly spaced
-(0°, 90°, 180°, 270°), and 30 frames of the built-in walk (done on the spot), and evaluated
-on the 4 cameras between them, at 512², on
-- held-out views: the training frames (every third);
-- held-out frames: frames 30–39 of the same walk;
-- an unseen motion: MDM's "A person throws a ball" (`../shared/fixtures`, sample 0, through
-  our IK), 10 frames spread over it (rendered as above); skipped without ../shared.
-Prints JSON lines: the fit's wall time, it/s and where the time goes; masked PSNR against
-wall time every `--curve-every` iterations (on 4 held-out views, eval time excluded); and
-the three splits' PSNR / SSIM (full image, masked, subject box) for each `--model`.
+Both render a subject with `avatar.capture.synth` at 512² (about 70 % of the frame's height,
+stripes, checks and a small print, Lambert shading under a light fixed in the world) from 8
+cameras on a ring at 3 m, fit the avatar on 4 of them and 30 frames, and evaluate at 512²
+(masked PSNR / SSIM, full image, subject box) on
 
-Run: python benchmarks/fit.py [--iters N] [--gaussians N] [--model lean 3dgs-avatar]
+- held-out views: the training frames (every third) from the other 4 ring cameras;
+- held-out frames: 10 more frames of the training session, from those cameras;
+- unseen motion: real-motion-like data the avatar never saw, MDM's "A person throws a ball"
+  (`../shared/fixtures`, through our IK), 10 frames spread over each motion (skipped without
+  ../shared).
+
+easy (the protocol of sessions 5-8; it mirrors our own model):
+  the subject is the fitting template (the default body), it walks on the spot, the light is
+  above and in front, the unseen motion (sample 0) is seen from the held-out ring cameras.
+hard (issue #17):
+  - the subject is another body than the template: an Anny phenotype (HARD_PHENOTYPE, built
+    by avatar/body/assets/build_default_body.py; needs `pip install anny` once, then cached
+    in DIR) with its own clothing offset; the fit gets its exact body file, as after a good
+    SMPL fit of a real capture;
+  - a light low from the side (HARD_LIGHT), so shading changes as limbs turn;
+  - training on key poses and random poses within joint limits, facing random directions
+    (`avatar.capture.poses`), not a walk;
+  - unseen motions: two MDM samples, seen from 4 cameras that are not on the training ring's
+    azimuths or height (22.5° off, 0.9 m higher);
+  - JPEG at quality 90;
+  - both camera layouts: training cameras evenly spaced (1,3,5,7 of 8: `even`) and on one half
+    of the ring (1-4: `half`, evaluated on 5-8).
+
+Prints JSON lines: per fit its wall time and it/s; per (protocol, layout, split) the metrics;
+then `gap` lines, easy minus hard for each split of the `even` layout.
+
+Run: python benchmarks/fit.py --data DIR [--protocol easy hard] [--layout even half] [--model lean]
+         [--iters N] [--train-cams 1] [--tag NAME] [--model-option key=value ...]
 """
 
 from __future__ import annotations
@@ -24,96 +44,152 @@ import time
 from pathlib import Path
 
 import numpy as np
-import torch
 
-SHARED = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "mdm_humanml3d_results.npy"
-TRAIN_CAMS, TEST_CAMS = [0, 2, 4, 6], [1, 3, 5, 7]
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "fixtures" / "mdm_humanml3d_results.npy"
+HARD_PHENOTYPE = {"gender": 0.1, "age": 0.6, "weight": 0.75, "height": 0.45, "muscle": 0.35, "proportions": 0.35}
+HARD_LIGHT, HARD_AMBIENT = (-0.75, 0.45, 0.35), 0.25
+LAYOUTS = {"even": ([0, 2, 4, 6], [1, 3, 5, 7]), "half": ([0, 1, 2, 3], [4, 5, 6, 7])}
+UNSEEN = {"easy": [(0, 0)], "hard": [(0, 0), (5, 1)]}  # MDM (sample, repetition)
 
 
-def synthetic_split(tmp, body, size=512):
-    """The protocol's datasets in `tmp` (written there unless already present): train,
-    held-out views, held-out frames, unseen motion (None without ../shared)."""
-    from avatar.capture.data import load_zju
-    from avatar.demo import procedural_walk
+def hard_body(folder: Path):
+    """The hard protocol's subject, built from Anny once and kept in `folder`."""
+    from avatar.body import BodyModel
+
+    path = folder / "hard_body.npz"
+    if not path.exists():
+        import importlib.util
+
+        spec = importlib.util.spec_from_file_location("build_body", ROOT / "avatar/body/assets/build_default_body.py")
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        mod.build_body(HARD_PHENOTYPE).save(path)
+    return BodyModel.from_smpl(path), str(path)
+
+
+def protocol_data(folder: Path, protocol: str, body):
+    """Write (unless present) and list the protocol's captures: {"train": root, "frames": root,
+    "unseen": [roots]}, each a ZJU-layout folder."""
+    from avatar.capture.poses import key_and_random_poses
     from avatar.capture.synth import write_synthetic
+    from avatar.demo import procedural_walk
     from bridge.formats import load_motion
 
-    root = Path(tmp) / "subject"
-    if not root.exists():
-        write_synthetic(root, procedural_walk(seconds=40 / 15, fps=15.0), cameras=8, size=size, frames=40,
-                        progress=False)
-    pelvis = body.rest_joints[0].numpy()
-    out = [load_zju(root, pelvis=pelvis, cameras=TRAIN_CAMS, frames=list(range(30))),
-           load_zju(root, pelvis=pelvis, cameras=TEST_CAMS, frames=list(range(0, 30, 3))),
-           load_zju(root, pelvis=pelvis, cameras=TEST_CAMS, frames=list(range(30, 40)))]
+    hard = protocol == "hard"
+    look = dict(light=HARD_LIGHT, ambient=HARD_AMBIENT, quality=90) if hard else {}
+    root = folder / protocol
+    root.mkdir(parents=True, exist_ok=True)
+    subject = root / "subject"
+    if not subject.exists():
+        motion = key_and_random_poses(40, seed=1) if hard else procedural_walk(seconds=40 / 15, fps=15.0)
+        write_synthetic(subject, motion, cameras=8, size=512, frames=40, progress=False, body=body, **look)
+    unseen = []
     if SHARED.exists():
-        throw = load_motion(SHARED, sample=0, rest_joints=body.rest_joints.numpy())
-        throw = throw.resample(throw.fps * 9.5 / (throw.num_frames - 1))  # 10 frames over the whole throw
-        unseen = Path(tmp) / "unseen"
-        if not unseen.exists():
-            write_synthetic(unseen, throw, cameras=8, size=size, frames=10, progress=False)
-        out.append(load_zju(unseen, pelvis=pelvis, cameras=TEST_CAMS))
-    else:
-        out.append(None)
-    return out
+        for s, r in UNSEEN[protocol]:
+            out = root / f"unseen_s{s}_r{r}"
+            if not out.exists():
+                m = load_motion(SHARED, sample=s, repetition=r, rest_joints=body.rest_joints.numpy())
+                m = m.resample(m.fps * 9.5 / (m.num_frames - 1))  # 10 frames over the whole motion
+                cams = dict(cameras=4, azimuth=22.5, camera_height=1.2) if hard else dict(cameras=8)
+                write_synthetic(out, m, size=512, frames=10, progress=False, body=body, **cams, **look)
+            unseen.append(out)
+    return subject, unseen
+
+
+def synthetic_split(folder, body):
+    """The easy protocol's datasets (train, held-out views, held-out frames, unseen motion or
+    None without ../shared), for ablations.py and encodings.py."""
+    from avatar.capture.data import load_zju
+
+    subject, unseen = protocol_data(Path(folder), "easy", body)
+    pelvis = body.rest_joints[0].numpy()
+    train_cams, test_cams = LAYOUTS["even"]
+    return [load_zju(subject, pelvis=pelvis, cameras=train_cams, frames=list(range(30))),
+            load_zju(subject, pelvis=pelvis, cameras=test_cams, frames=list(range(0, 30, 3))),
+            load_zju(subject, pelvis=pelvis, cameras=test_cams, frames=list(range(30, 40))),
+            load_zju(unseen[0], pelvis=pelvis, cameras=test_cams) if unseen else None]
 
 
 def main():
     ap = argparse.ArgumentParser()
+    ap.add_argument("--data", help="keep captures and fitted avatars here and reuse the captures (default: a "
+                                   "temporary folder)")
+    ap.add_argument("--protocol", nargs="+", default=["easy", "hard"], choices=["easy", "hard"])
+    ap.add_argument("--layout", nargs="+", default=["even", "half"], choices=list(LAYOUTS),
+                    help="hard protocol's camera layouts (easy: even only)")
+    ap.add_argument("--model", nargs="+", default=["lean"])
     ap.add_argument("--iters", type=int, default=1200)
     ap.add_argument("--gaussians", type=int, default=20_000)
-    ap.add_argument("--model", nargs="+", default=["lean", "3dgs-avatar"])
-    ap.add_argument("--curve-every", type=int, default=200)
+    ap.add_argument("--train-cams", type=int, default=4, help="the first N of the layout's training cameras")
     ap.add_argument("--lr", type=float, default=1e-3,
-                    help="fit's lr: the networks' rate (3dgs-avatar), the skinning logits' (lean); 0 freezes them")
-    ap.add_argument("--data", help="keep the synthetic data and the fitted avatars in this folder, and reuse the "
-                                   "data (default: a temporary folder)")
+                    help="fit's lr: the skinning logits' rate (lean), the networks' (3dgs-avatar); 0 freezes them")
+    ap.add_argument("--model-option", action="append", default=[], metavar="KEY=VALUE",
+                    help="passed to the model (ablations), e.g. shading=0")
+    ap.add_argument("--loss-weight", action="append", default=[], metavar="NAME=VALUE")
+    ap.add_argument("--tag", default="", help="a name for this variant in the output and the avatar files")
     args = ap.parse_args()
-    from avatar.body.model import BodyModel
-    from avatar.fit.evaluate import evaluate, view_metrics
-    from avatar.fit.train import fit, render
+    from avatar.body import BodyModel
+    from avatar.capture.data import load_zju
+    from avatar.fit.evaluate import evaluate
+    from avatar.fit.train import fit
 
-    body = BodyModel.default()
+    options = {k: json.loads(v) for k, v in (o.split("=", 1) for o in args.model_option)}
+    weights = {k: float(v) for k, v in (o.split("=", 1) for o in args.loss_weight)}
     with tempfile.TemporaryDirectory() as tmp:
-        if args.data:
-            Path(args.data).mkdir(exist_ok=True)
-        t = time.perf_counter()
-        train, views, frames, unseen = synthetic_split(args.data or tmp, body)
-        print(json.dumps({"bench": "fit_data", "synth_s": round(time.perf_counter() - t, 1)}), flush=True)
-        probe = [(c, f) for c, f in zip(range(4), (0, 3, 6, 9))]
-        for kind in args.model:
-            curve, spent = [], [0.0]
-
-            def log(it, losses, p, model):
-                if (it + 1) % args.curve_every and it + 1 != args.iters:
-                    return
-                t_eval = time.perf_counter()
-                elapsed = t_eval - t0 - spent[0]
-                with torch.no_grad():
-                    ps = []
-                    for c, f in probe:
-                        img = render(model, views, c, f, frame_latent=None)[0].clamp(0, 1)
-                        target, mask = views.load(c, f)
-                        ps.append(view_metrics(img, torch.from_numpy(target), torch.from_numpy(mask))["psnr_masked"])
-                spent[0] += time.perf_counter() - t_eval
-                curve.append((it + 1, round(elapsed, 1), round(float(np.mean(ps)), 2)))
-
-            timings = {}
-            t0 = time.perf_counter()
-            model = fit(train, body, Path(args.data or tmp) / f"{kind}.pt", iterations=args.iters, num_gaussians=args.gaussians,
-                        progress=False, timings=timings, model=kind, log=log, lr=args.lr)
-            wall = time.perf_counter() - t0 - spent[0]
-            print(json.dumps({"bench": "fit", "model": kind, "iterations": args.iters, "lr": args.lr,
-                              "gaussians_start": args.gaussians, "gaussians_end": model.num_gaussians,
-                              "wall_s": round(wall, 1), "it_per_s": round(args.iters / wall, 2),
-                              **{f"{k}_ms_per_it": round(1e3 * v / args.iters, 1) for k, v in timings.items()}}),
+        folder = Path(args.data or tmp)
+        folder.mkdir(exist_ok=True)
+        results = {}
+        for protocol in args.protocol:
+            body, source = hard_body(folder) if protocol == "hard" else (BodyModel.default(), "default")
+            t = time.perf_counter()
+            subject, unseen = protocol_data(folder, protocol, body)
+            print(json.dumps({"bench": "fit_data", "protocol": protocol, "synth_s": round(time.perf_counter() - t, 1)}),
                   flush=True)
-            print(json.dumps({"bench": "fit_curve", "model": kind,
-                              "iteration_wall_s_psnr_masked": [list(c) for c in curve]}), flush=True)
-            for name, ds in (("held-out views", views), ("held-out frames 30-39", frames), ("unseen motion", unseen)):
-                if ds is not None:
-                    print(json.dumps({"bench": "fit_eval", "model": kind, "split": name,
-                                      **evaluate(model, ds, frame_latent=None)}), flush=True)
+            pelvis = body.rest_joints[0].numpy()
+            for layout in (args.layout if protocol == "hard" else ["even"]):
+                train_cams, test_cams = LAYOUTS[layout]
+                train = load_zju(subject, pelvis=pelvis, cameras=train_cams[:args.train_cams], frames=list(range(30)))
+                splits = {"held-out views": load_zju(subject, pelvis=pelvis, cameras=test_cams, frames=list(range(0, 30, 3))),
+                          "held-out frames": load_zju(subject, pelvis=pelvis, cameras=test_cams, frames=list(range(30, 40)))}
+                for u in unseen:
+                    splits[f"unseen motion {u.name[7:]}"] = load_zju(u, pelvis=pelvis,
+                                                                     cameras=None if protocol == "hard" else test_cams)
+                for kind in args.model:
+                    name = "_".join(x for x in (protocol, layout, f"{args.train_cams}cam", kind, args.tag) if x)
+                    timings = {}
+                    t0 = time.perf_counter()
+                    out = folder / f"{name}.pt"
+                    if out.exists():
+                        out.unlink()
+                    model = fit(train, body, out, iterations=args.iters, num_gaussians=args.gaussians,
+                                progress=False, timings=timings, model=kind, body_source=source,
+                                model_options=options, loss_weights=weights or None, lr=args.lr)
+                    wall = time.perf_counter() - t0
+                    common = {"protocol": protocol, "layout": layout, "train_cams": args.train_cams, "model": kind,
+                              "tag": args.tag}
+                    print(json.dumps({"bench": "fit", **common, "iterations": args.iters, "lr": args.lr,
+                                      "options": options, "loss_weights": weights, "gaussians_end": model.num_gaussians, "wall_s": round(wall, 1),
+                                      "it_per_s": round(args.iters / wall, 2)}), flush=True)
+                    unseen_all = []
+                    for split, ds in splits.items():
+                        r = evaluate(model, ds, frame_latent=None)
+                        results[(protocol, layout, kind, split)] = r
+                        if split.startswith("unseen"):
+                            unseen_all.append(r)
+                        print(json.dumps({"bench": "fit_eval", **common, "split": split, **r}), flush=True)
+                    if unseen_all:
+                        mean = {k: round(float(np.mean([r[k] for r in unseen_all])), 3)
+                                for k in ("psnr_masked", "ssim_masked")}
+                        results[(protocol, layout, kind, "unseen motion")] = mean
+                        print(json.dumps({"bench": "fit_eval", **common, "split": "unseen motion (mean)", **mean}),
+                              flush=True)
+        for kind in args.model:
+            for split in ("held-out views", "held-out frames", "unseen motion"):
+                easy, hard = results.get(("easy", "even", kind, split)), results.get(("hard", "even", kind, split))
+                if easy and hard:
+                    print(json.dumps({"bench": "gap", "model": kind, "split": split, "easy_minus_hard_psnr_masked":
+                                      round(easy["psnr_masked"] - hard["psnr_masked"], 2)}), flush=True)
 
 
 if __name__ == "__main__":

@@ -191,21 +191,45 @@ class BodyModel:
         avatar/body/assets/README.md): neutral, in SMPL's T-pose and axes, metres."""
         if not ASSET.exists():
             raise BodyModelError(f"{ASSET}: the default body asset is missing from the installation")
-        with np.load(ASSET, allow_pickle=False) as z:
-            return cls(z["v_template"], z["faces"], z["weights"].astype(np.float32),
-                       rest_joints=z["rest_joints"], segments=z["segments"], name="default body")
+        return cls._from_own_npz(load_npz(ASSET), ASSET, "default body")
+
+    @classmethod
+    def _from_own_npz(cls, data, path, name):
+        """This project's body layout (`save`, avatar/body/assets/README.md): v_template, faces,
+        weights, rest_joints and optionally segments, with no shape space."""
+        return cls(data["v_template"], np.asarray(data["faces"]).astype(np.int64),
+                   np.asarray(data["weights"], dtype=np.float32), rest_joints=data["rest_joints"],
+                   segments=data.get("segments"), name=name)
+
+    def save(self, path) -> None:
+        """Write this body in the project's own layout (what the default body's asset holds), atomically;
+        `from_smpl` and every `--body` read it back. Bodies with a shape space are not saved."""
+        from bridge.outputs import atomic_output
+
+        if self.shapedirs is not None or self.posedirs is not None:
+            raise BodyModelError(f"{self.name}: a body with shape or pose blend shapes cannot be saved in "
+                                 "this layout")
+        arrays = dict(v_template=self.v_template.numpy(), faces=self.faces.numpy().astype(np.int32),
+                      weights=self.weights.numpy(), rest_joints=self.rest_joints.numpy())
+        if self.segments is not None:
+            arrays.update(segments=self.segments.numpy().astype(np.uint8), segment_names=np.array(SEGMENT_NAMES))
+        with atomic_output(Path(path)) as tmp, open(tmp, "wb") as f:
+            np.savez_compressed(f, **arrays)
 
     @classmethod
     def from_smpl(cls, path, gender=None) -> "BodyModel":
         """Load SMPL as distributed: the chumpy-pickled `.pkl` (read without chumpy, through a
-        restricted unpickler) or an smplx-style `.npz`. `gender` only names the model (the
-        file decides); the shape space is whatever the file holds."""
+        restricted unpickler) or an smplx-style `.npz`; or a body in this project's own layout
+        (`save`). `gender` only names the model (the file decides); the shape space is whatever
+        the file holds."""
         path = Path(path)
         if not path.exists():
             raise BodyModelError(f"{path}: no such file")
         name = f"SMPL {gender}" if gender else f"SMPL ({path.name})"
         if path.suffix == ".npz":
             data = load_npz(path)
+            if isinstance(data, dict) and "rest_joints" in data and "faces" in data:
+                return cls._from_own_npz(data, path, f"body ({path.name})")
         else:
             data = _load_smpl_pickle(path)
         return cls._from_smpl_dict(data, path, name)

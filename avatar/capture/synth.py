@@ -82,6 +82,7 @@ def ray_cast(
     cam_c: wp.vec3,  # camera centre, world
     fx: float, fy: float, cx: float, cy: float,
     light: wp.vec3,
+    ambient: float,
     image: wp.array2d(dtype=wp.vec3),
     mask: wp.array2d(dtype=wp.uint8),
 ):
@@ -100,7 +101,7 @@ def ray_cast(
                 n = q.normal
                 if wp.dot(n, d) > 0.0:
                     n = -n
-                shade = 0.35 + 0.65 * wp.max(wp.dot(n, light), 0.0)
+                shade = ambient + (1.0 - ambient) * wp.max(wp.dot(n, light), 0.0)
                 total += colors[q.face] * (texture(p_rest, segments[q.face]) * shade)
                 hits += 1
             else:
@@ -125,8 +126,9 @@ def clothing_offset(body: BodyModel, amount: float = 0.015) -> np.ndarray:
 
 
 def ring_cameras(n: int, size: int, radius: float = 3.0, height: float = 0.3, target_y: float = 0.0,
-                 subject_height: float = 1.7, fill: float = 0.72):
-    """n cameras on a circle around the origin, looking at (0, target_y, 0), with the focal
+                 subject_height: float = 1.7, fill: float = 0.72, azimuth: float = 0.0):
+    """n cameras on a circle around the origin, the first at `azimuth` degrees from +Z (the
+    body's front), `height` metres above (0, target_y, 0) and looking at it, with the focal
     length at which a standing subject of `subject_height` metres at the centre takes `fill`
     of the frame's height (ZJU-MoCap's framing): K (n,3,3), R (n,3,3) world-to-camera,
     centres (n,3)."""
@@ -135,7 +137,7 @@ def ring_cameras(n: int, size: int, radius: float = 3.0, height: float = 0.3, ta
 
     Ks, Rs, cs = [], [], []
     for i in range(n):
-        a = 2 * math.pi * i / n
+        a = 2 * math.pi * i / n + math.radians(azimuth)
         c = np.array([radius * math.sin(a), target_y + height, radius * math.cos(a)])
         V = look_at(c, [0.0, target_y, 0.0])
         Ks.append([[f, 0, size / 2], [0, f, size / 2], [0, 0, 1]])
@@ -144,10 +146,18 @@ def ring_cameras(n: int, size: int, radius: float = 3.0, height: float = 0.3, ta
     return np.array(Ks, float), np.array(Rs), np.array(cs)
 
 
+LIGHT = (0.4, 0.8, 0.45)  # world direction towards the light: above, in front, to the subject's left
+
+
 def write_synthetic(out, motion: Motion, *, cameras: int = 8, size: int = 512, frames: int | None = None,
-                    clothing: bool = True, progress: bool = True) -> Path:
-    """Render `motion` (its first `frames` frames) on the default body into `out` in the ZJU
-    raw layout (see the module docstring). Written to a temporary folder, renamed at the end."""
+                    clothing: bool = True, progress: bool = True, body: BodyModel | None = None,
+                    light=LIGHT, ambient: float = 0.35, azimuth: float = 0.0, camera_height: float = 0.3,
+                    quality: int = 95) -> Path:
+    """Render `motion` (its first `frames` frames) on `body` (default: the default body; it needs
+    segments, for the texture) into `out` in the ZJU raw layout (see the module docstring).
+    Lambert shading under a light fixed in the world (`light`, a direction; `ambient` the share
+    of unlit brightness); the ring's first camera at `azimuth` degrees, `camera_height` above
+    the subject's middle; JPEG `quality`. Written to a temporary folder, renamed at the end."""
     import cv2
     from tqdm import tqdm
 
@@ -156,7 +166,10 @@ def write_synthetic(out, motion: Motion, *, cameras: int = 8, size: int = 512, f
     check_folder_target(out)  # new or empty: fail before the rendering, not after
     if cameras < 1 or size < 16:
         raise MotionFormatError(f"--cameras must be >= 1 and --size >= 16, got {cameras} and {size}")
-    body = BodyModel.default()
+    body = BodyModel.default() if body is None else body
+    if body.segments is None:
+        raise MotionFormatError(f"{body.name}: synth needs a body with segments (the default body, or one "
+                                "saved by BodyModel.save)")
     T = motion.num_frames if frames is None else min(frames, motion.num_frames)
     if T < 1:
         raise MotionFormatError("the motion has no frames")
@@ -168,7 +181,7 @@ def write_synthetic(out, motion: Motion, *, cameras: int = 8, size: int = 512, f
     rest = body.v_template + offset
     lo, hi = float(body.v_template[:, 1].min()), float(body.v_template[:, 1].max())
     K, R, centres = ring_cameras(cameras, size, target_y=(lo + hi) / 2 + float(trans[:, 1].mean()),
-                                 subject_height=hi - lo)
+                                 subject_height=hi - lo, azimuth=azimuth, height=camera_height)
     T_mm = np.einsum("nij,nj->ni", -R, centres) * 1000.0
     faces = body.faces.numpy()
     face_seg = body.segments.numpy()[faces[:, 0]]
@@ -178,7 +191,7 @@ def write_synthetic(out, motion: Motion, *, cameras: int = 8, size: int = 512, f
                         indices=wp.array(faces.astype(np.int32).ravel(), dtype=int, device=DEVICE))
     posed_pts = wp.array(rest.numpy(), dtype=wp.vec3, device=DEVICE)
     posed_mesh = wp.Mesh(points=posed_pts, indices=wp.array(faces.astype(np.int32).ravel(), dtype=int, device=DEVICE))
-    light = wp.vec3(*(np.array([0.4, 0.8, 0.45]) / np.linalg.norm([0.4, 0.8, 0.45])))
+    light = wp.vec3(*(np.asarray(light, float) / np.linalg.norm(light)))
     with atomic_folder(out) as tmp:
         for c in range(cameras):
             (tmp / f"Camera_B{c + 1}").mkdir()
@@ -203,10 +216,10 @@ def write_synthetic(out, motion: Motion, *, cameras: int = 8, size: int = 512, f
                 wp.launch(ray_cast, (size, size), device=DEVICE, inputs=[
                     posed_mesh.id, rest_mesh.id, face_colors, face_segments, wp.mat33(*R[c].ravel()),
                     wp.vec3(*centres[c]), float(K[c, 0, 0]), float(K[c, 1, 1]), float(K[c, 0, 2]),
-                    float(K[c, 1, 2]), light], outputs=[image, mask])
+                    float(K[c, 1, 2]), light, float(ambient)], outputs=[image, mask])
                 rgb = (np.clip(image.numpy(), 0, 1) * 255 + 0.5).astype(np.uint8)
                 name = f"Camera_B{c + 1}/{t:06d}.jpg"
-                cv2.imwrite(str(tmp / name), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 95])
+                cv2.imwrite(str(tmp / name), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
                 cv2.imwrite(str(tmp / "mask_cihp" / f"Camera_B{c + 1}/{t:06d}.png"), mask.numpy())
                 names.append(name)
             ims.append({"ims": names})

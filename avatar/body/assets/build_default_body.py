@@ -2,6 +2,9 @@
 
 Needs `pip install anny` (0.6.x) only to rebuild; the package never imports anny at run time.
 Run from the repository root:  python avatar/body/assets/build_default_body.py
+Other people: `build_body({"gender": 0.1, "weight": 0.8})` (Anny's phenotype parameters, each
+in [0, 1], 0.5 the neutral default), or `--phenotype gender=0.1,weight=0.8 --out body.npz`: a
+body file every `--body` reads (benchmarks/fit.py's hard protocol fits one).
 
 Steps:
 1. Anny's default full-body model (13,718 vertices, 104 bones), neutral phenotype (every
@@ -78,7 +81,7 @@ WEIGHT_BONES = {
 ANNY_TO_SMPL_AXES = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 
-def anny_rest():
+def anny_rest(phenotype: dict | None = None):
     """Step 1: vertices (V,3), triangles (F,3), bone labels, bone heads (B,3), per-vertex
     bone indices and weights (V,K), in Anny's axes."""
     import anny
@@ -86,7 +89,7 @@ def anny_rest():
     warnings.filterwarnings("ignore", category=DeprecationWarning)
     model = anny.Anny()
     with torch.no_grad():
-        out = model()
+        out = model(phenotype_kwargs=phenotype) if phenotype else model()
     return (out["rest_vertices"][0].double().numpy(), model.get_triangular_faces().numpy(),
             list(model.bone_labels), out["rest_bone_heads"][0].double().numpy(),
             model.vertex_bone_indices.numpy(), model.vertex_bone_weights.double().numpy())
@@ -159,8 +162,9 @@ def segments(v, W, J):
     return label
 
 
-def main():
-    v, faces, labels, heads, bone_idx, bone_w = anny_rest()
+def build_body(phenotype: dict | None = None) -> BodyModel:
+    """Steps 1-6 for an Anny phenotype (None: the neutral one, the default body)."""
+    v, faces, labels, heads, bone_idx, bone_w = anny_rest(phenotype)
     # 2.
     v = v @ ANNY_TO_SMPL_AXES.T
     heads = heads @ ANNY_TO_SMPL_AXES.T
@@ -175,14 +179,27 @@ def main():
     shift = np.asarray(NEUTRAL_REST_JOINTS)[0] - J[0]
     v, J = v + shift, J + shift
     # 6.
-    seg = segments(v, W, J)
-    np.savez_compressed(OUT, v_template=v.astype(np.float32), faces=faces.astype(np.int32),
-                        weights=W.astype(np.float32), rest_joints=J.astype(np.float32),
-                        segments=seg.astype(np.uint8), segment_names=np.array(SEGMENT_NAMES))
-    size = OUT.stat().st_size
+    return BodyModel(v, faces, W, rest_joints=J, segments=segments(v, W, J),
+                     name="Anny " + (",".join(f"{k}={x:g}" for k, x in phenotype.items()) if phenotype else "neutral"))
+
+
+def main():
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--phenotype", default="", help="Anny phenotype, e.g. gender=0.1,weight=0.8 (default: neutral)")
+    ap.add_argument("--out", default=str(OUT))
+    args = ap.parse_args()
+    phenotype = {k: float(x) for k, x in (item.split("=") for item in args.phenotype.split(",") if item)}
+    body = build_body(phenotype or None)
+    out = Path(args.out)
+    if out.exists():
+        out.unlink()
+    body.save(out)
+    v, seg = body.v_template.numpy(), body.segments.numpy()
     height = v[:, 1].max() - v[:, 1].min()
     counts = {n: int((seg == i).sum()) for i, n in enumerate(SEGMENT_NAMES)}
-    print(f"wrote {OUT} ({size / 1e6:.2f} MB): {v.shape[0]} vertices, {faces.shape[0]} triangles, "
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB): {v.shape[0]} vertices, {body.faces.shape[0]} triangles, "
           f"height {height:.3f} m, segments {counts}")
 
 
