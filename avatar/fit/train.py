@@ -231,7 +231,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         return {"model": model, "num_gaussians": num_gaussians, "num_frames": n_frames, "seed": seed,
                 "betas": None if net.betas is None else net.betas.tolist(), "body": body_source,
                 "poses": dataset.poses.tolist(), "trans": dataset.trans.tolist(), "iterations": iterations,
-                "encoding": encoding}
+                "encoding": encoding, "model_options": dict(model_options or {})}
 
     bar = tqdm(range(start, iterations), initial=start, total=iterations, desc="fit", unit="it",
                disable=not progress)
@@ -409,9 +409,12 @@ def load_avatar(path, body: BodyModel | None = None):
         raise UserError(f"{path}: unknown avatar model {kind!r} (this version reads {', '.join(MODELS)})")
     if body is None:
         body = BodyModel.default() if cfg.get("body", "default") == "default" else BodyModel.from_smpl(cfg["body"])
+    options = dict(cfg.get("model_options") or {})
+    if kind == LeanAvatarModel.KIND:
+        options["shading"] = "light_sh" in state["model"]  # lean avatars of sessions 5-8 have no light
     try:
         model = MODELS[kind](body, state["model"]["xyz"].shape[0], cfg["num_frames"], cfg["seed"],
-                             betas=cfg["betas"], encoding=cfg.get("encoding", "frequency"))
+                             betas=cfg["betas"], encoding=cfg.get("encoding", "frequency"), **options)
         model.load_state_dict(state["model"])
     except (KeyError, RuntimeError, ValueError, TypeError, IndexError, AttributeError) as e:
         raise UserError(f"{path}: an avatar file whose contents do not fit a {kind!r} model "

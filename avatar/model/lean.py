@@ -10,9 +10,18 @@ on a GPU by dropping 3DGS-Avatar's per-Gaussian MLPs. Each canonical Gaussian on
 - skinning as 24 logits, initialised to the log of the body's own weights at the Gaussian's
   surface point, so softmax(logits) starts as the body's LBS and training corrects it.
 
+- shading (`shading=True`, the default): the colour above is an albedo, multiplied by an
+  irradiance shared by all Gaussians, degree-2 SH of the Gaussian's posed normal in world space
+  (9 × 3 numbers, after Ramamoorthi and Hanrahan's nine-coefficient irradiance). A flat
+  Gaussian's normal is its third axis (the one it is initialised flat along), turned by its
+  posing rotation. The light in a capture stays in the world while the person turns: a limb
+  that turns to it brightens, as it does in the images, instead of keeping the shading it had
+  in training baked into its colour.
+
 Posing a frame is a softmax and a blend of 24 transforms per Gaussian: there is no pose- or
-frame-dependent term, so unseen motions get exactly the appearance the training frames gave.
-The blend and the colours run in `avatar.model.posing`'s kernels, forward and backward.
+frame-dependent term beyond the shading, so unseen motions get the appearance the training
+frames gave, lit as the world lights them. The blend and the colours run in
+`avatar.model.posing`'s kernels, forward and backward.
 """
 
 from __future__ import annotations
@@ -27,6 +36,7 @@ from avatar.model.posing import skin_gaussians, view_colors
 from avatar.model.common import surface_gaussians
 
 SH_DEGREE = 1
+LIGHT_DEGREE = 2  # the irradiance's SH degree: 9 coefficients hold a Lambertian's to a few per cent
 
 
 class LeanAvatarModel(nn.Module):
@@ -34,7 +44,7 @@ class LeanAvatarModel(nn.Module):
     PER_GAUSSIAN = ("xyz", "log_scales", "quats", "opacity_logits", "sh_dc", "sh_rest", "skin_logits")
 
     def __init__(self, body: BodyModel, num_gaussians: int = 20_000, num_frames: int = 1, seed: int = 0,
-                 betas=None, **_):
+                 betas=None, shading: bool = True, **_):
         super().__init__()
         self.body = body
         self.betas = None if betas is None else torch.as_tensor(betas, dtype=torch.float32)
@@ -49,6 +59,14 @@ class LeanAvatarModel(nn.Module):
         self.sh_rest = nn.Parameter(torch.zeros(num_gaussians, (SH_DEGREE + 1) ** 2 - 1, 3))
         self.skin_logits = nn.Parameter(torch.log(g["weights"].clamp(min=1e-6)))
         self.num_frames = num_frames
+        if shading:  # starts as a uniform irradiance of 1: the colours alone, as without shading
+            from splat_cpu.sh import C0
+
+            light = torch.zeros((LIGHT_DEGREE + 1) ** 2, 3)
+            light[0] = 1.0 / C0
+            self.light_sh = nn.Parameter(light)
+        else:
+            self.light_sh = None
 
     @property
     def num_gaussians(self) -> int:
@@ -64,7 +82,7 @@ class LeanAvatarModel(nn.Module):
             {"params": [self.sh_dc], "lr": 2.5e-3},
             {"params": [self.sh_rest], "lr": 2.5e-3 / 20},
             {"params": [self.skin_logits], "lr": lr},
-        ]
+        ] + ([{"params": [self.light_sh], "lr": 5e-3}] if self.light_sh is not None else [])
 
     def skinning_weights(self) -> torch.Tensor:
         return torch.softmax(self.skin_logits, dim=-1)
@@ -84,8 +102,24 @@ class LeanAvatarModel(nn.Module):
     def colors(self, posed: dict, centres: torch.Tensor) -> torch.Tensor:
         """(C, N, 3) colours seen from camera centres (C, 3): gsplat's SH rule, Σ basis·coeffs
         + 0.5 clamped at 0, with canonical view directions (`common.sh_view_colors`, in one
-        kernel)."""
-        return view_colors(torch.cat([self.sh_dc, self.sh_rest], 1), posed["means"], posed["M"], centres)
+        kernel), times the irradiance of each Gaussian's posed normal when shading."""
+        rgb = view_colors(torch.cat([self.sh_dc, self.sh_rest], 1), posed["means"], posed["M"], centres)
+        if self.light_sh is None:
+            return rgb
+        return rgb * self.irradiance(posed["M"])[None]
+
+    def irradiance(self, M: torch.Tensor) -> torch.Tensor:
+        """(N, 3) the shared irradiance at each Gaussian's normal posed by M (N, 3, 3), clamped
+        at 0. The normals carry no gradient: shading is learned by the light and the albedo, and
+        does not turn the Gaussians."""
+        from bridge.rotations import quat_to_matrix
+        from splat_cpu.sh import sh_bases
+
+        with torch.no_grad():
+            n = (M @ quat_to_matrix(self.quats / self.quats.norm(dim=-1, keepdim=True))[..., 2:3])[..., 0]
+            n = n / n.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+            basis = sh_bases(LIGHT_DEGREE, n)
+        return torch.clamp_min(basis @ self.light_sh, 0.0)
 
     def poser(self):
         """The Gaussians as they are now, made ready for `avatar.model.posing` (rendering without
@@ -98,7 +132,7 @@ class LeanAvatarModel(nn.Module):
         with torch.no_grad():
             R = quat_to_matrix(self.quats / self.quats.norm(dim=-1, keepdim=True))
             return GaussianPoser(self.skinning_weights(), self.xyz, R * torch.exp(self.log_scales)[:, None, :],
-                                 torch.cat([self.sh_dc, self.sh_rest], 1))
+                                 torch.cat([self.sh_dc, self.sh_rest], 1), light=self.light_sh)
 
     def body_transforms(self, poses: torch.Tensor) -> torch.Tensor:
         """(..., 24, 4, 4) skinning transforms of the avatar's body for poses (..., 24, 3)."""

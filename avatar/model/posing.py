@@ -34,6 +34,9 @@ WEIGHT_MIN = 1e-5
 CHUNK = 512  # Gaussians per warp thread: warp's CPU threads cost too much to spend one each
 SH_C0 = wp.constant(0.28209479177387814)
 SH_C1 = wp.constant(0.4886025119029199)
+SH_C2 = wp.constant(1.0925484305920792)
+SH_C2_Z = wp.constant(0.31539156525252005)
+SH_C2_XY = wp.constant(0.5462742152960396)
 
 
 @wp.func
@@ -48,12 +51,34 @@ def _sh_color(sh: wp.array3d(dtype=float), i: int, n_sh: int, M: wp.mat33, v: wp
     return wp.vec3(wp.max(rgb[0] + 0.5, 0.0), wp.max(rgb[1] + 0.5, 0.0), wp.max(rgb[2] + 0.5, 0.0))
 
 
+@wp.func
+def _irradiance(light: wp.array2d(dtype=float), n: wp.vec3):
+    """Degree-2 SH irradiance (9 × 3 coefficients, splat_cpu.sh's basis) at unit normal n,
+    clamped at 0: the lean model's `irradiance`."""
+    x, y, z = n[0], n[1], n[2]
+    b0 = SH_C0
+    b1 = -SH_C1 * y
+    b2 = SH_C1 * z
+    b3 = -SH_C1 * x
+    b4 = SH_C2 * x * y
+    b5 = -SH_C2 * y * z
+    b6 = SH_C2_Z * (2.0 * z * z - x * x - y * y)
+    b7 = -SH_C2 * x * z
+    b8 = SH_C2_XY * (x * x - y * y)
+    e = wp.vec3(0.0)
+    for k in range(3):
+        e[k] = wp.max(b0 * light[0, k] + b1 * light[1, k] + b2 * light[2, k] + b3 * light[3, k]
+                      + b4 * light[4, k] + b5 * light[5, k] + b6 * light[6, k] + b7 * light[7, k]
+                      + b8 * light[8, k], 0.0)
+    return e
+
+
 @wp.kernel
 def _pose(offsets: wp.array(dtype=int), joints: wp.array(dtype=int), weights: wp.array(dtype=float),
           xyz: wp.array(dtype=wp.vec3), RS: wp.array(dtype=wp.mat33), A: wp.array(dtype=wp.mat33),
           At: wp.array(dtype=wp.vec3), trans: wp.vec3, eye: wp.vec3,
-          sh: wp.array3d(dtype=float), n_sh: int, means: wp.array(dtype=wp.vec3), covs: wp.array(dtype=wp.mat33),
-          colors: wp.array(dtype=wp.vec3)):
+          sh: wp.array3d(dtype=float), n_sh: int, light: wp.array2d(dtype=float), n_light: int,
+          means: wp.array(dtype=wp.vec3), covs: wp.array(dtype=wp.mat33), colors: wp.array(dtype=wp.vec3)):
     start = wp.tid() * CHUNK
     stop = wp.min(start + CHUNK, xyz.shape[0])
     for i in range(start, stop):
@@ -68,7 +93,11 @@ def _pose(offsets: wp.array(dtype=int), joints: wp.array(dtype=int), weights: wp
         L = M * RS[i]
         covs[i] = L * wp.transpose(L)
         if n_sh > 0:
-            colors[i] = _sh_color(sh, i, n_sh, M, m - eye)
+            c = _sh_color(sh, i, n_sh, M, m - eye)
+            if n_light > 0:  # the normal: the disc's third axis, RS's third column, posed by M
+                RSi = RS[i]
+                c = wp.cw_mul(c, _irradiance(light, wp.normalize(M * wp.vec3(RSi[0, 2], RSi[1, 2], RSi[2, 2]))))
+            colors[i] = c
 
 
 class GaussianPoser:
@@ -76,9 +105,10 @@ class GaussianPoser:
 
     weights (N, 24) skinning weights, xyz (N, 3) canonical centres, RS (N, 3, 3) the canonical
     rotation times the scales (Σ = RS RSᵀ), sh (N, K, 3) SH coefficients with K = 1 or 4
-    (degree 0 or 1) or None (colours stay the caller's); float32 torch tensors, copied once."""
+    (degree 0 or 1) or None (colours stay the caller's), light (9, 3) the lean model's shared
+    irradiance or None (unshaded); float32 torch tensors, copied once."""
 
-    def __init__(self, weights, xyz, RS, sh=None):
+    def __init__(self, weights, xyz, RS, sh=None, light=None):
         from splat_cpu import init_warp
 
         init_warp()
@@ -100,6 +130,11 @@ class GaussianPoser:
         self._RS = wp.array(f32(RS), dtype=wp.mat33, device="cpu")
         self.n_sh = 0 if sh is None else sh.shape[1]
         self._sh = wp.array(f32(sh) if sh is not None else np.zeros((1, 1, 3), np.float32), dtype=float, device="cpu")
+        if light is not None and (sh is None or tuple(light.shape) != (9, 3)):
+            raise ValueError(f"GaussianPoser: light must be (9, 3) SH and needs sh, got {tuple(light.shape)}")
+        self.n_light = 0 if light is None else 9
+        self._light = wp.array(f32(light) if light is not None else np.zeros((1, 3), np.float32), dtype=float,
+                               device="cpu")
 
     def __call__(self, transforms: torch.Tensor, trans: torch.Tensor, eye: torch.Tensor):
         """transforms (24, 4, 4) the body's skinning transforms, trans (3,), eye (3,) the camera
@@ -112,7 +147,7 @@ class GaussianPoser:
                   inputs=[self._offsets, self._joints, self._weights, self._xyz, self._RS,
                           wp.array(np.ascontiguousarray(A[:, :, :3]), dtype=wp.mat33, device="cpu"),
                           wp.array(np.ascontiguousarray(A[:, :, 3]), dtype=wp.vec3, device="cpu"),
-                          wp.vec3(*trans.tolist()), wp.vec3(*eye.tolist()), self._sh, self.n_sh,
+                          wp.vec3(*trans.tolist()), wp.vec3(*eye.tolist()), self._sh, self.n_sh, self._light, self.n_light,
                           wp.from_torch(means, dtype=wp.vec3), wp.from_torch(covs, dtype=wp.mat33),
                           wp.from_torch(colors, dtype=wp.vec3)])
         return means, covs, colors if self.n_sh else None

@@ -29,12 +29,16 @@ def test_transforms_are_forwards(body):
     assert torch.allclose(body.transforms(poses), body.forward(poses).transforms, atol=1e-6)
 
 
-def test_lean_avatar_posed_by_the_kernel_matches_torch(body):
-    """Means, covariances and view-dependent colours of a lean avatar with trained-looking
-    (dense, perturbed) skinning, SH and shapes, from the kernel and from `pose` + `colors`."""
-    model = LeanAvatarModel(body, num_gaussians=3000, seed=1)
+@pytest.mark.parametrize("shading", [False, True])
+def test_lean_avatar_posed_by_the_kernel_matches_torch(body, shading):
+    """Means, covariances and view-dependent colours (shaded by a fitted-looking light, or not)
+    of a lean avatar with trained-looking (dense, perturbed) skinning, SH and shapes, from the
+    kernel and from `pose` + `colors`."""
+    model = LeanAvatarModel(body, num_gaussians=3000, seed=1, shading=shading)
     g = torch.Generator().manual_seed(2)
     with torch.no_grad():
+        if shading:
+            model.light_sh.add_(torch.randn(model.light_sh.shape, generator=g) * 0.8)
         model.skin_logits.add_(torch.randn(model.skin_logits.shape, generator=g))
         model.sh_dc.copy_(torch.randn(model.sh_dc.shape, generator=g) * 0.5)
         model.sh_rest.copy_(torch.randn(model.sh_rest.shape, generator=g) * 0.3)
