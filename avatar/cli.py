@@ -246,12 +246,20 @@ def _motion_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--repetition", type=int, default=0, help="repetition index in an MDM results file (default 0)")
     p.add_argument("--input-fps", type=_fps, help="frame rate of the input when the format does not fix it")
     p.add_argument("--format", choices=FORMATS, help="input format (default: detected from the content)")
+    p.add_argument("--units", choices=("m", "cm", "mm", "auto"), default="auto",
+                   help="units of joint positions or BVH (default auto: inferred from the skeleton's body height, "
+                        "said on stderr when not metres); formats that fix their units keep them")
+    p.add_argument("--up", choices=("y", "z", "auto"), default="auto",
+                   help="up axis of joint positions (default auto: inferred from the pelvis-to-head direction and "
+                        "the feet, said on stderr when not Y); formats that fix their axes (HumanML3D, AMASS, BVH) "
+                        "keep them unless given")
 
 
 def _load(args, rest_joints=None):
     from bridge.formats import load_motion
 
     options = {"input_fps": args.input_fps} if args.input_fps else {}
+    options.update(units=args.units, up=args.up)
     if rest_joints is not None:  # position-only inputs are solved on this skeleton
         options["rest_joints"] = rest_joints
     return load_motion(args.input, format=args.format, sample=args.sample, repetition=args.repetition, **options)
@@ -531,6 +539,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.verb is None:
         parser.print_help()
         return 0
+    _quiet_libraries(args.verb)
     previous = _raise_on_signals()
     try:
         return args.run(args)
@@ -552,6 +561,21 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+
+
+def _quiet_libraries(verb: str) -> None:
+    """What the tool says goes to stderr as one line per fact, prefixed like its errors: the
+    library's notes (units and axes it inferred) through logging; numerical libraries'
+    RuntimeWarnings (with their source lines) are not for users, whose bad input gets an error."""
+    import logging
+    import warnings
+
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(f"motion2avatar {verb}: %(message)s"))
+    logger = logging.getLogger("motion2avatar")
+    logger.handlers[:] = [handler]
+    logger.propagate = False
+    warnings.simplefilter("ignore", RuntimeWarning)
 
 
 def _raise_on_signals() -> dict:

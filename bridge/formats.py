@@ -28,12 +28,23 @@ format             content
 
 Joint positions go through :func:`bridge.ik.joints_to_smpl`; KIT-ML's 21 joints (in
 ``mdm_results``, ``humanml3d`` and ``joints``) are first mapped onto SMPL's by :mod:`bridge.humanml3d`.
+Before solving, a skeleton with zero-length bones or unlike a person's is refused (naming the
+frames and joints), and the motion is centred, so precision does not depend on where the
+capture was (the placement is restored in ``trans``).
+
+Units and up axis (options ``units`` = "m" | "cm" | "mm" | "auto" and ``up`` = "y" | "z" |
+"auto"). Where the format does not fix them — ``joints`` arrays (units and up axis) and BVH
+(units) — "auto" infers them from the skeleton (:func:`bridge.skeleton.infer_units`, the body
+height from its bones; :func:`~bridge.skeleton.infer_up`, the pelvis-to-head direction and the
+feet) and says on stderr what it changed. Formats that fix them keep theirs (HumanML3D and MDM
+metres Y up, AMASS and EDGE Z up, BVH Y up as written) unless the option is given.
 Pickled inputs are read with :mod:`bridge.safe_pickle`. Every error names the file and key, the expected and found shape.
 """
 
 from __future__ import annotations
 
 import inspect
+import logging
 import pickle
 from pathlib import Path
 
@@ -44,7 +55,7 @@ from bridge.motion import Z_UP_TO_Y_UP, Motion, change_frame, check_array, save_
 from bridge.rotations import rot6d_to_axis_angle
 from bridge.humanml3d import KIT_FPS, KIT_JOINTS, kit_to_smpl_joints
 from bridge.safe_pickle import load_npy, load_npz, load_pickle
-from bridge.skeleton import NUM_JOINTS
+from bridge.skeleton import NUM_JOINTS, UNITS, UP_TO_Y, body_height, degenerate_bones, infer_units, infer_up
 
 __all__ = ["load_motion", "save_motion", "describe", "mdm_layout", "FORMATS", "LAYOUTS", "change_frame"]
 
@@ -163,22 +174,66 @@ def _pick(path, raw, sample, repetition):
     return repetition * num_samples + sample
 
 
-def _solve(joints, input_fps, refine, source, rest_joints=None):
+log = logging.getLogger("motion2avatar")
+UP_OPTIONS = ("y", "z", "auto")
+
+
+def _check_conventions(path, units, up):
+    if units not in (*UNITS, "auto"):
+        raise UserError(f"--units: expected m, cm, mm or auto, got {units!r}")
+    if up not in UP_OPTIONS:
+        raise UserError(f"--up: expected y, z or auto, got {up!r}")
+
+
+def _conventions(path, P, units, up, infer: bool):
+    """SMPL-order positions P (T, 22|24, 3), float64, in the file's units and axes -> metres, Y
+    up, and what was taken. `infer`: whether "auto" may infer (the format does not fix them);
+    otherwise "auto" keeps metres and Y up."""
+    problem = degenerate_bones(P)
+    if problem:
+        raise MotionFormatError(f"{path}: {problem}")
+    notes = []
+    try:
+        if units == "auto":
+            units = infer_units(P)[0] if infer else "m"
+            if units != "m":
+                notes.append(f"read as {dict(cm='centimetres', mm='millimetres')[units]}")
+        P = P * UNITS[units]
+        if up == "auto":
+            up = infer_up(P) if infer else "y"
+            if up != "y":
+                notes.append(f"read as {up.upper()} up")
+    except ValueError as e:
+        raise MotionFormatError(f"{path}: {e}") from None
+    height = body_height(P @ UP_TO_Y[up].T)
+    if notes:
+        log.warning(f"{path}: {' and '.join(notes)}, inferred from the skeleton (body height {height:.2f} m; "
+                    "--units / --up override)")
+    return P @ UP_TO_Y[up].T, {"units": units, "up": up, "body_height_m": round(height, 3)}
+
+
+def _solve(path, joints, input_fps, refine, source, rest_joints=None, units="auto", up="auto", infer=False):
     """SMPL poses for position-only formats: SMPL-order joints in metres at HumanML3D's
     20 fps, or KIT-ML's 21 joints in millimetres at 12.5 fps, unless ``input_fps`` says
-    otherwise."""
+    otherwise; units and up axis as `_conventions` takes them."""
     from bridge.ik import joints_to_smpl
 
+    _check_conventions(path, units, up)
     fps = 20.0
-    if joints.shape[1] == KIT_JOINTS:
-        joints, fps = kit_to_smpl_joints(joints), KIT_FPS
-    m = joints_to_smpl(joints, fps=float(input_fps or fps), rest_joints=rest_joints, refine=refine)
+    P = np.asarray(joints, dtype=np.float64)
+    if P.shape[1] == KIT_JOINTS:
+        P, fps = kit_to_smpl_joints(P), KIT_FPS
+    P, conventions = _conventions(path, P, units, up, infer)
+    centre = P[0, 0].copy()  # solve near the origin; the placement goes back into trans
+    m = joints_to_smpl(P - centre, fps=float(input_fps or fps), rest_joints=rest_joints, refine=refine)
+    m.trans = m.trans + centre
     m.source_format = source
+    m.conventions = conventions
     return m
 
 
 def _read_mdm_results(path, raw, sample, repetition, person=0, input_fps=None, refine=False,
-                      rest_joints=None):
+                      rest_joints=None, units="auto", up="auto"):
     key = "motion" if person == 0 else "other_motion"
     if key not in raw:
         raise MotionFormatError(f"{path}: {key}: key missing (person={person}); keys are {sorted(raw)}")
@@ -196,7 +251,7 @@ def _read_mdm_results(path, raw, sample, repetition, person=0, input_fps=None, r
         if not 0 < length <= T:
             raise MotionFormatError(f"{path}: lengths[{index}]: expected 1..{T}, found {length}")
     joints = np.asarray(motion[index, :, :, :length], dtype=np.float64).transpose(2, 0, 1)
-    m = _solve(joints, input_fps, refine, "mdm_results", rest_joints)
+    m = _solve(path, joints, input_fps, refine, "mdm_results", rest_joints, units, up)
     m.text = _layout(path, raw)[3][index]
     return m
 
@@ -229,7 +284,7 @@ def _read_rot6d(path, raw, sample, repetition, input_fps=None):
 
 
 def _read_humanml3d(path, raw, sample, repetition, input_fps=None, mean=None, std=None, refine=False,
-                    rest_joints=None):
+                    rest_joints=None, units="auto", up="auto"):
     from bridge.humanml3d import features_to_joints
 
     feats = check_array(raw, "array", (None, None), source=str(path))
@@ -237,18 +292,30 @@ def _read_humanml3d(path, raw, sample, repetition, input_fps=None, mean=None, st
         mean = np.load(mean)
     if std is not None and not hasattr(std, "shape"):
         std = np.load(std)
-    return _solve(features_to_joints(feats, mean=mean, std=std), input_fps, refine, "humanml3d",
-                  rest_joints)
+    return _solve(path, features_to_joints(feats, mean=mean, std=std), input_fps, refine, "humanml3d",
+                  rest_joints, units, up)
 
 
-def _read_joints(path, raw, sample, repetition, input_fps=None, refine=False, rest_joints=None):
-    joints = check_array(raw, "array", (None, None, 3), source=str(path))
+def _read_joints(path, raw, sample, repetition, input_fps=None, refine=False, rest_joints=None, units="auto",
+                 up="auto"):
+    joints = check_array(raw, "array", (None, None, 3), source=str(path), axes=("frame", "joint", "coordinate"))
     if joints.shape[1] not in _JOINT_COUNTS:
         raise MotionFormatError(f"{path}: array: expected [T, 21|22|24, 3] joints, found {joints.shape}")
-    return _solve(joints, input_fps, refine, "joints", rest_joints)
+    if len(joints) == 0:
+        raise MotionFormatError(f"{path}: array: expected at least one frame, found 0")
+    return _solve(path, joints, input_fps, refine, "joints", rest_joints, units, up, infer=True)
 
 
-def _read_amass(path, raw, sample, repetition, input_fps=None):
+def _rotation_conventions(path, m: Motion, units, up, fixed_up: str) -> Motion:
+    """A rotation format's motion in its fixed up axis (or `up`, when given) and units (metres,
+    or `units`, when given: only the translation scales)."""
+    _check_conventions(path, units, up)
+    if units not in ("auto", "m"):
+        m.trans = m.trans * UNITS[units]
+    return change_frame(m, UP_TO_Y[fixed_up if up == "auto" else up])
+
+
+def _read_amass(path, raw, sample, repetition, input_fps=None, units="auto", up="auto"):
     poses = check_array(raw["poses"], "poses", (None, None), source=str(path))
     if poses.shape[1] not in (156, 165, 72, 66):
         raise MotionFormatError(f"{path}: poses: expected (T, 156|165|72|66) columns, found {poses.shape}")
@@ -265,7 +332,7 @@ def _read_amass(path, raw, sample, repetition, input_fps=None):
             fps = float(np.asarray(raw[key]))
     betas = check_array(raw["betas"], "betas", (None,), source=str(path)) if "betas" in raw else None
     m = Motion(poses=full, trans=trans, fps=float(fps or 120.0), betas=betas, source_format="amass")
-    return change_frame(m, Z_UP_TO_Y_UP)
+    return _rotation_conventions(path, m, units, up, "z")
 
 
 def _read_aistpp(path, raw, sample, repetition, input_fps=None):
@@ -287,10 +354,11 @@ def _read_edge(path, raw, sample, repetition, input_fps=None):
     return change_frame(m, Z_UP_TO_Y_UP)
 
 
-def _read_bailando(path, raw, sample, repetition, input_fps=None, refine=False, rest_joints=None):
+def _read_bailando(path, raw, sample, repetition, input_fps=None, refine=False, rest_joints=None, units="auto",
+                   up="auto"):
     joints = check_array(raw["pred_position"], "pred_position", (None, 72), source=str(path))
-    m = _solve(joints.reshape(len(joints), NUM_JOINTS, 3), input_fps or 60.0, refine, "bailando", rest_joints)
-    return m
+    return _solve(path, joints.reshape(len(joints), NUM_JOINTS, 3), input_fps or 60.0, refine, "bailando",
+                  rest_joints, units, up)
 
 
 def _read_finedance(path, raw, sample, repetition, input_fps=None):
@@ -308,12 +376,31 @@ def _read_finedance(path, raw, sample, repetition, input_fps=None):
     return Motion(poses=full, trans=trans, fps=float(input_fps or 30.0), source_format="finedance")
 
 
-def _read_bvh(path, raw, sample, repetition, input_fps=None):
+def _read_bvh(path, raw, sample, repetition, input_fps=None, units="auto", up="auto"):
+    """BVH as written (Y up); its units inferred from the rest skeleton unless given."""
     from bridge.bvh import read_bvh
 
+    _check_conventions(path, units, up)
     m = Motion(**read_bvh(path), source_format="bvh")
     if input_fps:
         m.fps = float(input_fps)
+    rest = m.rest_joints[None]
+    problem = degenerate_bones(rest)
+    if problem:
+        raise MotionFormatError(f"{path}: the rest skeleton's {problem}")
+    if units == "auto":
+        try:
+            units = infer_units(rest)[0]
+        except ValueError as e:
+            raise MotionFormatError(f"{path}: {e}") from None
+        if units != "m":
+            log.warning(f"{path}: read as {dict(cm='centimetres', mm='millimetres')[units]}, inferred from the "
+                        f"skeleton (body height {body_height(rest) * UNITS[units]:.2f} m; --units overrides)")
+    m.rest_joints, m.trans = m.rest_joints * UNITS[units], m.trans * UNITS[units]
+    if up != "auto":
+        m = change_frame(m, UP_TO_Y[up])
+    m.conventions = {"units": units, "up": "y" if up == "auto" else up,
+                     "body_height_m": round(body_height(m.rest_joints[None]), 3)}
     return m
 
 
@@ -346,13 +433,20 @@ def load_motion(path, *, format: str | None = None, sample: int = 0, repetition:
     Options: ``input_fps`` (override the format's frame rate), ``person`` (1 = PriorMDM's
     ``other_motion``), ``mean`` / ``std`` (HumanML3D de-normalisation, arrays or .npy paths),
     ``refine`` (IK refinement for position inputs), ``rest_joints`` ((24, 3) skeleton to solve
-    position inputs on, e.g. the avatar's; formats that carry rotations ignore it).
+    position inputs on, e.g. the avatar's; formats that carry rotations ignore it), ``units``
+    and ``up`` (see the module docstring).
     """
     raw, fmt = _read(path, format)
     reader = _READERS[fmt]
     accepted = set(inspect.signature(reader).parameters)
     if "rest_joints" not in accepted:
         options.pop("rest_joints", None)
+    for key in ("units", "up"):  # "auto" everywhere; a given value only where the format can take it
+        if key not in accepted and options.get(key, "auto") == "auto":
+            options.pop(key, None)
+        elif key not in accepted:
+            raise MotionFormatError(f"{path}: format {fmt} fixes its {'units' if key == 'units' else 'axes'}: "
+                                    f"--{key} does not apply")
     unknown = sorted(set(options) - accepted)
     if unknown:
         raise MotionFormatError(f"{path}: format {fmt} takes no option {', '.join(unknown)}")
@@ -402,9 +496,15 @@ def describe(path) -> dict:
             info["prompts"] = prompts[:samples]
         if "lengths" in raw:
             info["lengths"] = [int(v) for v in np.asarray(raw["lengths"])]
+        first = np.asarray(motion[0], dtype=np.float64).transpose(2, 0, 1)
+        if first.shape[1] == KIT_JOINTS:
+            first = kit_to_smpl_joints(first)
+        info.update(units="m", up="y", body_height_m=round(body_height(first), 3))  # as the format fixes them
         return info
     m = _run(_READERS[fmt], path, fmt, raw, 0, 0)
     info.update(frames=m.num_frames, fps=m.fps, seconds=round(m.num_frames / m.fps, 3))
+    if m.conventions:
+        info.update(m.conventions)
     if m.text:
         info["prompt"] = m.text
     return info

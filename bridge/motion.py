@@ -15,11 +15,12 @@ from bridge.rotations import axis_angle_to_matrix, axis_angle_to_quat, matrix_to
 from bridge.skeleton import NEUTRAL_REST_JOINTS, NUM_JOINTS, pose_joints
 
 
-def check_array(value, name: str, shape: tuple, *, source: str = "motion") -> np.ndarray:
+def check_array(value, name: str, shape: tuple, *, source: str = "motion", axes: tuple = ()) -> np.ndarray:
     """Validate an array's shape (``None`` = any size), numeric kind and finiteness; return numpy.
 
     Accepts torch tensors (pickled MDM files hold them). Errors read
-    ``SOURCE: KEY: expected shape (*, 24, 3), found (10, 22, 3)``.
+    ``SOURCE: KEY: expected shape (*, 24, 3), found (10, 22, 3)``; a non-finite value is placed
+    by `axes`' names ("frame 10, joint 3, coordinate 0") or its plain index.
     """
     if isinstance(value, torch.Tensor):
         value = value.detach().cpu().numpy()
@@ -30,8 +31,9 @@ def check_array(value, name: str, shape: tuple, *, source: str = "motion") -> np
     if arr.dtype.kind not in "fiu":
         raise MotionFormatError(f"{source}: {name}: expected numbers, found dtype {arr.dtype}")
     if not np.isfinite(arr).all():
-        bad = np.argwhere(~np.isfinite(arr))[0]
-        raise MotionFormatError(f"{source}: {name}: expected finite values, found {arr[tuple(bad)]} at index {tuple(bad)}")
+        bad = tuple(int(i) for i in np.argwhere(~np.isfinite(arr))[0])
+        where = ", ".join(f"{a} {i}" for a, i in zip(axes, bad)) if axes else f"index {list(bad)}"
+        raise MotionFormatError(f"{source}: {name}: expected finite values, found {arr[bad]} at {where}")
     return arr
 
 
@@ -48,6 +50,8 @@ class Motion:
             made for (e.g. estimated by IK); ``None`` means SMPL's neutral skeleton.
         source_format: the format it was read from.
         text: the text prompt, when the file has one.
+        conventions: what reading it took the file's units and axes to be: {"units", "up",
+            "body_height_m"} (position inputs and BVH; see `bridge.skeleton.infer_units`).
     World frame: Y up, the body facing +Z in its rest orientation.
     """
 
@@ -58,6 +62,7 @@ class Motion:
     rest_joints: np.ndarray | None = None
     source_format: str = ""
     text: str = ""
+    conventions: dict | None = None
 
     def __post_init__(self):
         self.poses = check_array(self.poses, "poses", (None, NUM_JOINTS, 3)).astype(np.float64)

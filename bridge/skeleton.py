@@ -102,3 +102,116 @@ def forward_kinematics(local_rotmats, rest_joints, trans=None):
 def pose_joints(poses, rest_joints, trans=None):
     """Joint positions (..., 24, 3) of axis-angle poses (..., 24, 3); see :func:`forward_kinematics`."""
     return forward_kinematics(axis_angle_to_matrix(poses), rest_joints, trans)[1]
+
+
+# ------------------------------------------------------------------------------------------
+# What a skeleton says of its file: units, up axis, and whether it is a human one at all.
+# Joint positions in SMPL order (22 or 24 joints); only differences of joints are used, so
+# none of this depends on where the capture volume was.
+
+UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+HEIGHT_RANGE = (0.8, 2.5)  # metres: the standing heights of people, children to the tallest
+_SPINE = (0, 3, 6, 9, 12, 15)  # pelvis .. head
+_LEGS = ((1, 4, 7), (2, 5, 8))  # hip, knee, ankle
+_BONES = tuple((PARENTS[j], j) for j in range(1, HUMANML3D_JOINTS))
+
+
+def _chain(P: np.ndarray, joints) -> np.ndarray:
+    return np.linalg.norm(np.diff(P[:, list(joints)], axis=1), axis=-1).sum(-1)
+
+
+def _height_units(P: np.ndarray) -> np.ndarray:
+    """Per frame, the pelvis-to-head chain plus the mean hip-to-ankle chain: bone lengths only,
+    so the same in any pose."""
+    return _chain(P, _SPINE) + 0.5 * (_chain(P, _LEGS[0]) + _chain(P, _LEGS[1]))
+
+
+# the neutral SMPL body is 1.70 m tall (crown to sole); its chain above is shorter than that
+_HEIGHT_PER_CHAIN = 1.70 / float(_height_units(NEUTRAL_REST_JOINTS[None])[0])
+
+
+def body_height(joints) -> float:
+    """A standing body height estimated from joint positions (T, 22|24, 3), in the joints' own
+    units: the median over frames of a pose-independent chain of bones, scaled so that SMPL's
+    neutral skeleton measures 1.70."""
+    P = np.asarray(joints, dtype=np.float64)
+    return float(np.median(_height_units(P))) * _HEIGHT_PER_CHAIN
+
+
+def infer_units(joints) -> tuple[str, float]:
+    """The unit (a key of UNITS) in which the joints (T, 22|24, 3) describe a human, and the body
+    height in metres it gives. A height no unit makes human raises ValueError naming it."""
+    h = body_height(joints)
+    lo, hi = HEIGHT_RANGE
+    fits = [(abs(np.log(h * s / 1.7)), u) for u, s in UNITS.items() if lo <= h * s <= hi]
+    if not fits:
+        raise ValueError(f"the skeleton measures {h:.4g} in the file's units (body height from its bones): no unit "
+                         f"(m, cm, mm) makes that a person's {lo:g}-{hi:g} m; pass --units if the file says otherwise")
+    unit = min(fits)[1]
+    return unit, h * UNITS[unit]
+
+
+# world rotations taking each up axis to +Y (proper rotations: no mirroring)
+UP_TO_Y = {
+    "y": np.eye(3),
+    "-y": np.array([[1.0, 0, 0], [0, -1, 0], [0, 0, -1]]),  # half a turn about X
+    "z": np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]),  # (x, y, z) -> (x, z, -y)
+    "-z": np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]),  # (x, y, z) -> (x, -z, y)
+}
+
+
+def infer_up(joints) -> str:
+    """The up axis ("y", "-y", "z" or "-z", a key of UP_TO_Y) of joints (T, 22|24, 3): the
+    axis of the mean pelvis-to-head direction; when the person is not mostly upright (lying,
+    crawling), the axis along which the lowest joint of each frame (the feet, on the floor) moves
+    least, signed by the head being above it. X up, which no common tool writes, raises
+    ValueError."""
+    P = np.asarray(joints, dtype=np.float64)
+    d = P[:, 15] - P[:, 0]
+    d = (d / np.maximum(np.linalg.norm(d, axis=-1, keepdims=True), 1e-12)).mean(0)
+    axis = int(np.argmax(np.abs(d)))
+    if np.abs(d[axis]) < 0.6:  # not upright on average: the floor is where the feet stay
+        rel = P - P[:, :1]
+        spread = np.array([np.std(P[:, :, a].min(1)) / max(np.ptp(rel[:, :, a]), 1e-12) for a in range(3)])
+        axis = int(np.argmin(spread))
+        sign = np.sign(np.mean(P[:, 15, axis] - P[:, :, axis].min(1)))
+    else:
+        sign = np.sign(d[axis])
+    if axis == 0:
+        raise ValueError("the skeleton's up axis looks like X, which this tool does not read; pass --up y or --up z")
+    return ("" if sign > 0 else "-") + "xyz"[axis]
+
+
+def degenerate_bones(joints, names_of=None) -> str | None:
+    """What makes joints (T, 22|24, 3) unusable as a human skeleton, as one sentence naming the
+    frames and joints at fault, or None: bones of zero length (coincident joints), or bones
+    whose lengths are far (5x) from a person's proportions relative to the rest (e.g. positions
+    truncated to integers)."""
+    P = np.asarray(joints, dtype=np.float64)
+    names = JOINT_NAMES if names_of is None else names_of
+    parent, child = np.array(_BONES).T
+    L = np.linalg.norm(P[:, child] - P[:, parent], axis=-1)  # (T, 21)
+    scale = np.median(L)
+    tiny = L <= 1e-6 * max(scale, 1e-300) if scale > 0 else np.ones_like(L, bool)
+    if tiny.any():
+        frames = np.flatnonzero(tiny.any(1))
+        bones = np.flatnonzero(tiny.any(0))
+        return (f"bones of zero length (coincident joints) in {_frames(frames, len(P))}: "
+                + ", ".join(f"{names[_BONES[b][0]]}-{names[_BONES[b][1]]}" for b in bones[:6])
+                + (f" and {len(bones) - 6} more" if len(bones) > 6 else ""))
+    rest = np.linalg.norm(NEUTRAL_REST_JOINTS[child] - NEUTRAL_REST_JOINTS[parent], axis=-1)
+    ratio = np.median(L, 0) / rest
+    ratio = ratio / np.median(ratio)
+    off = np.flatnonzero((ratio > 5) | (ratio < 0.2))
+    if len(off) > 2:
+        return ("a skeleton unlike a person's: bones " + ", ".join(
+            f"{names[_BONES[b][0]]}-{names[_BONES[b][1]]} ({ratio[b]:.2g}x)" for b in off[:6])
+            + " of their usual length relative to the others (positions rounded to integers, or another joint order?)")
+    return None
+
+
+def _frames(frames: np.ndarray, total: int) -> str:
+    if len(frames) == total:
+        return f"every frame (0-{total - 1})"
+    shown = ", ".join(str(int(f)) for f in frames[:8])
+    return f"frame{'s' if len(frames) > 1 else ''} {shown}" + (f" and {len(frames) - 8} more" if len(frames) > 8 else "")

@@ -216,5 +216,37 @@ def test_absurd_flags(corpus, capsys, name, argv):
         assert "error:" in err and "Traceback" not in err
 
 
+# joint files as real ones differ from HumanML3D's conventions: name -> (make from metre joints, exit 0?)
+ALMOST_RIGHT = {
+    "mm": (lambda J: J * 1000.0, True), "cm": (lambda J: J * 100.0, True),
+    "zup": (lambda J: J[..., [0, 2, 1]] * [1.0, -1.0, 1.0], True), "far": (lambda J: J + 1e7, True),
+    "origin": (lambda J: J * 0.0, False), "int32": (lambda J: J.astype(np.int32), False),
+    "nan": (lambda J: np.where(np.arange(J.size).reshape(J.shape) == 31, np.nan, J), False),
+}
+ALMOST_CASES = [(verb, name) for verb in ("info", "convert", "render") for name in ALMOST_RIGHT]
+
+
+@pytest.mark.parametrize("verb, name", ALMOST_CASES, ids=["-".join(c) for c in ALMOST_CASES])
+def test_almost_right_joint_files(tmp_path, capsys, verb, name):
+    """Other units, Z up or far from the origin: read, with at most one line saying what was
+    inferred; degenerate or non-finite: one line naming the fault, never a linear-algebra or
+    numpy message."""
+    make, ok = ALMOST_RIGHT[name]
+    J = NEUTRAL_REST_JOINTS[None, :22] + np.linspace(0, 0.3, 8)[:, None, None] * [0, 0, 1]
+    src = tmp_path / f"{name}.npy"
+    np.save(src, make(J))
+    out = tmp_path / ("out.bvh" if verb == "convert" else "out.png")
+    argv = {"info": ["info", str(src)], "convert": ["convert", str(src), str(out)],
+            "render": ["render", str(src), "--out", str(out), *SMALL]}[verb]
+    code = main(argv)
+    err = [x for x in capsys.readouterr().err.splitlines() if x.strip() and "%|" not in x]
+    assert code == (0 if ok else 2), err
+    assert len(err) <= 1 and not any(w in " ".join(err) for w in ("SVD", "converge", "np.int64", "Warning"))
+    if not ok:
+        assert err[0].startswith(f"motion2avatar {verb}: error: {src}: ")
+    elif name in ("mm", "cm", "zup"):
+        assert len(err) == 1 and "inferred" in err[0]
+
+
 def test_the_corpus_is_large_enough():
-    assert len(FILE_CASES) + len(FLAG_CASES) >= 200
+    assert len(FILE_CASES) + len(FLAG_CASES) + len(ALMOST_CASES) >= 200

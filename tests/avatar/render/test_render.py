@@ -179,3 +179,32 @@ def test_background_writer_keeps_order_and_reports_errors():
         w.close()
     w.abort()
     assert bad.ended == "aborted" and bad.count == 3
+
+
+def test_joint_files_in_mm_or_z_up_render_the_same_figure(tmp_path, capsys):
+    """The two dangerous almost-right inputs: joints in millimetres and joints with Z up render
+    the figure at the height and place of the metre, Y-up original (within 2 % of the frame),
+    with one line saying what was inferred."""
+    from bridge.skeleton import UP_TO_Y
+
+    J = procedural_walk(seconds=1.0, fps=10.0).joints()[:, :22]
+    files = {"m": J, "mm": J * 1000.0, "zup": J @ UP_TO_Y["z"]}
+    boxes = {}
+    for name, arr in files.items():
+        np.save(tmp_path / f"{name}.npy", arr.astype(np.float32))
+        out = tmp_path / name
+        code = main(["render", str(tmp_path / f"{name}.npy"), "--out", str(out), "--size", "96", "--fps", "10",
+                     "--gaussians", "4000", "--background", "transparent", "--floor", "none"])
+        err = [x for x in capsys.readouterr().err.splitlines() if x.strip() and "%|" not in x]
+        assert code == 0
+        assert len(err) == (0 if name == "m" else 1), err
+        if name != "m":
+            assert ("millimetres" if name == "mm" else "Z up") in err[0]
+        rows = []
+        for png in sorted(out.glob("*.png")):
+            alpha = cv2.imread(str(png), cv2.IMREAD_UNCHANGED)[..., 3] > 128
+            ys, xs = np.nonzero(alpha)
+            rows.append([ys.min(), ys.max(), xs.min(), xs.max()])
+        boxes[name] = np.array(rows, float) / 96
+    for name in ("mm", "zup"):
+        assert np.abs(boxes[name] - boxes["m"]).max() <= 0.02, name
