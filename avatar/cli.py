@@ -129,9 +129,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     fit = verbs.add_parser(
         "fit", help="fit a Gaussian avatar to multi-view frames (ZJU-MoCap or 3DGS-Avatar layout)",
-        description="Fit a deformable Gaussian avatar (skinning field, non-rigid deformer, colour "
-                    "network) to a multi-view dataset on the CPU. Writes AVATAR (.pt) with periodic "
-                    "atomic checkpoints and AVATAR.curve.png; --resume continues an interrupted fit.")
+        description="Fit a Gaussian avatar to a multi-view dataset on the CPU: by default the lean "
+                    "model (per-Gaussian colour and skinning weights started at the body's, shading by a "
+                    "learned light that follows the pose; no networks), or 3DGS-Avatar's networks with "
+                    "--model 3dgs-avatar. Writes AVATAR (.pt) with periodic atomic checkpoints and "
+                    "AVATAR.curve.png; --resume continues an interrupted fit.")
     fit.add_argument("data", metavar="DATA", help="dataset folder (annots.npy or cam_params.json)")
     fit.add_argument("--out", required=True, metavar="AVATAR", help="avatar file to write (.pt)")
     _body_option(fit)
@@ -191,7 +193,8 @@ def _render_options(p: argparse.ArgumentParser) -> None:
                    help="checker: a receding ground plane with contact shadows behind the figure; none: the "
                         "plain background (default checker)")
     p.add_argument("--background", default="white", metavar="COLOUR",
-                   help="white, black, #rrggbb or transparent (PNG frames only) (default white)")
+                   help="white, black, #rrggbb, or transparent: figure-only RGBA PNG frames, no floor (OUT a "
+                        "folder); a folder render is otherwise opaque RGB with the floor (default white)")
     p.add_argument("--exr", action="store_true", help="also write EXR frames (OUT must be a folder)")
     p.add_argument("--quality", type=int, metavar="CRF",
                    help="video quality as the encoder's CRF, lower is better (default 23 for .mp4, 32 for .webm)")

@@ -9,7 +9,8 @@ import numpy as np
 import torch
 
 from bridge.outputs import MARKER, atomic_output, check_file_target, check_folder_target
-from bridge.motion import Motion, MotionFormatError
+from bridge.errors import OutputError, UsageError
+from bridge.motion import Motion
 
 from avatar.body.model import BodyModel
 from avatar.body.motion import pose_motion
@@ -39,7 +40,7 @@ def save_arah_sequence(motion: Motion, body: BodyModel, folder, betas=None) -> l
     try:
         models.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise MotionFormatError(f"{folder}: cannot create the output folder ({e})") from None
+        raise OutputError(f"{folder}: cannot create the output folder ({e})") from None
     nb = body.num_betas
     b = np.zeros(max(nb, 10), np.float32) if betas is None else np.asarray(betas, np.float32).ravel()
     minimal_shape = body.shape(None if betas is None else torch.from_numpy(b)[None])[0][0].numpy()
@@ -70,11 +71,11 @@ def save_meshes(motion: Motion, body: BodyModel, out, frame: int | None = None) 
     out = Path(out)
     single = out.suffix.lower() in MESH_FORMATS
     if out.suffix and not single:
-        raise MotionFormatError(f"{out}: unknown mesh extension '{out.suffix}'; use "
-                                f"{', '.join(MESH_FORMATS)}, or a folder for all frames")
+        raise UsageError(f"{out}: unknown mesh extension '{out.suffix}'; use "
+                         f"{', '.join(MESH_FORMATS)}, or a folder for all frames")
     T = motion.num_frames
     if frame is not None and not 0 <= frame < T:
-        raise MotionFormatError(f"--frame {frame}: the motion has frames 0..{T - 1}")
+        raise UsageError(f"--frame {frame}: the motion has frames 0..{T - 1}")
     frames = [frame if frame is not None else 0] if single or frame is not None else list(range(T))
     if single:
         check_file_target(out)
@@ -85,7 +86,7 @@ def save_meshes(motion: Motion, body: BodyModel, out, frame: int | None = None) 
             out.mkdir(exist_ok=True)
             (out / MARKER).write_text("meshes written by motion2avatar mesh\n")
         except OSError as e:
-            raise MotionFormatError(f"{out}: cannot create the output folder ({e})") from None
+            raise OutputError(f"{out}: cannot create the output folder ({e})") from None
         targets = {t: out / f"{t:06d}.ply" for t in frames}
     faces = body.faces.numpy()
     written = []

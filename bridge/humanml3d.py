@@ -57,7 +57,7 @@ import torch
 
 from bridge.skeleton import NEUTRAL_REST_JOINTS
 
-__all__ = ["features_to_joints", "feature_size", "KIT_JOINTS", "KIT_FPS", "kit_to_smpl_joints"]
+__all__ = ["features_to_joints", "feature_rotations", "feature_size", "KIT_JOINTS", "KIT_FPS", "kit_to_smpl_joints"]
 
 
 def feature_size(num_joints: int) -> int:
@@ -68,6 +68,39 @@ def feature_size(num_joints: int) -> int:
 _JOINTS_OF_SIZE = {feature_size(22): 22, feature_size(21): 21}
 
 
+def _features(features, mean, std, name: str):
+    """(float64 de-normalised features, input dtype, joint count, numpy input?)."""
+    is_numpy = not isinstance(features, torch.Tensor)
+    x = torch.as_tensor(np.asarray(features) if is_numpy else features)
+    if x.ndim < 2 or x.shape[-1] not in _JOINTS_OF_SIZE:
+        raise ValueError(f"{name}: features: expected shape (..., T, 263) or (..., T, 251), got {tuple(x.shape)}")
+    f = x.to(torch.float64)
+    if std is not None:
+        f = f * torch.as_tensor(np.asarray(std), dtype=torch.float64)
+    if mean is not None:
+        f = f + torch.as_tensor(np.asarray(mean), dtype=torch.float64)
+    return f, x.dtype, _JOINTS_OF_SIZE[x.shape[-1]], is_numpy
+
+
+def feature_rotations(features, *, mean=None, std=None):
+    """The local joint rotations HumanML3D's features carry: (..., T, 263) -> (..., T, 21, 3, 3)
+    for joints 1..21 (KIT-ML: (..., T, 251) -> (..., T, 20, 3, 3)).
+
+    The block after the positions, ``[4+3(J-1) : 4+9(J-1)]`` ([67:193] for HumanML3D), is 6D
+    in the **columns** convention: HumanML3D's ``quaternion_to_cont6d`` concatenates the first
+    two columns of each matrix (unlike MDM's SMPL path, which takes rows). The rotations are
+    HumanML3D's own IK of its skeleton (each bone turned from its raw rest direction), not SMPL
+    poses; the positions (:func:`features_to_joints`) are what this project solves SMPL from.
+    ``mean`` / ``std`` as in :func:`features_to_joints`. numpy or torch in, the same out."""
+    from bridge.rotations import rot6d_to_matrix
+
+    f, dtype, J, is_numpy = _features(features, mean, std, "feature_rotations")
+    start = 4 + 3 * (J - 1)
+    d6 = f[..., start:start + 6 * (J - 1)].reshape(*f.shape[:-1], J - 1, 6)
+    R = rot6d_to_matrix(d6, convention="columns").to(dtype)
+    return R.numpy() if is_numpy else R
+
+
 def features_to_joints(features, *, mean=None, std=None):
     """HumanML3D features (..., T, 263) or KIT-ML (..., T, 251) -> joints (..., T, J, 3).
 
@@ -75,18 +108,7 @@ def features_to_joints(features, *, mean=None, std=None):
     (``features * std + mean``), for models whose raw output is still normalised.
     Accepts numpy or torch, returns the same kind and dtype; computed in float64.
     """
-    is_numpy = not isinstance(features, torch.Tensor)
-    x = torch.as_tensor(np.asarray(features) if is_numpy else features)
-    if x.ndim < 2 or x.shape[-1] not in _JOINTS_OF_SIZE:
-        raise ValueError(f"features_to_joints: features: expected shape (..., T, 263) or (..., T, 251), "
-                         f"got {tuple(x.shape)}")
-    dtype = x.dtype
-    f = x.to(torch.float64)
-    if std is not None:
-        f = f * torch.as_tensor(np.asarray(std), dtype=torch.float64)
-    if mean is not None:
-        f = f + torch.as_tensor(np.asarray(mean), dtype=torch.float64)
-    J = _JOINTS_OF_SIZE[x.shape[-1]]
+    f, dtype, J, is_numpy = _features(features, mean, std, "features_to_joints")
     # 1. Facing angle (a rotation by 2a about +Y) from the previous frames' yaw velocities.
     a = torch.cumsum(f[..., 0], dim=-1) - f[..., 0]
     c, s = torch.cos(2 * a), torch.sin(2 * a)

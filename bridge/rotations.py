@@ -144,7 +144,31 @@ def _gram_schmidt(c, rows: bool):
     return [b[i] for i in range(3) for b in (b1, b2, b3)], (3, 3)
 
 
-def _matrix_to_quat(m):
+def _orthonormal_tol(x) -> float:
+    """The departure from orthonormality (max |RᵀR − I|) below which a matrix is taken as a
+    rotation given to its dtype's precision: a few units in the last place of float32, or of a
+    float64 that was computed, not rounded to a few digits."""
+    dtype = x.dtype if isinstance(x, torch.Tensor) else np.asarray(x).dtype
+    return 1e-12 if dtype in (torch.float64, np.dtype(np.float64)) else 1e-6
+
+
+def _nearest_rotation_quat(m):
+    """Unit quaternions (N, 4), w, x, y, z, of the rotations nearest (Frobenius) to matrices
+    given as 9 components (N,): the eigenvector of the largest eigenvalue of Bar-Itzhack's
+    symmetric 4×4 matrix (Bar-Itzhack 2000, "New Method for Extracting the Quaternion from a
+    Rotation Matrix"), which is the polar decomposition's rotation when det R > 0."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
+    K = torch.stack([
+        torch.stack([m00 - m11 - m22, m10 + m01, m20 + m02, m21 - m12], -1),
+        torch.stack([m10 + m01, m11 - m00 - m22, m21 + m12, m02 - m20], -1),
+        torch.stack([m20 + m02, m21 + m12, m22 - m00 - m11, m10 - m01], -1),
+        torch.stack([m21 - m12, m02 - m20, m10 - m01, m00 + m11 + m22], -1),
+    ], -2) / 3.0
+    v = torch.linalg.eigh(K)[1][..., -1]  # x, y, z, w
+    return torch.cat([v[..., 3:], v[..., :3]], -1)
+
+
+def _matrix_to_quat(m, tol: float = 1e-12):
     m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
     # 1. The symmetric matrix 4 q q^T written with entries of R (Shepperd 1978; Markley 2008,
     #    "Unit Quaternion from Rotation Matrix"). Its diagonal is 4 w^2, 4 x^2, 4 y^2, 4 z^2.
@@ -165,9 +189,23 @@ def _matrix_to_quat(m):
         return torch.where(use_w, a, torch.where(use_x, b, torch.where(use_y, c, d)))
 
     q = [pick(dw, wx, wy, wz), pick(wx, dx, xy, xz), pick(wy, xy, dy, yz), pick(wz, xz, yz, dz)]
-    # 3. Normalise with the canonical sign w >= 0 folded in.
-    inv = torch.rsqrt(_dot(q[1:], q[1:]) + q[0] * q[0])
-    inv = torch.where(q[0] < 0, -inv, inv)
+    # 3. A matrix that is not orthonormal to its precision (a network's output, a rounded file)
+    #    is not a rotation, and step 2 would give one O(|RᵀR − I|) away from the nearest: take
+    #    the nearest rotation's quaternion instead, for those matrices only.
+    c0, c1, c2 = (m00, m10, m20), (m01, m11, m21), (m02, m12, m22)
+    off = torch.stack([_dot(c0, c0) - 1.0, _dot(c1, c1) - 1.0, _dot(c2, c2) - 1.0,
+                       _dot(c0, c1), _dot(c0, c2), _dot(c1, c2)]).abs().amax(0)
+    bad = off > tol
+    if bool(bad.any()):
+        near = _nearest_rotation_quat([c[bad] for c in m])
+        q = [qi.index_put((bad,), near[:, i]) for i, qi in enumerate(q)]
+    # 4. Normalise with the canonical sign folded in: w > 0, or at w = 0 (half turns) the first
+    #    non-zero of x, y, z positive, as scipy does.
+    w, x, y, z = q
+    first = torch.where(x != 0, x, torch.where(y != 0, y, z))
+    flip = (w < 0) | ((w == 0) & (first < 0))
+    inv = torch.rsqrt(_dot(q[1:], q[1:]) + w * w)
+    inv = torch.where(flip, -inv, inv)
     return [qi * inv for qi in q], (4,)
 
 
@@ -270,11 +308,22 @@ def matrix_to_quat(R):
     Shepperd's method as refined by Markley (2008): the four quaternion components are read
     from the row of 4 q q^T with the largest diagonal entry, so the branch taken is always the
     best-conditioned one and exact 180-degree rotations keep their axis; arccos of the trace is
-    never used. A non-orthonormal ``R`` is not projected onto SO(3) exactly: the result is the
-    normalised quaternion of that row, within O(|R^T R - I|) of the nearest rotation
-    (orthonormalise with an SVD first if the input is far from a rotation).
+    never used.
+
+    A matrix that is not orthonormal to its dtype's precision (max |R^T R - I| above 1e-12 for
+    float64, 1e-6 for float32 and float16: a network's output, a scaled or sheared matrix, a
+    file rounded to a few digits) is projected onto SO(3) first: its quaternion is that of the
+    nearest rotation in the Frobenius norm (Bar-Itzhack's 4×4 eigenvector, the polar
+    decomposition's rotation), as scipy's ``Rotation.from_matrix`` gives. Orthonormal input
+    takes only the fast path. A matrix that is no rotation at all gives the proper rotation
+    nearest to it: a reflection (det < 0) one of its equally near rotations, a singular matrix
+    the nearest of those that fit its range; the zero matrix the identity. Nothing raises.
+
+    Sign: q and -q are the same rotation; the output has w > 0, and for half turns (w = 0) the
+    first non-zero of x, y, z positive (scipy's rule: it does not depend on which component
+    is largest, so ties are stable).
     """
-    return _apply(_matrix_to_quat, R, "matrix_to_quat: R", (3, 3))
+    return _apply(partial(_matrix_to_quat, tol=_orthonormal_tol(R)), R, "matrix_to_quat: R", (3, 3))
 
 
 def quat_to_matrix(q):
@@ -313,9 +362,11 @@ def matrix_to_axis_angle(R):
 
     Goes through :func:`matrix_to_quat` and :func:`quat_to_axis_angle`, so rotations near and at
     pi keep the right axis (unlike arccos of the clipped trace with a default axis when
-    sin(theta) is small), and small angles keep full relative precision.
+    sin(theta) is small), and small angles keep full relative precision. A matrix that is not
+    orthonormal gives the nearest rotation's axis-angle (see :func:`matrix_to_quat`).
     """
-    return _apply(_then(_matrix_to_quat, _quat_to_axis_angle), R, "matrix_to_axis_angle: R", (3, 3))
+    return _apply(_then(partial(_matrix_to_quat, tol=_orthonormal_tol(R)), _quat_to_axis_angle), R,
+                  "matrix_to_axis_angle: R", (3, 3))
 
 
 def axis_angle_to_matrix(aa):

@@ -15,7 +15,7 @@ PACKAGES = ("bridge", "splat_cpu", "avatar")
 BUILD_SCRIPTS = {ROOT / "avatar" / "body" / "assets" / "build_default_body.py"}  # run by developers, not users
 # optional extras: module -> (extra, the only files that may import it; they are loaded only for
 # the feature that needs it, and say which extra to install when it is missing)
-OPTIONAL = {"ray": ("ray", {"avatar/batch_ray.py"})}
+OPTIONAL = {"ray": ("ray", {"avatar/batch_ray.py"}), "hypothesis": ("test", {"bridge/testing.py"})}
 
 
 def imported_modules() -> dict[str, set[str]]:

@@ -156,7 +156,7 @@ def render_motion(motion: Motion, avatar, out, *, size: int = 512, fps: float = 
     transparent background the frames hold the figure alone.
     `inputs`: paths the output must not be (the motion and avatar files); `quality`: the
     video's CRF (`avatar.render.writers`).
-    Returns the number of frames rendered. `timings`, if given, accumulates seconds spent
+    Returns the number of frames written (a contact sheet's 8). `timings`, if given, accumulates seconds spent
     drawing the figure (posing, rasterizing: 'draw') and waiting for the writer's thread,
     which meanwhile composites the previous frame over the floor and encodes it ('encode')."""
     from tqdm import tqdm
@@ -172,7 +172,8 @@ def render_motion(motion: Motion, avatar, out, *, size: int = 512, fps: float = 
     clock = {"draw": 0.0, "encode": 0.0} if timings is None else timings
     try:
         with torch.no_grad():
-            for t in tqdm(range(scene.num_frames), desc="render", unit="frame", disable=not progress):
+            frames = writer.keeps or range(scene.num_frames)  # a contact sheet draws its 8 frames only
+            for t in tqdm(frames, desc="render", unit="frame", disable=not progress):
                 t0 = time.perf_counter()
                 figure = rasterize(scene, avatar, t, exr)
                 t1 = time.perf_counter()
@@ -271,11 +272,15 @@ def render_grid(tiles: list, avatar, out, *, columns: int, size: int = 256, fps:
     ink = np.array([ink] * 3 + ([1.0] if transparent else []), dtype=np.float32)
     try:
         with torch.no_grad():
-            for t in tqdm(range(T), desc="render grid", unit="frame", disable=not progress):
+            shown = [-1] * len(scenes)  # the frame each tile shows
+            for t in tqdm(getattr(writer, "keeps", None) or range(T), desc="render grid", unit="frame",
+                          disable=not progress):
                 for i, (scene, mask) in enumerate(zip(scenes, masks)):
-                    if t >= scene.num_frames:
-                        continue  # held: the tile keeps its last frame
-                    frame = draw(scene, avatar, t, transparent)[0]
+                    k = min(t, scene.num_frames - 1)  # shorter motions hold their last frame
+                    if k == shown[i]:
+                        continue
+                    shown[i] = k
+                    frame = draw(scene, avatar, k, transparent)[0]
                     y, x = (i // columns) * size, (i % columns) * size
                     canvas[y:y + size, x:x + size] = frame + mask * (ink - frame)
                 writer.write(canvas)

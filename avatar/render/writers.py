@@ -102,23 +102,24 @@ class VideoWriter:
 
 
 class SheetWriter:
-    """A .png contact sheet of `SHEET_FRAMES` frames evenly spaced over `total`, 4 a row."""
+    """A .png contact sheet of `SHEET_FRAMES` frames evenly spaced over `total`, 4 a row.
+    `keeps` lists those frames: the caller draws and writes only them, in that order."""
 
     def __init__(self, out: Path, total: int):
         self.out, self.tmp = out, outputs.temp_path(out, ".png")
         picks = np.linspace(0, max(total - 1, 0), min(SHEET_FRAMES, max(total, 1))).round()
-        self.tiles = {int(i): None for i in picks}
+        self.keeps = sorted({int(i) for i in picks})
+        self.tiles = []
         self.count = 0
 
     def write(self, image, layer=None, depth=None) -> None:
-        if self.count in self.tiles:
-            self.tiles[self.count] = _rgb8(image)
+        self.tiles.append(_rgb8(image))
         self.count += 1
 
     def close(self) -> None:
         import cv2
 
-        tiles = [im for im in self.tiles.values() if im is not None]
+        tiles = self.tiles
         cols = min(4, len(tiles))
         rows = [np.concatenate(tiles[i:i + cols] + [np.full_like(tiles[0], 255)] * (cols - len(tiles[i:i + cols])), 1)
                 for i in range(0, len(tiles), cols)]
@@ -187,6 +188,11 @@ class BackgroundWriter:
     @property
     def count(self) -> int:
         return self.writer.count
+
+    @property
+    def keeps(self):
+        """The frames the writer keeps (a contact sheet's), or None for every frame."""
+        return getattr(self.writer, "keeps", None)
 
     def _wait(self) -> None:
         pending, self._pending = self._pending, None

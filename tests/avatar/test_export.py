@@ -9,7 +9,8 @@ import torch
 from avatar.body.model import BodyModel
 from avatar.cli import main
 from avatar.export import save_arah_sequence, save_meshes
-from bridge.motion import Motion, MotionFormatError
+from bridge.errors import UsageError
+from bridge.motion import Motion
 
 
 @pytest.fixture(scope="module")
@@ -57,9 +58,9 @@ def test_meshes_one_frame_and_folder(tmp_path, body):
     assert [p.name for p in written] == ["000000.ply", "000001.ply", "000002.ply"]
     (glb,) = save_meshes(m, body, tmp_path / "f.glb")
     assert glb.stat().st_size > 100_000
-    with pytest.raises(MotionFormatError, match="frames 0..2"):
+    with pytest.raises(UsageError, match="frames 0..2"):
         save_meshes(m, body, tmp_path / "x.ply", frame=3)
-    with pytest.raises(MotionFormatError, match="unknown mesh extension '.stl'"):
+    with pytest.raises(UsageError, match="unknown mesh extension '.stl'"):
         save_meshes(m, body, tmp_path / "x.stl")
 
 

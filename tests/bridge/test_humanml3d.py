@@ -76,3 +76,19 @@ def test_torch_and_batch():
 def test_bad_shape():
     with pytest.raises(ValueError, match=r"263"):
         features_to_joints(np.zeros((10, 262)))
+
+
+def test_the_rotation_block_reads_as_columns():
+    """Features written as HumanML3D writes them (quaternion_to_cont6d: the first two columns of
+    each matrix, at [67:193]) give back the rotations they were made from."""
+    from scipy.spatial.transform import Rotation
+
+    from bridge.humanml3d import feature_rotations
+
+    rng = np.random.default_rng(4)
+    R = Rotation.random(5 * 21, random_state=rng).as_matrix().reshape(5, 21, 3, 3)
+    feats = rng.normal(size=(5, 263))
+    feats[:, 67:193] = np.concatenate([R[..., :, 0], R[..., :, 1]], -1).reshape(5, 126)
+    np.testing.assert_allclose(feature_rotations(feats), R, atol=1e-12)
+    # the rows convention would give the transposes: a different rotation
+    assert np.abs(feature_rotations(feats) - R.transpose(0, 1, 3, 2)).max() > 0.1

@@ -323,6 +323,17 @@ def test_gradcheck_float64(fn, shape):
         x = torch.from_numpy(rng.normal(size=(6, *shape)))
         if shape == (4,):
             x[:, 0] = x[:, 0].abs() + 0.5  # away from w = 0
+    if shape == (3, 3):
+        # Finite differences step off SO(3), where a matrix is projected onto the nearest rotation
+        # first; check the gradient along the rotations themselves, through R(aa) exp(skew(v)).
+        base = x
+
+        def fn_on_so3(v, fn=fn):
+            return fn(base @ rt.axis_angle_to_matrix(v))
+
+        v = torch.zeros(6, 3, dtype=torch.float64, requires_grad=True)
+        assert torch.autograd.gradcheck(fn_on_so3, (v,), eps=1e-6, atol=1e-7)
+        return
     x.requires_grad_(True)
     assert torch.autograd.gradcheck(fn, (x,), eps=1e-6, atol=1e-7)
 
@@ -355,3 +366,43 @@ def test_degenerate_rot6d_gradients_are_finite():
                       dtype=torch.float64, requires_grad=True)
     (g,) = torch.autograd.grad(rt.rot6d_to_matrix(d6).sum(), d6)
     assert torch.isfinite(g).all()
+
+
+# --- matrices that are not rotations --------------------------------------------------------
+
+
+def _scipy_rotvec(M):
+    return Rotation.from_matrix(M).as_rotvec()
+
+
+@pytest.mark.parametrize("name", ["half_scaled", "shear", "rounded_7_digits", "noisy_float32"])
+def test_non_orthonormal_matrices_give_the_nearest_rotation(name):
+    """What networks and file exports emit: the nearest rotation, as scipy's from_matrix."""
+    rng = np.random.default_rng(5)
+    R = Rotation.from_rotvec(unit_axes(rng, 64) * rng.uniform(0, np.pi, (64, 1))).as_matrix()
+    M = {"half_scaled": 0.5 * Rotation.from_euler("z", 90, degrees=True).as_matrix()[None],
+         "shear": np.array([[[1.0, 0.4, 0.1], [0.0, 1.0, -0.3], [0.0, 0.0, 1.0]]]) @ R,
+         "rounded_7_digits": np.round(R, 7),
+         "noisy_float32": (R + 1e-3 * rng.normal(size=R.shape)).astype(np.float32)}[name]
+    want = Rotation.from_rotvec(_scipy_rotvec(M.astype(np.float64)))
+    got = Rotation.from_rotvec(rt.matrix_to_axis_angle(M).astype(np.float64))
+    q = rt.matrix_to_quat(M).astype(np.float64)
+    tol = 1e-6 if M.dtype == np.float32 else 1e-7
+    assert (want.inv() * got).magnitude().max() < tol
+    assert (want.inv() * Rotation.from_quat(q[:, [1, 2, 3, 0]])).magnitude().max() < tol
+
+
+def test_half_turns_take_scipys_sign():
+    """At w = 0 the first non-zero of x, y, z is positive, whichever component is largest."""
+    axes = np.array([[0.0, -0.6, 0.8], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [-0.36, 0.48, -0.8]])
+    R = 2 * axes[:, :, None] * axes[:, None, :] - np.eye(3)
+    q = rt.matrix_to_quat(R)
+    ref = Rotation.from_matrix(R).as_quat(canonical=True)[:, [3, 0, 1, 2]]
+    np.testing.assert_allclose(q, ref, atol=1e-15)
+    assert np.all(q[:, 0] == 0)
+
+
+def test_reflections_and_the_zero_matrix_give_rotations_without_raising():
+    out = rt.matrix_to_quat(np.stack([np.diag([1.0, 1.0, -1.0]), np.zeros((3, 3)), -np.eye(3)]))
+    np.testing.assert_allclose(np.linalg.norm(out, axis=-1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(out[1], [1, 0, 0, 0])

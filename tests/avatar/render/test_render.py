@@ -124,7 +124,7 @@ def test_render_verb_and_user_errors(tmp_path, capsys):
     assert "--background" in capsys.readouterr().err
     np.save(tmp_path / "empty.npy", np.zeros((0, 22, 3)))
     assert main(["render", str(tmp_path / "empty.npy"), "--out", str(tmp_path / "e.mp4")]) == 2
-    assert "empty.npy: joints_to_smpl: joints: expected at least one frame" in capsys.readouterr().err
+    assert "empty.npy: array: expected at least one frame" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("ext, codec", [(".mp4", "h264"), (".webm", "vp9")])
@@ -208,3 +208,25 @@ def test_joint_files_in_mm_or_z_up_render_the_same_figure(tmp_path, capsys):
         boxes[name] = np.array(rows, float) / 96
     for name in ("mm", "zup"):
         assert np.abs(boxes[name] - boxes["m"]).max() <= 0.02, name
+
+
+def test_contact_sheet_draws_only_its_frames(tmp_path, avatar, monkeypatch):
+    """A .png contact sheet of a long motion draws its 8 evenly spaced frames and no others,
+    and each tile is the frame a full render draws at that time."""
+    import avatar.render.motion as rm
+
+    walk = procedural_walk(seconds=3.0, fps=10.0)  # 30 frames
+    drawn = []
+    real = rm.rasterize
+    monkeypatch.setattr(rm, "rasterize", lambda scene, av, t, depth=False: drawn.append(t) or real(scene, av, t, depth))
+    assert render_motion(walk, avatar, tmp_path / "sheet.png", size=64, fps=10.0, progress=False, floor="none") == 8
+    assert drawn == [0, 4, 8, 12, 17, 21, 25, 29]
+    kept = list(drawn)
+    render_motion(walk, avatar, tmp_path / "frames", size=64, fps=10.0, progress=False, floor="none",
+                  background="white")
+    sheet = cv2.imread(str(tmp_path / "sheet.png")).astype(float)
+    assert sheet.shape == (128, 256, 3)
+    for k, t in enumerate(kept):
+        tile = sheet[(k // 4) * 64:(k // 4 + 1) * 64, (k % 4) * 64:(k % 4 + 1) * 64]
+        frame = cv2.imread(str(tmp_path / "frames" / f"{t:06d}.png")).astype(float)
+        assert np.abs(tile - frame).mean() < 1.0, t
