@@ -28,7 +28,7 @@ from bridge.errors import UsageError
 from avatar.jobs import Job, Options, run_job
 
 MOTION_SUFFIXES = (".npy", ".npz", ".pkl", ".bvh")
-EXTS = (".mp4", ".webm", ".png", "folder")
+EXTS = (".mp4", ".webm", ".png", "folder", ".glb", ".fbx")
 MANIFEST = "manifest.jsonl"
 
 
@@ -76,6 +76,8 @@ def plan(inputs, out_dir, ext: str = ".mp4", grid: bool = False) -> list[Job]:
     sample); inputs with the same stem are told apart by their parent folders."""
     if ext not in EXTS:
         raise UsageError(f"--ext: expected one of {', '.join(EXTS)}, got {ext!r}")
+    if grid and ext in (".glb", ".fbx"):
+        raise UsageError(f"--grid renders videos and sheets; --ext {ext} writes one animated file per motion")
     out_dir = Path(out_dir)
     files = expand_inputs(inputs)
     names = _unique_names(files)

@@ -42,14 +42,21 @@ def build_parser() -> argparse.ArgumentParser:
     info.set_defaults(run=_info)
 
     conv = verbs.add_parser(
-        "convert", help="convert a motion to AMASS .npz, AIST++ .pkl or .bvh",
+        "convert", help="convert a motion to AMASS .npz, AIST++ .pkl, .bvh, or an animated .glb / .fbx",
         description="Read any supported motion (MDM results.npy, HumanML3D features, joint arrays, "
                     "6D rotations, AMASS, AIST++, BVH), solve SMPL poses where it holds only joint "
-                    "positions, and write it by OUT's extension: .npz (AMASS), .pkl (AIST++), .bvh.")
+                    "positions, and write it by OUT's extension: .npz (AMASS), .pkl (AIST++), .bvh, or "
+                    "an animated, skinned body: .glb (glTF 2.0, for Blender, Unity, Unreal, three.js) "
+                    "or .fbx (through Blender: pip install 'motion2avatar[fbx]').")
     conv.add_argument("input", metavar="IN", help="motion file")
-    conv.add_argument("output", metavar="OUT", help="output file: .npz, .pkl or .bvh")
+    conv.add_argument("output", metavar="OUT", help="output file: .npz, .pkl, .bvh, .glb or .fbx")
     _motion_options(conv)
     conv.add_argument("--fps", type=_fps, help="resample the output to this frame rate (default: keep the input's)")
+    _body_option(conv)
+    conv.add_argument("--betas", metavar="B0,B1,...", help=".glb/.fbx: shape coefficients of an SMPL --body "
+                                                          "(default: the motion's own, else the mean shape)")
+    conv.add_argument("--all", action="store_true", help=".glb/.fbx of an MDM results file: one animation per "
+                                                         "(sample, repetition), named by its prompt, in one file")
     conv.set_defaults(run=_convert)
 
     mesh = verbs.add_parser(
@@ -92,9 +99,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "1 when some failed (listed on stderr), 2 for usage errors.")
     batch.add_argument("inputs", nargs="+", metavar="INPUT", help="motion files, folders or globs")
     batch.add_argument("--out", required=True, metavar="DIR", help="output folder (created if missing)")
-    batch.add_argument("--ext", default=".mp4", choices=(".mp4", ".webm", ".png", "folder"),
-                       help="output kind per job: .mp4, .webm, .png (contact sheet) or folder (PNG frames) "
-                            "(default .mp4)")
+    batch.add_argument("--ext", default=".mp4", choices=(".mp4", ".webm", ".png", "folder", ".glb", ".fbx"),
+                       help="output kind per job: .mp4, .webm, .png (contact sheet), folder (PNG frames), or an "
+                            "animated body: .glb, .fbx (with the [fbx] extra) (default .mp4)")
     _avatar_option(batch)
     batch.add_argument("--grid", action="store_true", help="one captioned grid per MDM results file")
     batch.add_argument("--workers", type=int, metavar="N",
@@ -276,14 +283,63 @@ def _info(args) -> int:
 
 
 def _convert(args) -> int:
+    from bridge.errors import UsageError
     from bridge.formats import save_motion
 
+    animated = Path(args.output).suffix.lower() in (".glb", ".fbx")
+    if not animated and (args.all or args.betas or args.body != "default"):
+        raise UsageError("--all, --betas and --body go with an animated output (.glb or .fbx)")
+    if animated:
+        return _convert_animated(args)
     motion = _load(args)
     if args.fps:
         motion = motion.resample(args.fps)
     save_motion(motion, args.output, inputs=[args.input])
     print(f"wrote {args.output}: {motion.num_frames} frames at {motion.fps:g} fps"
           + (f" ('{motion.text}')" if motion.text else ""))
+    return 0
+
+
+def _convert_animated(args) -> int:
+    """MOTION -> .glb / .fbx: the motion (or with --all every MDM sample) on the body."""
+    from avatar.export.gltf import save_animation
+    from bridge.errors import UsageError
+    from bridge.formats import mdm_layout
+    from bridge.outputs import check_file_target
+
+    inputs = [args.input, None if args.body == "default" else args.body]
+    check_file_target(args.output, inputs)  # before reading and solving
+    if Path(args.output).exists():
+        raise UsageError(f"{args.output}: exists; remove it or name another output")
+    body = _body(args)
+    rest = body.rest_joints.numpy()
+    layout = mdm_layout(args.input) if args.all else None
+    if args.all and layout is None:
+        raise UsageError(f"--all: {args.input} is not an MDM results file")
+    picks = [(args.sample, args.repetition)] if layout is None else [
+        (s, r) for r in range(layout[1]) for s in range(layout[0])]
+    motions = []
+    for s, r in picks:
+        args.sample, args.repetition = s, r
+        m = _load(args, rest)
+        if args.fps:
+            m = m.resample(args.fps)
+        name = m.text or Path(args.input).stem
+        motions.append((f"{name} (sample {s}, repetition {r})" if layout is not None else name, m))
+    betas = None
+    if args.betas:
+        try:
+            betas = [float(b) for b in args.betas.split(",")]
+        except ValueError:
+            raise UsageError(f"--betas: expected comma-separated numbers, got {args.betas!r}") from None
+    elif motions[0][1].betas is not None and body.num_betas:
+        betas = motions[0][1].betas[:body.num_betas]
+    if betas is not None and not body.num_betas:
+        raise UsageError(f"--betas: {body.name} has no shape space (an SMPL --body has)")
+    out = save_animation(motions, body, args.output, betas, inputs)
+    frames = sum(m.num_frames for _, m in motions)
+    print(f"wrote {out}: {len(motions)} animation{'s' if len(motions) > 1 else ''}, {frames} frames at "
+          f"{motions[0][1].fps:g} fps on {body.name}")
     return 0
 
 

@@ -78,10 +78,28 @@ def run_job(job: Job, options: Options, worker: str = "") -> dict:
     return record
 
 
+def _body(options: Options):
+    """The body animated files carry: the fitted avatar's, or the default body (no Gaussians built)."""
+    if options.avatar == "default":
+        from avatar.body import BodyModel
+
+        return BodyModel.default()
+    return _avatar(options).body
+
+
 def _render(job: Job, options: Options) -> int:
     from avatar.render.motion import mdm_grid, render_grid, render_motion
     from bridge.formats import load_motion
 
+    if Path(job.output).suffix in (".glb", ".fbx"):
+        from avatar.export.gltf import save_animation
+
+        body = _body(options)
+        motion = load_motion(job.input, sample=job.sample or 0, repetition=job.repetition or 0,
+                             rest_joints=body.rest_joints.numpy())
+        save_animation([(motion.text or Path(job.input).stem, motion)], body, job.output,
+                       inputs=[job.input, None if options.avatar == "default" else options.avatar])
+        return motion.num_frames
     avatar = _avatar(options)
     rest = avatar.body.rest_joints.numpy()
     inputs = [job.input, None if options.avatar == "default" else options.avatar]

@@ -32,6 +32,15 @@ __all__ = ["BodyModel", "BodyOutput", "BodyModelError"]
 
 ASSET = Path(__file__).resolve().parent / "assets" / "default_body.npz"
 SEGMENT_NAMES = ("skin", "hair", "upper_clothing", "lower_clothing", "shoes")
+# sRGB-ish colours of the segments: a neutral mannequin in a blue shirt and dark trousers (the
+# default avatar's, and the vertex colours of exported meshes)
+SEGMENT_COLOURS = {
+    "skin": (0.87, 0.72, 0.62),
+    "hair": (0.22, 0.15, 0.11),
+    "upper_clothing": (0.25, 0.45, 0.78),
+    "lower_clothing": (0.22, 0.23, 0.28),
+    "shoes": (0.12, 0.12, 0.13),
+}
 
 
 class BodyModelError(UserError):

@@ -15,17 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from avatar.body.model import SEGMENT_COLOURS as PALETTE
 from avatar.body.model import SEGMENT_NAMES, BodyModel
 from avatar.body.surface import face_areas, sample_surface_evenly, vertex_normals
-
-# sRGB-ish base colours: a neutral mannequin in a blue shirt and dark trousers
-PALETTE = {
-    "skin": (0.87, 0.72, 0.62),
-    "hair": (0.22, 0.15, 0.11),
-    "upper_clothing": (0.25, 0.45, 0.78),
-    "lower_clothing": (0.22, 0.23, 0.28),
-    "shoes": (0.12, 0.12, 0.13),
-}
 KEY_LIGHT = np.array([0.35, 0.75, 0.55])
 
 
