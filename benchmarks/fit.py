@@ -16,8 +16,9 @@ easy (the protocol of sessions 5-8; it mirrors our own model):
   above and in front, the unseen motion (sample 0) is seen from the held-out ring cameras.
 hard (issue #17):
   - the subject is another body than the template: an Anny phenotype (HARD_PHENOTYPE, built
-    by avatar/body/assets/build_default_body.py; needs `pip install anny` once, then cached
-    in DIR) with its own clothing offset; the fit gets its exact body file, as after a good
+    by avatar/body/assets/build_default_body.py; needs anny once, then cached in DIR:
+    `pip install --no-deps anny==0.6.2 safetensors pyyaml pillow requests`, since a plain
+    install may replace the CPU torch with a CUDA build) with its own clothing offset; the fit gets its exact body file, as after a good
     SMPL fit of a real capture;
   - a light low from the side (HARD_LIGHT), so shading changes as limbs turn;
   - training on key poses and random poses within joint limits, facing random directions
