@@ -113,6 +113,23 @@ def build_parser() -> argparse.ArgumentParser:
     _render_options(batch)
     batch.set_defaults(run=_batch)
 
+    view = verbs.add_parser(
+        "view", help="look at motions in a browser: play, scrub, compare samples, render the one you keep",
+        description="Start a local web viewer (viser) of one or more motions and serve until Ctrl-C. "
+                    "It shows each motion as the body's skinned mesh posed in the browser, or with "
+                    "'Avatar view' the avatar as our renderer draws it from your camera; play, scrub, "
+                    "speed, loop, an MDM sample picker and 'All samples' side by side, camera presets, "
+                    "and 'Render video' to download the selection as .mp4. On a remote machine: "
+                    "ssh -L 8080:127.0.0.1:8080 HOST, then open http://127.0.0.1:8080.")
+    view.add_argument("inputs", nargs="+", metavar="MOTION", help="motion files (MDM results: every sample)")
+    _avatar_option(view)
+    view.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this machine only)")
+    view.add_argument("--port", type=int, default=8080, help="port (default 8080)")
+    view.add_argument("--gaussians", type=int, help="Gaussians on the default avatar (default 30000)")
+    view.add_argument("--units", choices=("m", "cm", "mm", "auto"), default="auto", help="as for render")
+    view.add_argument("--up", choices=("y", "z", "auto"), default="auto", help="as for render")
+    view.set_defaults(run=_view, size=512)
+
     demo = verbs.add_parser(
         "demo", help="render a built-in walk on the default avatar",
         description="Render a built-in procedural walk (arm swing and a turn) on the default "
@@ -397,7 +414,7 @@ def _avatar(args):
     if args.gaussians < 1000:
         raise MotionFormatError(f"--gaussians: expected at least 1000, got {args.gaussians}")
     _check_memory("--gaussians", args.gaussians, RENDER_BYTES_PER_GAUSSIAN)
-    if args.background == "transparent" and Path(args.out).suffix:
+    if getattr(args, "background", None) == "transparent" and Path(args.out).suffix:
         raise MotionFormatError("--background transparent needs PNG frames: give a folder as --out")
     return build_default_avatar(num_gaussians=args.gaussians)
 
@@ -475,6 +492,18 @@ def _batch(args) -> int:
     print(f"{len(jobs) - len(failed)} of {len(jobs)} jobs done in {args.out} (manifest: "
           f"{Path(args.out) / 'manifest.jsonl'}){f'; {len(failed)} failed' if failed else ''}")
     return 1 if failed else 0
+
+
+def _view(args) -> int:
+    from avatar.view import serve
+    from bridge.errors import UsageError
+
+    if not 1 <= args.port <= 65535:
+        raise UsageError(f"--port: expected 1 to 65535, got {args.port}")
+    avatar = _avatar(args)
+    serve(args.inputs, avatar=avatar, body=avatar.body, host=args.host, port=args.port, units=args.units,
+          up=args.up)
+    return 0
 
 
 def _demo(args) -> int:
@@ -576,7 +605,8 @@ def _export_ply(args) -> int:
 # instead of spinning on the cores the rasterizer's threads need). Chosen with benchmarks/load.py,
 # quiet and beside a busy process (benchmarks/RESULTS.md): PASSIVE alone suits fit; the renderers
 # also run torch on one thread, which their few small torch ops do not miss.
-THREADS = {"render": {"torch_threads": 1}, "demo": {"torch_threads": 1}, "eval": {"torch_threads": 1}}
+THREADS = {"render": {"torch_threads": 1}, "demo": {"torch_threads": 1}, "eval": {"torch_threads": 1},
+           "view": {"torch_threads": 1}}
 
 # where the user pointed us at a place that cannot take the output (a read-only mount, a full
 # disk, a name too long): their error to fix, not a bug, so one line and exit 2

@@ -144,7 +144,8 @@ def check_size(size) -> None:
 
 def render_motion(motion: Motion, avatar, out, *, size: int = 512, fps: float = 30.0,
                   camera: str = "auto", background: str = "white", floor: str = "checker", exr: bool = False,
-                  progress: bool = True, timings: dict | None = None, inputs=(), quality: int | None = None) -> int:
+                  progress: bool = True, timings: dict | None = None, inputs=(), quality: int | None = None,
+                  on_frame=None) -> int:
     """Render `motion` on `avatar` to `out` (.mp4, .webm, a folder of PNG frames with alpha,
     plus EXR frames with `exr`, or a .png contact sheet of 8 frames), retimed to `fps`.
     `avatar`: anything with `.body`, `.body_transforms(poses (T, 24, 3))` giving its skinning
@@ -156,6 +157,7 @@ def render_motion(motion: Motion, avatar, out, *, size: int = 512, fps: float = 
     transparent background the frames hold the figure alone.
     `inputs`: paths the output must not be (the motion and avatar files); `quality`: the
     video's CRF (`avatar.render.writers`).
+    `on_frame(done, total)`, if given, is called after each frame is drawn (a GUI's progress).
     Returns the number of frames written (a contact sheet's 8). `timings`, if given, accumulates seconds spent
     drawing the figure (posing, rasterizing: 'draw') and waiting for the writer's thread,
     which meanwhile composites the previous frame over the floor and encodes it ('encode')."""
@@ -181,6 +183,8 @@ def render_motion(motion: Motion, avatar, out, *, size: int = 512, fps: float = 
                 t2 = time.perf_counter()
                 for key, dt in (("draw", t1 - t0), ("encode", t2 - t1)):
                     clock[key] = clock.get(key, 0.0) + dt
+                if on_frame is not None:
+                    on_frame(writer.count, len(frames))
         writer.close()
     except BaseException:
         writer.abort()

@@ -1,0 +1,401 @@
+"""`motion2avatar view`: look at motions in a browser, on a local viser server.
+
+Built on viser (its React client and websocket, skinned meshes, GUI and camera), a dependency
+of the package: it is small (pure Python plus a prebuilt client) and the viewer needs nothing
+else. What the page shows:
+
+- each motion as the body's skinned mesh, one mesh per segment coloured like the default
+  avatar, posed in the browser: every frame sends 24 bone transforms per figure, not vertices;
+- with "Avatar view" on, the avatar as our renderer draws it: splat_cpu renders the current
+  frame from the browser's camera on the server and the page shows it as a JPEG background
+  image (the meshes hide meanwhile);
+- a floor grid, the root's path as a line, the prompt of an MDM sample as a label;
+- play / pause, a frame slider, speed (0.25-2x), loop; for MDM results a sample and repetition
+  picker and "All samples", which lays every sample side by side in sync; several files side by
+  side; camera presets (front, side, follow the root) besides the user's own orbit; "Render
+  video", which renders the selection from the current camera through `render`'s path and
+  offers the .mp4 as a download.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from bridge.errors import UsageError
+from bridge.motion import Motion
+from bridge.rotations import axis_angle_to_matrix, matrix_to_quat
+from bridge.skeleton import forward_kinematics
+
+from avatar.body.model import SEGMENT_COLOURS, SEGMENT_NAMES, BodyModel
+from avatar.body.motion import body_trans
+
+SPACING = 1.2  # metres between figures side by side
+AVATAR_SIZE = 512  # the avatar view's longer side, pixels
+
+
+@dataclass
+class Clip:
+    """One motion, posed for the browser: per frame each joint's world rotation (w, x, y, z)
+    and position, and the root path."""
+
+    name: str
+    motion: Motion
+    wxyz: np.ndarray  # (T, 24, 4)
+    positions: np.ndarray  # (T, 24, 3)
+
+    @classmethod
+    def of(cls, name: str, motion: Motion, body: BodyModel) -> "Clip":
+        R = axis_angle_to_matrix(np.asarray(motion.poses, np.float64))
+        G, P = forward_kinematics(R, body.rest_joints.double().numpy(), body_trans(motion, body))
+        return cls(name, motion, matrix_to_quat(G), P)
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.positions)
+
+
+@dataclass
+class Entry:
+    """A MOTION argument: its clips by (sample, repetition), one clip (0, 0) for other files."""
+
+    path: Path
+    clips: dict
+    samples: int = 1
+    repetitions: int = 1
+
+
+def load_entries(paths, body: BodyModel, **options) -> list[Entry]:
+    """Read and pose every motion before a server starts: a bad file is a UserError here."""
+    from bridge.formats import load_motion, mdm_layout
+
+    rest = body.rest_joints.numpy()
+    entries = []
+    for p in paths:
+        layout = mdm_layout(p)
+        if layout is None:
+            m = load_motion(p, rest_joints=rest, **options)
+            entries.append(Entry(Path(p), {(0, 0): Clip.of(m.text or Path(p).stem, m, body)}))
+            continue
+        samples, reps, prompts = layout
+        clips = {}
+        for r in range(reps):
+            for s in range(samples):
+                m = load_motion(p, sample=s, repetition=r, rest_joints=rest, **options)
+                clips[(s, r)] = Clip.of(f"{m.text} (sample {s}, repetition {r})", m, body)
+        entries.append(Entry(Path(p), clips, samples, reps))
+    return entries
+
+
+def _segment_meshes(body: BodyModel):
+    """Per segment (name, vertices, faces, skin weights, colour 0-255): the body split so each
+    mesh has one colour, vertices re-indexed to those its faces use."""
+    v, f, w = body.v_template.numpy(), body.faces.numpy(), body.weights.numpy()
+    seg = body.segments.numpy()[f[:, 0]] if body.segments is not None else np.zeros(len(f), int)
+    out = []
+    for k, name in enumerate(SEGMENT_NAMES if body.segments is not None else ("skin",)):
+        faces = f[seg == k]
+        if not len(faces):
+            continue
+        used, inverse = np.unique(faces, return_inverse=True)
+        colour = tuple(int(round(255 * c)) for c in SEGMENT_COLOURS[name])
+        out.append((name, v[used], inverse.reshape(-1, 3), w[used], colour))
+    return out
+
+
+def camera_matrices(position, wxyz, fov: float, width: int, height: int):
+    """viser's camera (camera-to-world pose in OpenCV axes, vertical fov in radians) as our
+    world-to-camera 4×4 and pinhole K at width × height."""
+    from bridge.rotations import quat_to_matrix
+
+    R = quat_to_matrix(np.asarray(wxyz, np.float64))
+    V = np.eye(4)
+    V[:3, :3] = R.T
+    V[:3, 3] = -R.T @ np.asarray(position, np.float64)
+    f = 0.5 * height / math.tan(0.5 * fov)
+    K = np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]])
+    return V, K
+
+
+class Viewer:
+    """The server's state and its loops. `entries` as `load_entries` gives; `avatar` draws the
+    avatar view and the videos (the default avatar, or a fitted one)."""
+
+    def __init__(self, entries: list[Entry], body: BodyModel, avatar, server):
+        self.entries, self.body, self.avatar, self.server = entries, body, avatar, server
+        self.frame, self.playing, self.lock = 0, True, threading.Lock()
+        self.figures = []  # (clip, [mesh handles], offset)
+        self.stop = threading.Event()
+        self._meshes = _segment_meshes(body)
+        sc = server.scene
+        sc.set_up_direction("+y")
+        # the floor under the feet: the lowest ankle of the first figure's first frame, less the
+        # body's ankle height at rest
+        first = entries[0].clips[next(iter(entries[0].clips))]
+        self.floor_y = float(first.positions[:, [7, 8], 1].min() + body.v_template[:, 1].min()
+                             - body.rest_joints[[7, 8], 1].min())
+        sc.add_grid("/floor", width=20, height=20, plane="xz", cell_size=0.5, section_size=1.0,
+                    position=(0.0, self.floor_y, 0.0))
+        self._gui()
+        self._show()
+        # every new page starts framed from the front (the client applies this on connecting)
+        cam = server.initial_camera
+        cam.up = (0.0, 1.0, 0.0)
+        cam.look_at, cam.position = self._framing("front")
+        server.on_client_connect(self._connect)
+        self._threads = [threading.Thread(target=self._play, daemon=True),
+                         threading.Thread(target=self._avatar_loop, daemon=True)]
+        for t in self._threads:
+            t.start()
+
+    # ------------------------------------------------------------------ what is shown
+
+    def selection(self) -> list[tuple[Clip, float]]:
+        """The clips on stage and their x offsets: per file the picked sample (or all)."""
+        out = []
+        for i, e in enumerate(self.entries):
+            if e.samples * e.repetitions > 1 and self.all.value:
+                out += [(c, 0.0) for c in e.clips.values()]
+            else:
+                key = (min(int(self.sample.value), e.samples - 1), min(int(self.repetition.value), e.repetitions - 1))
+                out.append((e.clips[key], 0.0))
+        n = len(out)
+        return [(c, (k - (n - 1) / 2) * SPACING) for k, (c, _) in enumerate(out)]
+
+    def _show(self) -> None:
+        sc = self.server.scene
+        for _, handles, _ in self.figures:
+            for h in handles:
+                h.remove()
+        self.figures = []
+        clips = self.selection()
+        rest = self.body.rest_joints.numpy()
+        for k, (clip, dx) in enumerate(clips):
+            handles = []
+            for name, v, f, w, colour in self._meshes:
+                handles.append(sc.add_mesh_skinned(
+                    f"/figure{k}/{name}", v, f, bone_wxyzs=np.tile([1.0, 0, 0, 0], (24, 1)), bone_positions=rest,
+                    skin_weights=w, color=colour, position=(dx, 0.0, 0.0)))
+            path = clip.positions[:, 0].copy()
+            path[:, 1] = self.floor_y + 0.01
+            if len(path) > 1:
+                handles.append(sc.add_spline_catmull_rom(f"/figure{k}/path", path, thickness=0.01,
+                                                         color=(230, 120, 40), position=(dx, 0.0, 0.0)))
+            handles.append(sc.add_label(f"/figure{k}/caption", clip.name, position=(dx + path[0, 0], 2.0, path[0, 2]),
+                                        anchor="bottom-center"))
+            self.figures.append((clip, handles, dx))
+        longest = max(c.num_frames for c, _ in clips)
+        self.slider.max = max(longest - 1, 1)
+        self.fps = clips[0][0].motion.fps
+        self._pose()
+
+    def _pose(self) -> None:
+        """Send frame `self.frame` of every figure: 24 bone transforms each."""
+        with self.server.atomic():
+            for clip, handles, dx in self.figures:
+                t = min(self.frame, clip.num_frames - 1)
+                for h in handles[:len(self._meshes)]:
+                    for j, bone in enumerate(h.bones):
+                        bone.wxyz = clip.wxyz[t, j]
+                        bone.position = clip.positions[t, j]
+                    h.visible = not self.avatar_view.value
+
+    # ------------------------------------------------------------------ controls
+
+    def _gui(self) -> None:
+        gui = self.server.gui
+        self.play_button = gui.add_button("Pause")
+        self.slider = gui.add_slider("Frame", min=0, max=1, step=1, initial_value=0)
+        self.speed = gui.add_slider("Speed", min=0.25, max=2.0, step=0.25, initial_value=1.0)
+        self.loop = gui.add_checkbox("Loop", initial_value=True)
+        mdm = [e for e in self.entries if e.samples * e.repetitions > 1]
+        samples = max((e.samples for e in mdm), default=1)
+        reps = max((e.repetitions for e in mdm), default=1)
+        self.sample = gui.add_dropdown("Sample", [str(s) for s in range(samples)], visible=bool(mdm))
+        self.repetition = gui.add_dropdown("Repetition", [str(r) for r in range(reps)], visible=bool(mdm))
+        self.all = gui.add_checkbox("All samples", initial_value=False, visible=bool(mdm))
+        self.preset = gui.add_button_group("Camera", ("front", "side", "follow"))
+        self.avatar_view = gui.add_checkbox("Avatar view", initial_value=False)
+        self.render_button = gui.add_button("Render video")
+        self.progress = gui.add_progress_bar(0.0, visible=False)
+
+        @self.play_button.on_click
+        def _(_):
+            self.playing = not self.playing
+            self.play_button.label = "Pause" if self.playing else "Play"
+
+        @self.slider.on_update
+        def _(_):
+            if int(self.slider.value) != self.frame:
+                self.frame = int(self.slider.value)
+                self._pose()
+
+        for control in (self.sample, self.repetition, self.all):
+            control.on_update(lambda _: self._reselect())
+
+        @self.preset.on_click
+        def _(event):
+            self.follow = event.target.value == "follow"
+            for client in self.server.get_clients().values():
+                self._frame_camera(client, event.target.value)
+
+        @self.render_button.on_click
+        def _(event):
+            threading.Thread(target=self._render_video, args=(event.client,), daemon=True).start()
+
+        self.follow = False
+
+    def _reselect(self) -> None:
+        with self.lock:
+            self._show()
+
+    def _connect(self, client) -> None:
+        client.camera.up_direction = (0.0, 1.0, 0.0)
+
+    def _framing(self, preset: str):
+        """(look-at point, camera position) for a preset: front and side frame every figure at
+        the current frame; follow stands behind-front of the first figure's root."""
+        clips = self.figures if preset != "follow" else self.figures[:1]
+        centre = np.mean([c.positions[min(self.frame, c.num_frames - 1), 0] + [dx, 0, 0] for c, _, dx in clips], 0)
+        dist = max(3.5, 1.3 * SPACING * len(clips))
+        offset = {"front": (0.0, 0.5, dist), "side": (dist, 0.5, 0.0), "follow": (0.0, 0.6, 3.5)}[preset]
+        return tuple(float(x) for x in centre), tuple(float(x) for x in centre + np.array(offset))
+
+    def _frame_camera(self, client, preset: str) -> None:
+        look, position = self._framing(preset)
+        with client.atomic():
+            client.camera.up_direction = (0.0, 1.0, 0.0)
+            client.camera.position = position
+            client.camera.look_at = look
+
+    # ------------------------------------------------------------------ loops
+
+    def _play(self) -> None:
+        last = time.perf_counter()
+        while not self.stop.is_set():
+            time.sleep(0.005)
+            now = time.perf_counter()
+            if not self.playing:
+                last = now
+                continue
+            step = 1.0 / (self.fps * float(self.speed.value))
+            if now - last < step:
+                continue
+            last += step
+            with self.lock:
+                nxt = self.frame + 1
+                if nxt > self.slider.max:
+                    nxt = 0 if self.loop.value else self.frame
+                if nxt != self.frame:
+                    self.frame = nxt
+                    self.slider.value = nxt
+                    self._pose()
+                    if self.follow:
+                        for client in self.server.get_clients().values():
+                            self._frame_camera(client, "follow")
+
+    def _avatar_image(self, client) -> np.ndarray:
+        """The avatar of the first figure at the current frame from the client's camera."""
+        import splat_cpu
+
+        cam = client.camera
+        aspect = max(float(cam.aspect), 1e-3)
+        W, H = (AVATAR_SIZE, max(16, round(AVATAR_SIZE / aspect))) if aspect >= 1 else \
+            (max(16, round(AVATAR_SIZE * aspect)), AVATAR_SIZE)
+        V, K = camera_matrices(cam.position, cam.wxyz, float(cam.fov), W, H)
+        rgb = np.ones((H, W, 3), np.float32)
+        for clip, _, dx in self.figures:
+            t = min(self.frame, clip.num_frames - 1)
+            poses = torch.as_tensor(clip.motion.poses[t], dtype=torch.float32)
+            trans = torch.as_tensor(body_trans(clip.motion, self.body)[t] + [dx, 0, 0], dtype=torch.float32)
+            Vt = torch.from_numpy(V).float()
+            means, covs, colors, opacities = self.avatar.frame(poses, trans, -(Vt[:3, :3].T @ Vt[:3, 3]))
+            img, alpha, _ = splat_cpu.rasterization(means, None, None, opacities, colors, Vt[None],
+                                                    torch.from_numpy(K).float()[None], W, H, covars=covs)
+            rgb = img[0].numpy() + (1 - alpha[0].numpy()) * rgb
+        return np.clip(rgb, 0, 1)
+
+    def _avatar_loop(self) -> None:
+        shown = False
+        while not self.stop.is_set():
+            if not self.avatar_view.value:
+                if shown:
+                    self.server.scene.set_background_image(None)
+                    with self.lock:
+                        self._pose()
+                    shown = False
+                time.sleep(0.05)
+                continue
+            if not shown:
+                with self.lock:
+                    self._pose()
+                shown = True
+            for client in list(self.server.get_clients().values()):
+                with torch.no_grad():
+                    img = self._avatar_image(client)
+                client.scene.set_background_image((img * 255).astype(np.uint8), format="jpeg", jpeg_quality=85)
+            if not self.playing:
+                time.sleep(0.03)
+
+    def _render_video(self, client) -> None:
+        """The selection (its first figure) from the client's camera through `render`'s path."""
+        from avatar.render.motion import render_motion
+
+        clip = self.figures[0][0]
+        size = AVATAR_SIZE
+        V, K = camera_matrices(client.camera.position, client.camera.wxyz, float(client.camera.fov), size, size)
+        self.progress.visible, self.progress.value = True, 0.0
+        with tempfile.TemporaryDirectory(prefix="m2a-view-") as work:
+            cam = Path(work) / "camera.json"
+            cam.write_text(json.dumps({"K": K.tolist(), "R": V[:3, :3].tolist(), "t": V[:3, 3].tolist()}))
+            out = Path(work) / "motion.mp4"
+
+            def tick(done, total):
+                self.progress.value = 100.0 * done / max(total, 1)
+
+            render_motion(clip.motion, self.avatar, out, size=size, fps=clip.motion.fps, camera=str(cam),
+                          progress=False, on_frame=tick)
+            name = "".join(ch if ch.isalnum() else "_" for ch in clip.name)[:60].strip("_") or "motion"
+            client.send_file_download(f"{name}.mp4", out.read_bytes())
+        self.progress.visible = False
+
+
+def check_port(host: str, port: int) -> None:
+    """UsageError naming --port when the port cannot be bound (viser would pick another)."""
+    import socket
+
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+        try:
+            s.bind((host, port))
+        except OSError as e:
+            raise UsageError(f"--port {port}: cannot listen on {host}:{port} ({e.strerror}); pass another --port")
+
+
+def serve(paths, *, avatar, body: BodyModel, host: str = "127.0.0.1", port: int = 8080, ready=None,
+          **options) -> None:
+    """Load the motions, start the server, print its URL and serve until Ctrl-C."""
+    import viser
+
+    entries = load_entries(paths, body, **options)
+    check_port(host, port)
+    server = viser.ViserServer(host=host, port=port, verbose=False)
+    viewer = Viewer(entries, body, avatar, server)
+    print(f"motion2avatar view: http://{host}:{port} (Ctrl-C to stop)", flush=True)
+    if ready is not None:
+        ready(viewer)
+    try:
+        while True:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        viewer.stop.set()
+        server.stop()

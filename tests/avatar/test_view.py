@@ -1,0 +1,163 @@
+"""`motion2avatar view` in a real headless Chromium (Debian's chromium and chromium-driver, through
+selenium): the figure is on the page, playing changes it, pausing stops it, the sample picker
+changes it, and Ctrl-C stops the server at once with status 0. Skips, saying why, where the
+browser or its driver cannot be had; the user-error tests need no browser."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from avatar.cli import main
+from avatar.demo import procedural_walk, walk_about
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+DRIVER = shutil.which("chromedriver")
+
+
+def _results(tmp_path: Path) -> Path:
+    """An MDM results file of two different motions (a walk on the spot, a wander)."""
+    a = procedural_walk(seconds=3.0, fps=20.0).joints()[:, :22]
+    b = walk_about(seconds=3.0, fps=20.0).joints()[:, :22]
+    motion = np.stack([a.transpose(1, 2, 0), b.transpose(1, 2, 0)]).astype(np.float32)
+    path = tmp_path / "results.npy"
+    np.save(path, {"motion": motion, "text": ["a person walks", "a person wanders"], "lengths": np.array([60, 60]),
+                   "num_samples": 2, "num_repetitions": 1}, allow_pickle=True)
+    return path
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_unreadable_motion_fails_before_any_server(tmp_path, capsys):
+    bad = tmp_path / "bad.npy"
+    bad.write_bytes(b"not a motion")
+    assert main(["view", str(bad), "--port", str(_free_port())]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "bad.npy" in err[0]
+
+
+def test_a_port_in_use_is_named(tmp_path, capsys):
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        assert main(["view", str(_results(tmp_path)), "--port", str(port)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"--port {port}" in err[0]
+
+
+def _figure(png: np.ndarray) -> np.ndarray:
+    """The scene's part of a screenshot, without the GUI panel on the right."""
+    return png[:, : int(png.shape[1] * 0.62)].astype(float)
+
+
+def _colourful(img: np.ndarray) -> int:
+    """Pixels of the figure's colours: saturated, unlike the white page and grey grid."""
+    mx, mn = img.max(-1), img.min(-1)
+    return int(((mx - mn) > 60).sum())
+
+
+@pytest.fixture
+def browser_session(tmp_path):
+    if CHROMIUM is None or DRIVER is None:
+        pytest.skip("Debian's chromium and chromium-driver are not installed (apt-get install chromium chromium-driver)")
+    webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed")
+    from selenium.webdriver.chrome.service import Service
+
+    port = _free_port()
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-m", "avatar.cli", "view", str(_results(tmp_path)), "--port", str(port),
+                             "--gaussians", "8000"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    deadline = time.time() + 120
+    line = ""
+    while time.time() < deadline and "motion2avatar view: http" not in line:
+        line = proc.stdout.readline()
+        if not line and proc.poll() is not None:
+            pytest.fail("view exited before serving")
+    options = webdriver.ChromeOptions()
+    for a in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--use-angle=swiftshader",
+              "--enable-unsafe-swiftshader", "--window-size=1100,700"):
+        options.add_argument(a)
+    options.binary_location = CHROMIUM
+    driver = webdriver.Chrome(service=Service(DRIVER), options=options)
+    try:
+        driver.get(f"http://127.0.0.1:{port}")
+        yield driver, proc
+    finally:
+        driver.quit()
+        if proc.poll() is None:
+            proc.kill()
+
+
+def _shot(driver) -> np.ndarray:
+    import cv2
+
+    return cv2.imdecode(np.frombuffer(driver.get_screenshot_as_png(), np.uint8), cv2.IMREAD_COLOR)[..., ::-1]
+
+
+def _click(driver, text: str) -> None:
+    from selenium.webdriver.common.by import By
+
+    driver.find_element(By.XPATH, f"//button[normalize-space()='{text}']").click()
+
+
+def test_the_viewer_in_a_real_browser(browser_session, tmp_path):
+    driver, proc = browser_session
+    # the figure appears
+    deadline = time.time() + 90
+    while time.time() < deadline and _colourful(_figure(_shot(driver))) < 400:
+        time.sleep(0.5)
+    first = _figure(_shot(driver))
+    assert _colourful(first) >= 400, "no figure on the page"
+    # playing: two screenshots a second apart differ
+    time.sleep(1.0)
+    second = _figure(_shot(driver))
+    assert np.abs(second - first).mean() > 0.05
+    # paused: nothing changes
+    _click(driver, "Pause")
+    time.sleep(1.0)
+    a = _figure(_shot(driver))
+    time.sleep(1.0)
+    b = _figure(_shot(driver))
+    assert np.abs(a - b).mean() < 0.01
+    # the sample picker changes the figure
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+
+    field = driver.find_element(By.XPATH, "//label[normalize-space()='Sample']/following::*[self::input or self::select][1]")
+    if field.tag_name == "select":
+        from selenium.webdriver.support.ui import Select
+
+        Select(field).select_by_visible_text("1")
+    else:
+        field.click()
+        time.sleep(0.3)
+        driver.find_element(By.XPATH, "//*[@role='option' and normalize-space()='1']").click()
+    time.sleep(2.0)
+    shot = _shot(driver)
+    c = _figure(shot)
+    assert _colourful(c) >= 400 and np.abs(c - b).mean() > 0.05
+    import cv2
+
+    cv2.imwrite(str(tmp_path / "view.png"), shot[..., ::-1])
+    if os.environ.get("M2A_VIEW_SCREENSHOT"):
+        shutil.copyfile(tmp_path / "view.png", os.environ["M2A_VIEW_SCREENSHOT"])
+    # a browser that goes away leaves the server serving; Ctrl-C then stops it at once, status 0
+    driver.get("about:blank")
+    time.sleep(1.0)
+    assert proc.poll() is None
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=10) == 0
