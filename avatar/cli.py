@@ -500,9 +500,16 @@ def _view(args) -> int:
 
     if not 1 <= args.port <= 65535:
         raise UsageError(f"--port: expected 1 to 65535, got {args.port}")
-    avatar = _avatar(args)
-    serve(args.inputs, avatar=avatar, body=avatar.body, host=args.host, port=args.port, units=args.units,
-          up=args.up)
+    if args.gaussians is not None and args.gaussians < 1000:
+        raise UsageError(f"--gaussians: expected at least 1000, got {args.gaussians}")
+    if args.avatar == "default":  # built when the avatar view or a video first needs it
+        from avatar.body import BodyModel
+
+        body, avatar = BodyModel.default(), (lambda: _avatar(args))
+    else:
+        avatar = _avatar(args)
+        body = avatar.body
+    serve(args.inputs, avatar=avatar, body=body, host=args.host, port=args.port, units=args.units, up=args.up)
     return 0
 
 

@@ -39,6 +39,7 @@ from avatar.body.model import SEGMENT_COLOURS, SEGMENT_NAMES, BodyModel
 from avatar.body.motion import body_trans
 
 SPACING = 1.2  # metres between figures side by side
+SEGMENTED_UP_TO = 3  # figures drawn as one mesh per coloured segment; more on stage get one mesh each
 AVATAR_SIZE = 512  # the avatar view's longer side, pixels
 
 
@@ -127,14 +128,19 @@ def camera_matrices(position, wxyz, fov: float, width: int, height: int):
 
 class Viewer:
     """The server's state and its loops. `entries` as `load_entries` gives; `avatar` draws the
-    avatar view and the videos (the default avatar, or a fitted one)."""
+    avatar view and the videos (the default avatar, or a fitted one), or is a function that
+    makes it, called the first time it is needed (the page opens without waiting for it)."""
 
     def __init__(self, entries: list[Entry], body: BodyModel, avatar, server):
-        self.entries, self.body, self.avatar, self.server = entries, body, avatar, server
+        self.entries, self.body, self._avatar, self.server = entries, body, avatar, server
         self.frame, self.playing, self.lock = 0, True, threading.Lock()
         self.figures = []  # (clip, [mesh handles], offset)
+        self.avatar_frames = 0  # avatar images sent (benchmarks/view.py counts them)
         self.stop = threading.Event()
         self._meshes = _segment_meshes(body)
+        self._whole = ("body", body.v_template.numpy(), body.faces.numpy(), body.weights.numpy(),
+                       tuple(int(round(255 * c)) for c in SEGMENT_COLOURS["upper_clothing"]))
+        self._hidden = False
         sc = server.scene
         sc.set_up_direction("+y")
         # the floor under the feet: the lowest ankle of the first figure's first frame, less the
@@ -155,6 +161,12 @@ class Viewer:
                          threading.Thread(target=self._avatar_loop, daemon=True)]
         for t in self._threads:
             t.start()
+
+    @property
+    def avatar(self):
+        if callable(self._avatar):
+            self._avatar = self._avatar()
+        return self._avatar
 
     # ------------------------------------------------------------------ what is shown
 
@@ -178,9 +190,12 @@ class Viewer:
         self.figures = []
         clips = self.selection()
         rest = self.body.rest_joints.numpy()
+        # every mesh costs 48 bone messages a frame: with many figures on stage, one mesh each
+        meshes = self._meshes if len(clips) <= SEGMENTED_UP_TO else [self._whole]
+        self._skinned = len(meshes)
         for k, (clip, dx) in enumerate(clips):
             handles = []
-            for name, v, f, w, colour in self._meshes:
+            for name, v, f, w, colour in meshes:
                 handles.append(sc.add_mesh_skinned(
                     f"/figure{k}/{name}", v, f, bone_wxyzs=np.tile([1.0, 0, 0, 0], (24, 1)), bone_positions=rest,
                     skin_weights=w, color=colour, position=(dx, 0.0, 0.0)))
@@ -192,21 +207,30 @@ class Viewer:
             handles.append(sc.add_label(f"/figure{k}/caption", clip.name, position=(dx + path[0, 0], 2.0, path[0, 2]),
                                         anchor="bottom-center"))
             self.figures.append((clip, handles, dx))
+        self._hidden = False  # new meshes start visible
         longest = max(c.num_frames for c, _ in clips)
         self.slider.max = max(longest - 1, 1)
         self.fps = clips[0][0].motion.fps
         self._pose()
 
     def _pose(self) -> None:
-        """Send frame `self.frame` of every figure: 24 bone transforms each."""
+        """Send frame `self.frame` of every figure: 24 bone transforms a mesh, queued as viser's
+        own bone messages (its per-bone setters cost four times as much: casts and comparisons)."""
+        from viser import _messages
+
+        hide = bool(self.avatar_view.value)
         with self.server.atomic():
             for clip, handles, dx in self.figures:
                 t = min(self.frame, clip.num_frames - 1)
-                for h in handles[:len(self._meshes)]:
-                    for j, bone in enumerate(h.bones):
-                        bone.wxyz = clip.wxyz[t, j]
-                        bone.position = clip.positions[t, j]
-                    h.visible = not self.avatar_view.value
+                wxyz, pos = clip.wxyz[t].tolist(), clip.positions[t].tolist()
+                for h in handles[:self._skinned]:
+                    queue, name = h._impl.api._queue_scene_message, h.name
+                    for j in range(len(wxyz)):
+                        queue(_messages.SetBoneOrientationMessage(name, j, tuple(wxyz[j])))
+                        queue(_messages.SetBonePositionMessage(name, j, tuple(pos[j])))
+                    if hide != self._hidden:
+                        h.visible = not hide
+            self._hidden = hide
 
     # ------------------------------------------------------------------ controls
 
@@ -281,19 +305,20 @@ class Viewer:
     def _play(self) -> None:
         last = time.perf_counter()
         while not self.stop.is_set():
-            time.sleep(0.005)
+            time.sleep(0.005 if self.playing else 0.05)  # paused: nearly idle
             now = time.perf_counter()
             if not self.playing:
                 last = now
                 continue
             step = 1.0 / (self.fps * float(self.speed.value))
-            if now - last < step:
+            n = int((now - last) / step)  # frames due: when posing falls behind, skip, keep time
+            if n == 0:
                 continue
-            last += step
+            last += n * step
             with self.lock:
-                nxt = self.frame + 1
+                nxt = self.frame + n
                 if nxt > self.slider.max:
-                    nxt = 0 if self.loop.value else self.frame
+                    nxt = nxt % (self.slider.max + 1) if self.loop.value else int(self.slider.max)
                 if nxt != self.frame:
                     self.frame = nxt
                     self.slider.value = nxt
@@ -325,6 +350,7 @@ class Viewer:
 
     def _avatar_loop(self) -> None:
         shown = False
+        drawn = {}  # client id -> what its last image showed: nothing new, nothing drawn
         while not self.stop.is_set():
             if not self.avatar_view.value:
                 if shown:
@@ -338,12 +364,21 @@ class Viewer:
                 with self.lock:
                     self._pose()
                 shown = True
-            for client in list(self.server.get_clients().values()):
+            busy = False
+            for cid, client in list(self.server.get_clients().items()):
+                cam = client.camera
+                key = (self.frame, id(self.figures), tuple(np.round(cam.position, 5)), tuple(np.round(cam.wxyz, 5)),
+                       round(float(cam.fov), 5), round(float(cam.aspect), 4))
+                if drawn.get(cid) == key:
+                    continue
                 with torch.no_grad():
                     img = self._avatar_image(client)
                 client.scene.set_background_image((img * 255).astype(np.uint8), format="jpeg", jpeg_quality=85)
-            if not self.playing:
-                time.sleep(0.03)
+                drawn[cid] = key
+                self.avatar_frames += 1
+                busy = True
+            if not busy:
+                time.sleep(0.01)
 
     def _render_video(self, client) -> None:
         """The selection (its first figure) from the client's camera through `render`'s path."""

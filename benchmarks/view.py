@@ -1,0 +1,137 @@
+"""The viewer's figures in a real headless Chromium (software WebGL), one JSON line each.
+
+- start_to_first_frame_s: `motion2avatar view` launched (kernels compiled) -> the figure on the page;
+- all_mode: the 30 motions of ../shared's MDM results: load (read + IK + pose) seconds, and
+  playback rate in "All samples" against the motions' fps;
+- avatar_view_fps: server images (512², default avatar) reaching the page per second, playing;
+- paused_cpu: the server's CPU (share of one core) over 10 s, paused, page open;
+- memory: the server's peak RSS with the 30 motions on stage.
+
+Run: python benchmarks/view.py   (needs chromium, chromium-driver, selenium; ../shared for all_mode)
+"""
+
+from __future__ import annotations
+
+import json
+import resource
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED = ROOT.parent / "shared" / "fixtures" / "mdm_humanml3d_results.npy"
+
+
+def port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def browser(url: str):
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    o = webdriver.ChromeOptions()
+    for a in ("--headless=new", "--no-sandbox", "--disable-dev-shm-usage", "--use-angle=swiftshader",
+              "--enable-unsafe-swiftshader", "--window-size=1100,700"):
+        o.add_argument(a)
+    o.binary_location = shutil.which("chromium")
+    d = webdriver.Chrome(service=Service(shutil.which("chromedriver")), options=o)
+    d.get(url)
+    return d
+
+
+def colourful(driver) -> int:
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(driver.get_screenshot_as_png(), np.uint8), cv2.IMREAD_COLOR)
+    img = img[:, : int(img.shape[1] * 0.62)].astype(int)
+    return int(((img.max(-1) - img.min(-1)) > 60).sum())
+
+
+def start_to_first_frame(motion: Path) -> float:
+    p = port()
+    t0 = time.perf_counter()
+    proc = subprocess.Popen([sys.executable, "-m", "avatar.cli", "view", str(motion), "--port", str(p)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    while "motion2avatar view: http" not in proc.stdout.readline():
+        pass
+    d = browser(f"http://127.0.0.1:{p}")
+    while colourful(d) < 400:
+        time.sleep(0.05)
+    dt = time.perf_counter() - t0
+    d.quit()
+    proc.terminate()
+    proc.wait()
+    return dt
+
+
+def in_process(paths, all_samples: bool):
+    """Serve in this process; returns (viewer, driver, load seconds)."""
+    from avatar.model.default import build_default_avatar
+    from avatar.view import serve
+
+    avatar = build_default_avatar()
+    box, p = {}, port()
+    t0 = time.perf_counter()
+    threading.Thread(target=serve, args=(paths,), kwargs=dict(avatar=avatar, body=avatar.body, port=p,
+                                                              ready=lambda v: box.update(viewer=v)),
+                     daemon=True).start()
+    while "viewer" not in box:
+        time.sleep(0.01)
+    load = time.perf_counter() - t0
+    viewer = box["viewer"]
+    if all_samples:
+        viewer.all.value = True
+        viewer._reselect()
+    d = browser(f"http://127.0.0.1:{p}")
+    while colourful(d) < 400:
+        time.sleep(0.1)
+    return viewer, d, load
+
+
+def main():
+    from avatar.demo import procedural_walk
+
+    tmp = Path("/tmp/m2a-view-bench")
+    tmp.mkdir(exist_ok=True)
+    np.save(tmp / "walk.npy", procedural_walk(seconds=10, fps=30).joints()[:, :22].astype(np.float32))
+    print(json.dumps({"bench": "view", "start_to_first_frame_s": round(start_to_first_frame(tmp / "walk.npy"), 2)}),
+          flush=True)
+    if SHARED.exists():
+        viewer, d, load = in_process([SHARED], all_samples=True)
+        f0, t0 = viewer.frame, time.perf_counter()
+        time.sleep(5)
+        rate = (viewer.frame - f0) / (time.perf_counter() - t0)
+        print(json.dumps({"bench": "view", "all_mode_figures": len(viewer.figures), "load_s": round(load, 2),
+                          "playback_frames_per_s": round(rate, 1), "motion_fps": viewer.fps,
+                          "peak_rss_gb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2)}),
+              flush=True)
+        d.quit()
+        viewer.stop.set()
+    viewer, d, _ = in_process([tmp / "walk.npy"], all_samples=False)
+    viewer.avatar_view.value = True
+    time.sleep(2)
+    n0, t0 = viewer.avatar_frames, time.perf_counter()
+    time.sleep(10)
+    fps = (viewer.avatar_frames - n0) / (time.perf_counter() - t0)
+    print(json.dumps({"bench": "view", "avatar_view_fps": round(fps, 1), "size": 512}), flush=True)
+    viewer.avatar_view.value = False
+    viewer.playing = False
+    time.sleep(2)
+    c0, t0 = time.process_time(), time.perf_counter()
+    time.sleep(10)
+    print(json.dumps({"bench": "view", "paused_cpu_share_of_one_core":
+                      round((time.process_time() - c0) / (time.perf_counter() - t0), 3)}), flush=True)
+    d.quit()
+
+
+if __name__ == "__main__":
+    main()
