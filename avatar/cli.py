@@ -7,6 +7,7 @@ that names the argument or file; this is argparse's convention and the one every
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import json
 import math
@@ -202,9 +203,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _render_options(p: argparse.ArgumentParser) -> None:
-    from avatar.render.motion import FLOORS
+# avatar.render.FLOORS, named here so that building the parser does not load the renderer (warp):
+# every verb starts 0.6 s sooner. tests/avatar/test_cli.py holds the two equal.
+FLOORS = ("checker", "none")
 
+
+def _render_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--size", type=int, default=512,
                    help="image width and height in pixels (a grid: each tile's) (default 512)")
     p.add_argument("--fps", type=_fps, default=30.0, help="output frame rate (default 30)")
@@ -303,7 +307,13 @@ def _convert(args) -> int:
     from bridge.errors import UsageError
     from bridge.formats import save_motion
 
-    animated = Path(args.output).suffix.lower() in (".glb", ".fbx")
+    from bridge.motion import WRITERS
+
+    suffix = Path(args.output).suffix.lower()
+    animated = suffix in (".glb", ".fbx")
+    if not animated and suffix not in WRITERS:  # before reading and solving the input
+        raise UsageError(f"{args.output}: cannot write extension {Path(args.output).suffix!r}; expected .npz (AMASS), "
+                         ".pkl (AIST++), .bvh, .glb or .fbx")
     if not animated and (args.all or args.betas or args.body != "default"):
         raise UsageError("--all, --betas and --body go with an animated output (.glb or .fbx)")
     if animated:
@@ -635,10 +645,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.verb is None:
         parser.print_help()
         return 0
-    _quiet_libraries(args.verb)
     previous = _raise_on_signals()
     try:
-        return args.run(args)
+        with _quiet_libraries(args.verb):
+            return args.run(args)
     except (UserError, FileNotFoundError, PermissionError) as e:
         print(f"motion2avatar {args.verb}: error: {e}", file=sys.stderr)
         return 2
@@ -659,19 +669,27 @@ def main(argv: list[str] | None = None) -> int:
             signal.signal(signum, handler)
 
 
-def _quiet_libraries(verb: str) -> None:
+@contextlib.contextmanager
+def _quiet_libraries(verb: str):
     """What the tool says goes to stderr as one line per fact, prefixed like its errors: the
     library's notes (units and axes it inferred) through logging; numerical libraries'
-    RuntimeWarnings (with their source lines) are not for users, whose bad input gets an error."""
+    RuntimeWarnings (with their source lines) are not for users, whose bad input gets an error.
+    Both as long as the verb runs (main may be called again in one process, as tests do)."""
     import logging
     import warnings
 
     handler = logging.StreamHandler(sys.stderr)
     handler.setFormatter(logging.Formatter(f"motion2avatar {verb}: %(message)s"))
     logger = logging.getLogger("motion2avatar")
+    saved = logger.handlers[:], logger.propagate
     logger.handlers[:] = [handler]
     logger.propagate = False
-    warnings.simplefilter("ignore", RuntimeWarning)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            yield
+    finally:
+        logger.handlers[:], logger.propagate = saved
 
 
 def _raise_on_signals() -> dict:

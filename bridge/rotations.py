@@ -168,6 +168,30 @@ def _nearest_rotation_quat(m):
     return torch.cat([v[..., 3:], v[..., :3]], -1)
 
 
+def _gram_departure(m) -> torch.Tensor:
+    """max |RᵀR − I| per matrix: the six distinct entries of the column Gram matrix, each
+    accumulated in place (this check sits on the fast path: temporaries cost more than flops)."""
+    cols = ((m[0], m[3], m[6]), (m[1], m[4], m[7]), (m[2], m[5], m[8]))
+    with torch.no_grad():  # a branch decision, not part of the value
+        return _gram_max(cols)
+
+
+def _gram_max(cols):
+    off, g = None, torch.empty_like(cols[0][0])
+    for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)):
+        a, b = cols[i], cols[j]
+        torch.mul(a[0], b[0], out=g)
+        g.addcmul_(a[1], b[1]).addcmul_(a[2], b[2])
+        if i == j:
+            g.sub_(1.0)
+        g.abs_()
+        if off is None:
+            off, g = g, torch.empty_like(cols[0][0])
+        else:
+            torch.maximum(off, g, out=off)
+    return off
+
+
 def _matrix_to_quat(m, tol: float = 1e-12):
     m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
     # 1. The symmetric matrix 4 q q^T written with entries of R (Shepperd 1978; Markley 2008,
@@ -192,10 +216,7 @@ def _matrix_to_quat(m, tol: float = 1e-12):
     # 3. A matrix that is not orthonormal to its precision (a network's output, a rounded file)
     #    is not a rotation, and step 2 would give one O(|RᵀR − I|) away from the nearest: take
     #    the nearest rotation's quaternion instead, for those matrices only.
-    c0, c1, c2 = (m00, m10, m20), (m01, m11, m21), (m02, m12, m22)
-    off = torch.stack([_dot(c0, c0) - 1.0, _dot(c1, c1) - 1.0, _dot(c2, c2) - 1.0,
-                       _dot(c0, c1), _dot(c0, c2), _dot(c1, c2)]).abs().amax(0)
-    bad = off > tol
+    bad = _gram_departure(m) > tol
     if bool(bad.any()):
         near = _nearest_rotation_quat([c[bad] for c in m])
         q = [qi.index_put((bad,), near[:, i]) for i, qi in enumerate(q)]

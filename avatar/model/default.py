@@ -17,7 +17,8 @@ import torch
 
 from avatar.body.model import SEGMENT_COLOURS as PALETTE
 from avatar.body.model import SEGMENT_NAMES, BodyModel
-from avatar.body.surface import face_areas, sample_surface_evenly, vertex_normals
+from avatar.body.blue_noise import sample_surface_evenly
+from avatar.body.surface import face_areas, vertex_normals
 KEY_LIGHT = np.array([0.35, 0.75, 0.55])
 
 

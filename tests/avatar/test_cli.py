@@ -151,3 +151,10 @@ def test_the_command_sets_thread_settings_before_torch_loads(tmp_path):
     out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "j.npy")], env=env, capture_output=True,
                          text=True, check=True).stdout
     assert out.split()[-1] == "ACTIVE"
+
+
+def test_the_parsers_floors_are_the_renderers():
+    import avatar.cli
+    import avatar.render
+
+    assert avatar.cli.FLOORS == avatar.render.FLOORS

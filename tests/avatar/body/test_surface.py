@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from avatar.body.surface import face_areas, nearest_neighbours, sample_surface, sample_surface_evenly
+from avatar.body.blue_noise import nearest_neighbours, sample_surface_evenly
+from avatar.body.surface import face_areas, sample_surface
 
 
 def sphere(radius=0.3):
