@@ -136,6 +136,8 @@ class Viewer:
         self.frame, self.playing, self.lock = 0, True, threading.Lock()
         self.figures = []  # (clip, [mesh handles], offset)
         self.avatar_frames = 0  # avatar images sent (benchmarks/view.py counts them)
+        self.played = 0  # frames of playback time that passed, and the updates sent for them
+        self.updates = 0
         self.stop = threading.Event()
         self._meshes = _segment_meshes(body)
         self._whole = ("body", body.v_template.numpy(), body.faces.numpy(), body.weights.numpy(),
@@ -315,6 +317,8 @@ class Viewer:
             if n == 0:
                 continue
             last += n * step
+            self.played += n
+            self.updates += 1
             with self.lock:
                 nxt = self.frame + n
                 if nxt > self.slider.max:

@@ -107,11 +107,12 @@ def main():
           flush=True)
     if SHARED.exists():
         viewer, d, load = in_process([SHARED], all_samples=True)
-        f0, t0 = viewer.frame, time.perf_counter()
+        p0, u0, t0 = viewer.played, viewer.updates, time.perf_counter()
         time.sleep(5)
-        rate = (viewer.frame - f0) / (time.perf_counter() - t0)
+        dt = time.perf_counter() - t0
         print(json.dumps({"bench": "view", "all_mode_figures": len(viewer.figures), "load_s": round(load, 2),
-                          "playback_frames_per_s": round(rate, 1), "motion_fps": viewer.fps,
+                          "playback_frames_per_s": round((viewer.played - p0) / dt, 1),
+                          "poses_sent_per_s": round((viewer.updates - u0) / dt, 1), "motion_fps": viewer.fps,
                           "peak_rss_gb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2)}),
               flush=True)
         d.quit()
