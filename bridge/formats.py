@@ -55,7 +55,8 @@ from bridge.motion import Z_UP_TO_Y_UP, Motion, change_frame, check_array, save_
 from bridge.rotations import rot6d_to_axis_angle
 from bridge.humanml3d import KIT_FPS, KIT_JOINTS, kit_to_smpl_joints
 from bridge.safe_pickle import load_npy, load_npz, load_pickle
-from bridge.skeleton import NUM_JOINTS, UNITS, UP_TO_Y, body_height, degenerate_bones, infer_units, infer_up
+from bridge.skeleton import (NUM_JOINTS, UNITS, UP_TO_Y, body_height, bone_lengths, degenerate_bones, infer_units,
+                             infer_up)
 
 __all__ = ["load_motion", "save_motion", "describe", "mdm_layout", "FORMATS", "LAYOUTS", "change_frame"]
 
@@ -189,27 +190,31 @@ def _conventions(path, P, units, up, infer: bool):
     """SMPL-order positions P (T, 22|24, 3), float64, in the file's units and axes -> metres, Y
     up, and what was taken. `infer`: whether "auto" may infer (the format does not fix them);
     otherwise "auto" keeps metres and Y up."""
-    problem = degenerate_bones(P)
+    L = bone_lengths(P)  # once: the checks and the height all come from bone lengths
+    problem = degenerate_bones(P, L)
     if problem:
         raise MotionFormatError(f"{path}: {problem}")
     notes = []
     try:
         if units == "auto":
-            units = infer_units(P)[0] if infer else "m"
+            units = infer_units(P, L)[0] if infer else "m"
             if units != "m":
                 notes.append(f"read as {dict(cm='centimetres', mm='millimetres')[units]}")
-        P = P * UNITS[units]
+        if units != "m":
+            P = P * UNITS[units]
         if up == "auto":
             up = infer_up(P) if infer else "y"
             if up != "y":
                 notes.append(f"read as {up.upper()} up")
     except ValueError as e:
         raise MotionFormatError(f"{path}: {e}") from None
-    height = body_height(P @ UP_TO_Y[up].T)
+    height = body_height(P, L) * UNITS[units]  # bone lengths: the same in any axes
     if notes:
         log.warning(f"{path}: {' and '.join(notes)}, inferred from the skeleton (body height {height:.2f} m; "
                     "--units / --up override)")
-    return P @ UP_TO_Y[up].T, {"units": units, "up": up, "body_height_m": round(height, 3)}
+    if up != "y":
+        P = P @ UP_TO_Y[up].T
+    return P, {"units": units, "up": up, "body_height_m": round(height, 3)}
 
 
 def _solve(path, joints, input_fps, refine, source, rest_joints=None, units="auto", up="auto", infer=False):

@@ -116,32 +116,37 @@ _LEGS = ((1, 4, 7), (2, 5, 8))  # hip, knee, ankle
 _BONES = tuple((PARENTS[j], j) for j in range(1, HUMANML3D_JOINTS))
 
 
-def _chain(P: np.ndarray, joints) -> np.ndarray:
-    return np.linalg.norm(np.diff(P[:, list(joints)], axis=1), axis=-1).sum(-1)
+def bone_lengths(joints) -> np.ndarray:
+    """(T, 21) lengths of the bones of joints 1..21 (to their parents) of joints (T, 22|24, 3)."""
+    P = np.asarray(joints, dtype=np.float64)
+    parent, child = np.array(_BONES).T
+    return np.linalg.norm(P[:, child] - P[:, parent], axis=-1)
 
 
-def _height_units(P: np.ndarray) -> np.ndarray:
-    """Per frame, the pelvis-to-head chain plus the mean hip-to-ankle chain: bone lengths only,
-    so the same in any pose."""
-    return _chain(P, _SPINE) + 0.5 * (_chain(P, _LEGS[0]) + _chain(P, _LEGS[1]))
+def _height_units(L: np.ndarray) -> np.ndarray:
+    """Per frame, from bone lengths (T, 21): the pelvis-to-head chain plus the mean hip-to-ankle
+    chain. Bone lengths only, so the same in any pose and any axes."""
+    spine = L[:, [c - 1 for c in _SPINE[1:]]].sum(1)
+    legs = L[:, [c - 1 for c in _LEGS[0][1:]]].sum(1) + L[:, [c - 1 for c in _LEGS[1][1:]]].sum(1)
+    return spine + 0.5 * legs
 
 
 # the neutral SMPL body is 1.70 m tall (crown to sole); its chain above is shorter than that
-_HEIGHT_PER_CHAIN = 1.70 / float(_height_units(NEUTRAL_REST_JOINTS[None])[0])
+_HEIGHT_PER_CHAIN = 1.70 / float(_height_units(bone_lengths(NEUTRAL_REST_JOINTS[None]))[0])
 
 
-def body_height(joints) -> float:
+def body_height(joints, lengths=None) -> float:
     """A standing body height estimated from joint positions (T, 22|24, 3), in the joints' own
     units: the median over frames of a pose-independent chain of bones, scaled so that SMPL's
-    neutral skeleton measures 1.70."""
-    P = np.asarray(joints, dtype=np.float64)
-    return float(np.median(_height_units(P))) * _HEIGHT_PER_CHAIN
+    neutral skeleton measures 1.70. `lengths`: their `bone_lengths`, if already computed."""
+    L = bone_lengths(joints) if lengths is None else lengths
+    return float(np.median(_height_units(L))) * _HEIGHT_PER_CHAIN
 
 
-def infer_units(joints) -> tuple[str, float]:
+def infer_units(joints, lengths=None) -> tuple[str, float]:
     """The unit (a key of UNITS) in which the joints (T, 22|24, 3) describe a human, and the body
     height in metres it gives. A height no unit makes human raises ValueError naming it."""
-    h = body_height(joints)
+    h = body_height(joints, lengths)
     lo, hi = HEIGHT_RANGE
     fits = [(abs(np.log(h * s / 1.7)), u) for u, s in UNITS.items() if lo <= h * s <= hi]
     if not fits:
@@ -182,21 +187,20 @@ def infer_up(joints) -> str:
     return ("" if sign > 0 else "-") + "xyz"[axis]
 
 
-def degenerate_bones(joints, names_of=None) -> str | None:
+def degenerate_bones(joints, lengths=None) -> str | None:
     """What makes joints (T, 22|24, 3) unusable as a human skeleton, as one sentence naming the
     frames and joints at fault, or None: bones of zero length (coincident joints), or bones
     whose lengths are far (5x) from a person's proportions relative to the rest (e.g. positions
-    truncated to integers)."""
-    P = np.asarray(joints, dtype=np.float64)
-    names = JOINT_NAMES if names_of is None else names_of
+    truncated to integers). `lengths`: their `bone_lengths`, if already computed."""
+    names = JOINT_NAMES
     parent, child = np.array(_BONES).T
-    L = np.linalg.norm(P[:, child] - P[:, parent], axis=-1)  # (T, 21)
+    L = bone_lengths(joints) if lengths is None else lengths  # (T, 21)
     scale = np.median(L)
     tiny = L <= 1e-6 * max(scale, 1e-300) if scale > 0 else np.ones_like(L, bool)
     if tiny.any():
         frames = np.flatnonzero(tiny.any(1))
         bones = np.flatnonzero(tiny.any(0))
-        return (f"bones of zero length (coincident joints) in {_frames(frames, len(P))}: "
+        return (f"bones of zero length (coincident joints) in {_frames(frames, len(L))}: "
                 + ", ".join(f"{names[_BONES[b][0]]}-{names[_BONES[b][1]]}" for b in bones[:6])
                 + (f" and {len(bones) - 6} more" if len(bones) > 6 else ""))
     rest = np.linalg.norm(NEUTRAL_REST_JOINTS[child] - NEUTRAL_REST_JOINTS[parent], axis=-1)
