@@ -161,3 +161,51 @@ def test_the_viewer_in_a_real_browser(browser_session, tmp_path):
     assert proc.poll() is None
     proc.send_signal(signal.SIGINT)
     assert proc.wait(timeout=10) == 0
+
+
+def test_avatar_view_and_render_video_from_a_camera(tmp_path):
+    """The avatar view draws the figure from the client's camera (viser's: camera-to-world in
+    OpenCV axes, vertical fov), and "Render video" sends an .mp4 of the selection rendered from
+    that camera; with a fake client, no browser."""
+    import viser
+
+    from avatar.body import BodyModel
+    from avatar.model.default import build_default_avatar
+    from avatar.view import Viewer, load_entries
+    from bridge.rotations import matrix_to_quat
+
+    body = BodyModel.default()
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    try:
+        viewer = Viewer(load_entries([_results(tmp_path)], body), body, lambda: build_default_avatar(num_gaussians=8000),
+                        server)
+        viewer.playing = False
+        look, eye = viewer._framing("front")
+        f = np.asarray(look) - np.asarray(eye)
+        f /= np.linalg.norm(f)
+        r = np.cross(f, [0.0, 1.0, 0.0])
+        r /= np.linalg.norm(r)
+        c2w = np.stack([r, np.cross(f, r), f], 1)  # columns: camera x (right), y (down), z (forward)
+
+        class Camera:
+            position, wxyz, fov, aspect = eye, matrix_to_quat(c2w), 0.8, 1.5
+
+        class Client:
+            camera = Camera()
+            sent = {}
+
+            def send_file_download(self, name, content):
+                self.sent[name] = content
+
+        img = viewer._avatar_image(Client())
+        assert img.shape == (341, 512, 3)
+        dark = (img.max(-1) - img.min(-1)) > 0.2  # the figure's colours on the white page
+        ys, xs = np.nonzero(dark)
+        assert dark.sum() > 2000 and abs(xs.mean() - 256) < 40  # framed in the middle, as the mesh is
+        client = Client()
+        viewer._render_video(client)
+        (name, content), = client.sent.items()
+        assert name.endswith(".mp4") and content[4:8] == b"ftyp" and len(content) > 10_000
+        viewer.stop.set()
+    finally:
+        server.stop()
