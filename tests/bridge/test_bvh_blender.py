@@ -1,4 +1,11 @@
-"""Blender's own BVH importer reproduces our joint positions (skips without the `bpy` wheel)."""
+"""Blender's own BVH importer reproduces our joint positions (skips without a Blender Python:
+$MOTION2AVATAR_BLENDER_PYTHON, or bpy importable here)."""
+
+import importlib.util
+import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -8,25 +15,41 @@ from bridge.skeleton import JOINT_NAMES
 
 from motion_fixtures import random_motion_joints
 
-bpy = pytest.importorskip("bpy", reason="Blender's Python module (pip install bpy) is not installed")
+# In Blender: import the BVH (Blender is Z up: its importer maps BVH (x, y, z) to (x, -z, y)
+# with these axes) and write every frame's bone heads back in BVH's axes.
+SCRIPT = r"""
+import sys, json, bpy, numpy as np
+path, out, names = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
+bpy.ops.wm.read_factory_settings(use_empty=True)
+bpy.ops.import_anim.bvh(filepath=path, global_scale=1.0, rotate_mode="NATIVE", axis_forward="-Z", axis_up="Y")
+arm = next(o for o in bpy.context.scene.objects if o.type == "ARMATURE")
+first, last = (int(v) for v in arm.animation_data.action.frame_range)
+heads = []
+for t in range(first, last + 1):
+    bpy.context.scene.frame_set(t)
+    heads.append([tuple(arm.matrix_world @ arm.pose.bones[n].head) for n in names])
+h = np.array(heads)
+np.save(out, np.stack([h[..., 0], h[..., 2], -h[..., 1]], -1))
+"""
+
+
+def _blender_python():
+    exe = os.environ.get("MOTION2AVATAR_BLENDER_PYTHON")
+    if exe and os.path.exists(exe):
+        return exe
+    if importlib.util.find_spec("bpy") is not None:
+        return sys.executable
+    pytest.skip("Blender's Python module (bpy) is not installed here, nor named by MOTION2AVATAR_BLENDER_PYTHON")
 
 
 def test_blender_import_reproduces_joint_positions(tmp_path):
+    exe = _blender_python()
     poses, trans, _ = random_motion_joints(T=12, seed=1, scale=0.8)
     m = Motion(poses=poses, trans=trans + np.array([0.3, 0.1, -0.2]), fps=30.0)
     m.save(tmp_path / "m.bvh")
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    # Blender is Z up: its importer maps BVH (x, y, z) to (x, -z, y) with these axes.
-    bpy.ops.import_anim.bvh(filepath=str(tmp_path / "m.bvh"), global_scale=1.0, rotate_mode="NATIVE",
-                            axis_forward="-Z", axis_up="Y")
-    arm = next(o for o in bpy.context.scene.objects if o.type == "ARMATURE")
-    first = int(arm.animation_data.action.frame_range[0])
-    assert int(arm.animation_data.action.frame_range[1]) - first + 1 == m.num_frames
-    expected = m.joints()
-    got = np.empty_like(expected)
-    for t in range(m.num_frames):
-        bpy.context.scene.frame_set(first + t)
-        for j, name in enumerate(JOINT_NAMES):
-            h = arm.matrix_world @ arm.pose.bones[name].head
-            got[t, j] = (h.x, h.z, -h.y)
-    np.testing.assert_allclose(got, expected, atol=1e-5)  # the file keeps 6 decimals
+    r = subprocess.run([exe, "-c", SCRIPT, str(tmp_path / "m.bvh"), str(tmp_path / "h.npy"), json.dumps(JOINT_NAMES)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = np.load(tmp_path / "h.npy")
+    assert len(got) == m.num_frames
+    np.testing.assert_allclose(got, m.joints(), atol=1e-5)  # the file keeps 6 decimals
