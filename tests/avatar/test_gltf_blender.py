@@ -10,9 +10,7 @@ our forward kinematics (≤ 0.1 mm); the frame count must match.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -25,14 +23,14 @@ from bridge.skeleton import JOINT_NAMES
 
 
 def _blender_python():
-    exe = os.environ.get("MOTION2AVATAR_BLENDER_PYTHON")
-    if exe and os.path.exists(exe):
-        return exe
-    import importlib.util
+    """The interpreter `convert ... .fbx` would run Blender in, or a skip saying there is none."""
+    from avatar.export.fbx import blender_python
+    from bridge.errors import UsageError
 
-    if importlib.util.find_spec("bpy") is not None:
-        return sys.executable
-    pytest.skip("Blender's Python module (bpy) is not installed here, nor named by MOTION2AVATAR_BLENDER_PYTHON")
+    try:
+        return blender_python()
+    except UsageError as e:
+        pytest.skip(str(e))
 
 
 # In Blender: import FILE (glTF or FBX) at the motion's frame rate; for each key k write the

@@ -1,11 +1,8 @@
 """Blender's own BVH importer reproduces our joint positions (skips without a Blender Python:
 $MOTION2AVATAR_BLENDER_PYTHON, or bpy importable here)."""
 
-import importlib.util
 import json
-import os
 import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -34,12 +31,14 @@ np.save(out, np.stack([h[..., 0], h[..., 2], -h[..., 1]], -1))
 
 
 def _blender_python():
-    exe = os.environ.get("MOTION2AVATAR_BLENDER_PYTHON")
-    if exe and os.path.exists(exe):
-        return exe
-    if importlib.util.find_spec("bpy") is not None:
-        return sys.executable
-    pytest.skip("Blender's Python module (bpy) is not installed here, nor named by MOTION2AVATAR_BLENDER_PYTHON")
+    """The interpreter `convert ... .fbx` would run Blender in, or a skip saying there is none."""
+    from avatar.export.fbx import blender_python
+    from bridge.errors import UsageError
+
+    try:
+        return blender_python()
+    except UsageError as e:
+        pytest.skip(str(e))
 
 
 def test_blender_import_reproduces_joint_positions(tmp_path):
