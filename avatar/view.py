@@ -46,18 +46,20 @@ AVATAR_SIZE = 512  # the avatar view's longer side, pixels
 @dataclass
 class Clip:
     """One motion, posed for the browser: per frame each joint's world rotation (w, x, y, z)
-    and position, and the root path."""
+    and position, and the SMPL translation on the viewer's body (for the avatar view)."""
 
     name: str
     motion: Motion
     wxyz: np.ndarray  # (T, 24, 4)
     positions: np.ndarray  # (T, 24, 3)
+    trans: np.ndarray  # (T, 3)
 
     @classmethod
     def of(cls, name: str, motion: Motion, body: BodyModel) -> "Clip":
         R = axis_angle_to_matrix(np.asarray(motion.poses, np.float64))
-        G, P = forward_kinematics(R, body.rest_joints.double().numpy(), body_trans(motion, body))
-        return cls(name, motion, matrix_to_quat(G), P)
+        trans = body_trans(motion, body)
+        G, P = forward_kinematics(R, body.rest_joints.double().numpy(), trans)
+        return cls(name, motion, matrix_to_quat(G), P, trans)
 
     @property
     def num_frames(self) -> int:
@@ -174,15 +176,14 @@ class Viewer:
 
     def selection(self) -> list[tuple[Clip, float]]:
         """The clips on stage and their x offsets: per file the picked sample (or all)."""
-        out = []
-        for i, e in enumerate(self.entries):
+        clips = []
+        for e in self.entries:
             if e.samples * e.repetitions > 1 and self.all.value:
-                out += [(c, 0.0) for c in e.clips.values()]
+                clips += list(e.clips.values())
             else:
                 key = (min(int(self.sample.value), e.samples - 1), min(int(self.repetition.value), e.repetitions - 1))
-                out.append((e.clips[key], 0.0))
-        n = len(out)
-        return [(c, (k - (n - 1) / 2) * SPACING) for k, (c, _) in enumerate(out)]
+                clips.append(e.clips[key])
+        return [(c, (k - (len(clips) - 1) / 2) * SPACING) for k, c in enumerate(clips)]
 
     def _show(self) -> None:
         sc = self.server.scene
@@ -344,7 +345,7 @@ class Viewer:
         for clip, _, dx in self.figures:
             t = min(self.frame, clip.num_frames - 1)
             poses = torch.as_tensor(clip.motion.poses[t], dtype=torch.float32)
-            trans = torch.as_tensor(body_trans(clip.motion, self.body)[t] + [dx, 0, 0], dtype=torch.float32)
+            trans = torch.as_tensor(clip.trans[t] + [dx, 0, 0], dtype=torch.float32)
             Vt = torch.from_numpy(V).float()
             means, covs, colors, opacities = self.avatar.frame(poses, trans, -(Vt[:3, :3].T @ Vt[:3, 3]))
             img, alpha, _ = splat_cpu.rasterization(means, None, None, opacities, colors, Vt[None],
