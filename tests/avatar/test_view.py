@@ -146,9 +146,14 @@ def test_the_viewer_in_a_real_browser(browser_session, tmp_path):
         field.click()
         time.sleep(0.3)
         driver.find_element(By.XPATH, "//*[@role='option' and normalize-space()='1']").click()
-    time.sleep(2.0)
-    shot = _shot(driver)
-    c = _figure(shot)
+    # the new figure's meshes are uploaded and drawn by software WebGL: the page may be blank a while
+    deadline = time.time() + 60
+    while True:
+        time.sleep(1.0)
+        shot = _shot(driver)
+        c = _figure(shot)
+        if (_colourful(c) >= 400 and np.abs(c - b).mean() > 0.05) or time.time() > deadline:
+            break
     assert _colourful(c) >= 400 and np.abs(c - b).mean() > 0.05
     import cv2
 
