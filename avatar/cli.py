@@ -339,7 +339,7 @@ def _convert_animated(args) -> int:
     if Path(args.output).exists():
         raise UsageError(f"{args.output}: exists; remove it or name another output")
     body = _body(args)
-    rest = body.rest_joints.numpy()
+    rest = body.arrays["rest_joints"]
     layout = mdm_layout(args.input) if args.all else None
     if args.all and layout is None:
         raise UsageError(f"--all: {args.input} is not an MDM results file")
@@ -448,7 +448,7 @@ def _render(args) -> int:
     avatar = _avatar(args)
     if args.grid:
         return _render_grid(args, avatar)
-    return _render_to(args, _load(args, avatar.body.rest_joints.numpy()), avatar)
+    return _render_to(args, _load(args, avatar.body.arrays["rest_joints"]), avatar)
 
 
 def _index_list(text, flag):
@@ -470,7 +470,7 @@ def _render_grid(args, avatar) -> int:
     if args.exr:
         raise UsageError("--exr: a grid is written as a video, a contact sheet or PNG frames, without EXR")
     options = {"input_fps": args.input_fps} if args.input_fps else {}
-    tiles, columns = mdm_grid(args.input, avatar.body.rest_joints.numpy(), _index_list(args.samples, "--samples"),
+    tiles, columns = mdm_grid(args.input, avatar.body.arrays["rest_joints"], _index_list(args.samples, "--samples"),
                               _index_list(args.repetitions, "--repetitions"), format=args.format, **options)
     inputs = [args.input, None if args.avatar == "default" else args.avatar]
     frames = render_grid(tiles, avatar, args.out, columns=columns, size=args.size, fps=args.fps, camera=args.camera,
@@ -569,7 +569,7 @@ def _dataset(path, cams, frames_text, size, body, max_size=None):
 
     if size is not None:
         check_size(size)
-    return load_dataset(path, pelvis=body.rest_joints[0].numpy(), size=size, max_size=max_size, cameras=cams,
+    return load_dataset(path, pelvis=body.arrays["rest_joints"][0], size=size, max_size=max_size, cameras=cams,
                         frames=frames)
 
 

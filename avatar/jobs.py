@@ -96,12 +96,12 @@ def _render(job: Job, options: Options) -> int:
 
         body = _body(options)
         motion = load_motion(job.input, sample=job.sample or 0, repetition=job.repetition or 0,
-                             rest_joints=body.rest_joints.numpy())
+                             rest_joints=body.arrays["rest_joints"])
         save_animation([(motion.text or Path(job.input).stem, motion)], body, job.output,
                        inputs=[job.input, None if options.avatar == "default" else options.avatar])
         return motion.num_frames
     avatar = _avatar(options)
-    rest = avatar.body.rest_joints.numpy()
+    rest = avatar.body.arrays["rest_joints"]
     inputs = [job.input, None if options.avatar == "default" else options.avatar]
     common = dict(size=options.size, fps=options.fps, camera=options.camera, background=options.background,
                   floor=options.floor, progress=False, inputs=inputs, quality=options.quality)

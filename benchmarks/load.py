@@ -75,7 +75,7 @@ def work_fit(data: str) -> dict:
     from avatar.fit.train import fit
 
     body = BodyModel.default()
-    ds = load_dataset(data, pelvis=body.rest_joints[0].numpy())
+    ds = load_dataset(data, pelvis=body.arrays["rest_joints"][0])
     marks = []
 
     def log(it, *rest):

@@ -101,7 +101,7 @@ def main():
             from bridge.formats import load_motion
 
             fitted = FittedAvatar(load_avatar(args.avatar))
-            throw = load_motion(SHARED, sample=0, rest_joints=fitted.body.rest_joints.numpy())
+            throw = load_motion(SHARED, sample=0, rest_joints=fitted.body.arrays["rest_joints"])
             print(json.dumps({"bench": "render_fitted", "avatar": args.avatar, "output": ".mp4",
                               **timed(throw, lambda: FittedAvatar(load_avatar(args.avatar)),
                                       os.path.join(tmp, "throw.mp4"))}), flush=True)

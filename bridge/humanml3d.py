@@ -53,7 +53,6 @@ back (to 3-7 mm); so a KIT T-pose solves to near-zero rotations. The toe tips ar
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 from bridge.skeleton import NEUTRAL_REST_JOINTS
 
@@ -70,6 +69,8 @@ _JOINTS_OF_SIZE = {feature_size(22): 22, feature_size(21): 21}
 
 def _features(features, mean, std, name: str):
     """(float64 de-normalised features, input dtype, joint count, numpy input?)."""
+    import torch  # here, not at the top: reading other formats needs no torch
+
     is_numpy = not isinstance(features, torch.Tensor)
     x = torch.as_tensor(np.asarray(features) if is_numpy else features)
     if x.ndim < 2 or x.shape[-1] not in _JOINTS_OF_SIZE:
@@ -108,6 +109,8 @@ def features_to_joints(features, *, mean=None, std=None):
     (``features * std + mean``), for models whose raw output is still normalised.
     Accepts numpy or torch, returns the same kind and dtype; computed in float64.
     """
+    import torch
+
     f, dtype, J, is_numpy = _features(features, mean, std, "features_to_joints")
     # 1. Facing angle (a rotation by 2a about +Y) from the previous frames' yaw velocities.
     a = torch.cumsum(f[..., 0], dim=-1) - f[..., 0]

@@ -37,7 +37,6 @@ velocity-smoothness term, starting from the analytic solution.
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 from bridge.motion import Motion, check_array
 from bridge.rotations import (axis_angle_to_matrix, matrix_to_axis_angle, matrix_to_rot6d, quat_to_matrix,
@@ -258,6 +257,8 @@ def _global_rotations(P, rest, fps=20.0):
 
 
 def _refine(P, R_local, trans, rest, fps, iters, smooth):
+    import torch  # the analytic solve needs no torch; only this refinement does
+
     J = P.shape[1]
     target = torch.from_numpy(P)
     d6 = torch.from_numpy(matrix_to_rot6d(R_local)).requires_grad_(True)

@@ -7,11 +7,10 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from bridge.errors import MotionFormatError
 from bridge.outputs import atomic_output
-from bridge.rotations import axis_angle_to_matrix, axis_angle_to_quat, matrix_to_axis_angle, quat_to_axis_angle
+from bridge.rotations import axis_angle_to_matrix, axis_angle_to_quat, is_tensor, matrix_to_axis_angle, quat_to_axis_angle
 from bridge.skeleton import NEUTRAL_REST_JOINTS, NUM_JOINTS, pose_joints
 
 
@@ -22,7 +21,7 @@ def check_array(value, name: str, shape: tuple, *, source: str = "motion", axes:
     ``SOURCE: KEY: expected shape (*, 24, 3), found (10, 22, 3)``; a non-finite value is placed
     by `axes`' names ("frame 10, joint 3, coordinate 0") or its plain index.
     """
-    if isinstance(value, torch.Tensor):
+    if is_tensor(value):
         value = value.detach().cpu().numpy()
     arr = np.asarray(value)
     want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"

@@ -16,19 +16,22 @@ Representations and conventions (shared by the whole project):
 
 Every public function accepts a numpy array or a torch tensor with any leading batch shape
 (including empty batches and no batch at all) and returns the same kind, floating dtype and
-device. The arithmetic is done once, in torch and in float64, whatever the input dtype, so a
-float32 result is the correctly-rounded image of the float64 one; torch inputs keep their
-autograd graph. Non-finite inputs give NaN outputs (no exception): validation of user data
+device. The arithmetic is done once, in float64 whatever the input dtype, so a float32
+result is the correctly-rounded image of the float64 one: in torch for tensors (which keep
+their autograd graph), in numpy for arrays, so that reading and converting motions never needs
+`import torch` (2 s of a short command's start-up). The core is written once against a small
+table of operations (`_TorchOps`, `_NumpyOps`). Large numpy batches go through torch when a
+program has imported it already, for its threads; the two agree to the last place of float64. Non-finite inputs give NaN outputs (no exception): validation of user data
 belongs to the readers that produce these arrays.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 from functools import partial
 
 import numpy as np
-import torch
 
 __all__ = [
     "rot6d_to_matrix",
@@ -55,43 +58,148 @@ _PARALLEL = 1e-9
 _CHUNK = 1 << 17
 
 
+class _NumpyOps:
+    """The operations the core mappings use, on numpy float64 arrays."""
+
+    where, sqrt, sin, cos, atan2 = np.where, np.sqrt, np.sin, np.cos, np.arctan2
+    stack, cat, ones_like, empty_like, mul, maximum = (np.stack, np.concatenate, np.ones_like, np.empty_like,
+                                                       np.multiply, np.maximum)
+    eigh = staticmethod(np.linalg.eigh)
+
+    @staticmethod
+    def rsqrt(x):
+        return 1.0 / np.sqrt(x)
+
+    @staticmethod
+    def addmul_(acc, a, b):
+        acc += a * b
+        return acc
+
+    @staticmethod
+    def detach(x):
+        return x
+
+    @staticmethod
+    def abs_(x):
+        return np.abs(x, out=x)
+
+    @staticmethod
+    def like(mask, x):
+        return mask.astype(x.dtype)
+
+    @staticmethod
+    def put(x, mask, values):
+        x = x.copy()
+        x[mask] = values
+        return x
+
+
+class _TorchOps:
+    """The same operations on torch float64 tensors, differentiable (built on first use)."""
+
+    def __init__(self):
+        import torch
+
+        self.torch = torch
+        for name in ("where", "sqrt", "rsqrt", "sin", "cos", "atan2", "stack", "cat", "ones_like", "empty_like",
+                     "mul", "maximum"):
+            setattr(self, name, getattr(torch, name))
+        self.eigh = torch.linalg.eigh
+
+    @staticmethod
+    def addmul_(acc, a, b):
+        return acc.addcmul_(a, b)
+
+    @staticmethod
+    def detach(x):
+        return x.detach()
+
+    @staticmethod
+    def abs_(x):
+        return x.abs_()
+
+    @staticmethod
+    def like(mask, x):
+        return mask.to(x)
+
+    @staticmethod
+    def put(x, mask, values):
+        return x.index_put((mask,), values)
+
+
+_NUMPY = _NumpyOps  # a namespace: its functions are looked up on the class, never bound
+_torch_ops = None
+
+
+def is_tensor(x) -> bool:
+    """Whether x is a torch tensor, without importing torch: a tensor exists only once a
+    program has imported it (bridge's modules use this to stay numpy-only for numpy input)."""
+    torch = sys.modules.get("torch")
+    return torch is not None and isinstance(x, torch.Tensor)
+
+
+def _ops_for_torch():
+    global _torch_ops
+    if _torch_ops is None:
+        _torch_ops = _TorchOps()
+    return _torch_ops
+
+
 def _apply(fn, x, name: str, in_shape: tuple[int, ...]):
     """Run a core mapping on any batch of ``x`` and restore batch shape, kind, dtype, device.
 
-    The core ``fn`` sees structure-of-arrays data: a list of the input's scalar components
-    (row-major within ``in_shape``), each a contiguous float64 tensor of shape (N,), and
-    returns the output's components the same way. Element-wise torch kernels run several
-    times faster on contiguous components than on interleaved (N, 9) views.
+    The core ``fn(comps, xp)`` sees structure-of-arrays data: a list of the input's scalar
+    components (row-major within ``in_shape``), each a contiguous float64 array of shape (N,)
+    of the input's kind, and the operations ``xp`` for that kind; it returns the output's
+    components the same way. Element-wise kernels run several times faster on contiguous
+    components than on interleaved (N, 9) views.
     """
-    is_numpy = not isinstance(x, torch.Tensor)
-    if is_numpy:
+    if not is_tensor(x) and "torch" in sys.modules and np.size(x) >= _CHUNK:
+        # torch, once loaded, runs the element-wise kernels on every core: 1.7-2x numpy's speed
+        # on a million rotations (benchmarks/rotations.py); never imported for this alone
+        torch = sys.modules["torch"]
+        a = np.asarray(x)
+        if np.issubdtype(a.dtype, np.floating) and a.dtype.isnative and a.dtype != np.float16:
+            return _apply(fn, torch.from_numpy(np.array(a, copy=not a.flags.writeable, order="C")), name, in_shape).numpy()
+    if is_tensor(x):
+        xp = _ops_for_torch()
+        if not x.is_floating_point():
+            raise TypeError(f"{name}: expected a floating-point tensor, got dtype {x.dtype}")
+        f64 = xp.torch.float64
+
+        def column(block, i):
+            return block[:, i].to(f64).contiguous()
+
+        def join(comps):
+            return xp.torch.stack([c.to(x.dtype) for c in comps], -1)
+    else:
+        xp = _NUMPY
         x = np.asarray(x)
         if not np.issubdtype(x.dtype, np.floating):
             raise TypeError(f"{name}: expected a floating-point array, got dtype {x.dtype}")
-        native = x.dtype in (np.float16, np.float32, np.float64) and x.dtype.isnative
-        t = torch.from_numpy(x if native and x.flags.writeable else x.astype(np.float64))
-    else:
-        if not x.is_floating_point():
-            raise TypeError(f"{name}: expected a floating-point tensor, got dtype {x.dtype}")
-        t = x
+
+        def column(block, i):
+            return np.ascontiguousarray(block[:, i], dtype=np.float64)
+
+        def join(comps):
+            return np.stack(comps, -1).astype(x.dtype, copy=False)
     k = len(in_shape)
-    if t.ndim < k or tuple(t.shape[t.ndim - k:]) != in_shape:
+    if x.ndim < k or tuple(x.shape[x.ndim - k:]) != in_shape:
         expected = ", ".join(["..."] + [str(s) for s in in_shape])
         raise ValueError(f"{name}: expected shape ({expected}), got {tuple(x.shape)}")
-    batch = tuple(t.shape[: t.ndim - k])
+    batch = tuple(x.shape[: x.ndim - k])
     n = math.prod(batch)
-    flat = t.reshape(n, math.prod(in_shape))
+    flat = x.reshape(n, math.prod(in_shape))
     # Chunks keep the many float64 temporaries in cache and let the allocator recycle them;
     # on 1M rotations this is ~2x faster than one pass over the whole batch.
     parts = []
     for s in range(0, max(n, 1), _CHUNK):
-        comps = [flat[s : s + _CHUNK, i].to(torch.float64).contiguous() for i in range(flat.shape[1])]
-        out_comps, out_shape = fn(comps)
-        parts.append(torch.stack([c.to(t.dtype) for c in out_comps], -1))
-    out = (parts[0] if len(parts) == 1 else torch.cat(parts)).reshape(*batch, *out_shape)
-    if is_numpy:
-        return out.numpy().astype(x.dtype, copy=False)
-    return out
+        block = flat[s : s + _CHUNK]
+        with np.errstate(all="ignore"):  # NaN in, NaN out; unused branches may divide by zero
+            out_comps, out_shape = fn([column(block, i) for i in range(flat.shape[1])], xp)
+        parts.append(join(out_comps))
+    out = parts[0] if len(parts) == 1 else xp.cat(parts)
+    return out.reshape(*batch, *out_shape)
 
 
 def _check_convention(convention: str) -> bool:
@@ -104,22 +212,22 @@ def _check_convention(convention: str) -> bool:
 # Core mappings on lists of float64 component tensors of shape (N,).
 
 
-def _safe_sqrt(x2: torch.Tensor, use: torch.Tensor) -> torch.Tensor:
+def _safe_sqrt(x2, use, xp):
     """sqrt(x2) where ``use``, 1 elsewhere: keeps gradients finite on the unused branch."""
-    return torch.sqrt(torch.where(use, x2, torch.ones_like(x2)))
+    return xp.sqrt(xp.where(use, x2, xp.ones_like(x2)))
 
 
 def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def _gram_schmidt(c, rows: bool):
+def _gram_schmidt(c, xp, rows: bool):
     a1, a2 = c[:3], c[3:]
     # 1. First basis vector; a zero first vector falls back to +X.
     n1sq = _dot(a1, a1)
     zero1 = n1sq <= _ZERO_NORM**2
-    inv1 = 1.0 / _safe_sqrt(n1sq, ~zero1)
-    b1 = [torch.where(zero1, float(i == 0), a * inv1) for i, a in enumerate(a1)]
+    inv1 = 1.0 / _safe_sqrt(n1sq, ~zero1, xp)
+    b1 = [xp.where(zero1, float(i == 0), a * inv1) for i, a in enumerate(a1)]
     # 2. Second vector orthogonalised against b1; when nothing is left (a2 zero or parallel to
     #    b1) use the world axis least aligned with b1, so the residual has norm >= sqrt(2/3).
     d = _dot(b1, a2)
@@ -127,15 +235,15 @@ def _gram_schmidt(c, rows: bool):
     rsq, a2sq = _dot(r, r), _dot(a2, a2)
     degenerate = (rsq <= (_PARALLEL**2) * a2sq) | (a2sq <= _ZERO_NORM**2)
     if bool(degenerate.any()):
-        ax = torch.stack([b.detach().abs() for b in b1], -1).argmin(-1)
-        e = [(ax == i).to(rsq) for i in range(3)]
+        ax = xp.stack([abs(xp.detach(b)) for b in b1], -1).argmin(-1)
+        e = [xp.like(ax == i, rsq) for i in range(3)]
         de = _dot(b1, e)
-        r = [torch.where(degenerate, ei - de * b, ri) for ei, b, ri in zip(e, b1, r)]
+        r = [xp.where(degenerate, ei - de * b, ri) for ei, b, ri in zip(e, b1, r)]
     # A second projection removes what cancellation left along b1 when a2 is nearly parallel
     # to it ("twice is enough", Kahan-Parlett): orthogonality is then exact to rounding.
     d = _dot(b1, r)
     r = [ri - d * b for ri, b in zip(r, b1)]
-    inv2 = torch.rsqrt(_dot(r, r))
+    inv2 = xp.rsqrt(_dot(r, r))
     b2 = [ri * inv2 for ri in r]
     # 3. Third vector completes a right-handed frame.
     b3 = [b1[1] * b2[2] - b1[2] * b2[1], b1[2] * b2[0] - b1[0] * b2[2], b1[0] * b2[1] - b1[1] * b2[0]]
@@ -148,51 +256,47 @@ def _orthonormal_tol(x) -> float:
     """The departure from orthonormality (max |RᵀR − I|) below which a matrix is taken as a
     rotation given to its dtype's precision: a few units in the last place of float32, or of a
     float64 that was computed, not rounded to a few digits."""
-    dtype = x.dtype if isinstance(x, torch.Tensor) else np.asarray(x).dtype
-    return 1e-12 if dtype in (torch.float64, np.dtype(np.float64)) else 1e-6
+    dtype = x.dtype if is_tensor(x) else np.asarray(x).dtype
+    return 1e-12 if str(dtype) in ("torch.float64", "float64") else 1e-6
 
 
-def _nearest_rotation_quat(m):
+def _nearest_rotation_quat(m, xp):
     """Unit quaternions (N, 4), w, x, y, z, of the rotations nearest (Frobenius) to matrices
     given as 9 components (N,): the eigenvector of the largest eigenvalue of Bar-Itzhack's
     symmetric 4×4 matrix (Bar-Itzhack 2000, "New Method for Extracting the Quaternion from a
     Rotation Matrix"), which is the polar decomposition's rotation when det R > 0."""
     m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
-    K = torch.stack([
-        torch.stack([m00 - m11 - m22, m10 + m01, m20 + m02, m21 - m12], -1),
-        torch.stack([m10 + m01, m11 - m00 - m22, m21 + m12, m02 - m20], -1),
-        torch.stack([m20 + m02, m21 + m12, m22 - m00 - m11, m10 - m01], -1),
-        torch.stack([m21 - m12, m02 - m20, m10 - m01, m00 + m11 + m22], -1),
+    K = xp.stack([
+        xp.stack([m00 - m11 - m22, m10 + m01, m20 + m02, m21 - m12], -1),
+        xp.stack([m10 + m01, m11 - m00 - m22, m21 + m12, m02 - m20], -1),
+        xp.stack([m20 + m02, m21 + m12, m22 - m00 - m11, m10 - m01], -1),
+        xp.stack([m21 - m12, m02 - m20, m10 - m01, m00 + m11 + m22], -1),
     ], -2) / 3.0
-    v = torch.linalg.eigh(K)[1][..., -1]  # x, y, z, w
-    return torch.cat([v[..., 3:], v[..., :3]], -1)
+    v = xp.eigh(K)[1][..., -1]  # x, y, z, w
+    return xp.cat([v[..., 3:], v[..., :3]], -1)
 
 
-def _gram_departure(m) -> torch.Tensor:
+def _gram_departure(m, xp):
     """max |RᵀR − I| per matrix: the six distinct entries of the column Gram matrix, each
-    accumulated in place (this check sits on the fast path: temporaries cost more than flops)."""
-    cols = ((m[0], m[3], m[6]), (m[1], m[4], m[7]), (m[2], m[5], m[8]))
-    with torch.no_grad():  # a branch decision, not part of the value
-        return _gram_max(cols)
-
-
-def _gram_max(cols):
-    off, g = None, torch.empty_like(cols[0][0])
+    accumulated in place (this check sits on the fast path: temporaries cost more than flops).
+    A branch decision, not part of the value: no gradient flows through it."""
+    cols = [[xp.detach(c) for c in col] for col in ((m[0], m[3], m[6]), (m[1], m[4], m[7]), (m[2], m[5], m[8]))]
+    off, g = None, xp.empty_like(cols[0][0])
     for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)):
         a, b = cols[i], cols[j]
-        torch.mul(a[0], b[0], out=g)
-        g.addcmul_(a[1], b[1]).addcmul_(a[2], b[2])
+        xp.mul(a[0], b[0], out=g)
+        xp.addmul_(xp.addmul_(g, a[1], b[1]), a[2], b[2])
         if i == j:
-            g.sub_(1.0)
-        g.abs_()
+            g -= 1.0
+        xp.abs_(g)
         if off is None:
-            off, g = g, torch.empty_like(cols[0][0])
+            off, g = g, xp.empty_like(cols[0][0])
         else:
-            torch.maximum(off, g, out=off)
+            xp.maximum(off, g, out=off)
     return off
 
 
-def _matrix_to_quat(m, tol: float = 1e-12):
+def _matrix_to_quat(m, xp, tol: float = 1e-12):
     m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
     # 1. The symmetric matrix 4 q q^T written with entries of R (Shepperd 1978; Markley 2008,
     #    "Unit Quaternion from Rotation Matrix"). Its diagonal is 4 w^2, 4 x^2, 4 y^2, 4 z^2.
@@ -210,32 +314,32 @@ def _matrix_to_quat(m, tol: float = 1e-12):
     use_y = ~use_w & ~use_x & (dy >= dz)
 
     def pick(a, b, c, d):
-        return torch.where(use_w, a, torch.where(use_x, b, torch.where(use_y, c, d)))
+        return xp.where(use_w, a, xp.where(use_x, b, xp.where(use_y, c, d)))
 
     q = [pick(dw, wx, wy, wz), pick(wx, dx, xy, xz), pick(wy, xy, dy, yz), pick(wz, xz, yz, dz)]
     # 3. A matrix that is not orthonormal to its precision (a network's output, a rounded file)
     #    is not a rotation, and step 2 would give one O(|RᵀR − I|) away from the nearest: take
     #    the nearest rotation's quaternion instead, for those matrices only.
-    bad = _gram_departure(m) > tol
+    bad = _gram_departure(m, xp) > tol
     if bool(bad.any()):
-        near = _nearest_rotation_quat([c[bad] for c in m])
-        q = [qi.index_put((bad,), near[:, i]) for i, qi in enumerate(q)]
+        near = _nearest_rotation_quat([c[bad] for c in m], xp)
+        q = [xp.put(qi, bad, near[:, i]) for i, qi in enumerate(q)]
     # 4. Normalise with the canonical sign folded in: w > 0, or at w = 0 (half turns) the first
     #    non-zero of x, y, z positive, as scipy does.
     w, x, y, z = q
-    first = torch.where(x != 0, x, torch.where(y != 0, y, z))
+    first = xp.where(x != 0, x, xp.where(y != 0, y, z))
     flip = (w < 0) | ((w == 0) & (first < 0))
-    inv = torch.rsqrt(_dot(q[1:], q[1:]) + w * w)
-    inv = torch.where(flip, -inv, inv)
+    inv = xp.rsqrt(_dot(q[1:], q[1:]) + w * w)
+    inv = xp.where(flip, -inv, inv)
     return [qi * inv for qi in q], (4,)
 
 
-def _quat_to_matrix(q):
+def _quat_to_matrix(q, xp):
     w, x, y, z = q
     n2 = w * w + x * x + y * y + z * z
     nonzero = n2 > 0
     # Non-unit quaternions are normalised by s = 2 / |q|^2; the zero quaternion gives identity.
-    s = torch.where(nonzero, 2.0 / torch.where(nonzero, n2, 1.0), 0.0)
+    s = xp.where(nonzero, 2.0 / xp.where(nonzero, n2, 1.0), 0.0)
     xs, ys, zs = x * s, y * s, z * s
     wx, wy, wz = w * xs, w * ys, w * zs
     xx, xy, xz = x * xs, x * ys, x * zs
@@ -247,40 +351,40 @@ def _quat_to_matrix(q):
     ], (3, 3)
 
 
-def _quat_to_axis_angle(q):
+def _quat_to_axis_angle(q, xp):
     w, x, y, z = q
     # 1. q and -q are the same rotation: with w >= 0 the angle 2 atan2(|v|, w) is in [0, pi].
     #    The zero quaternion is read as the identity.
-    sign = torch.where(w < 0, -1.0, 1.0)
-    w = torch.where((w == 0) & (x == 0) & (y == 0) & (z == 0), 1.0, w * sign)
+    sign = xp.where(w < 0, -1.0, 1.0)
+    w = xp.where((w == 0) & (x == 0) & (y == 0) & (z == 0), 1.0, w * sign)
     n2 = x * x + y * y + z * z
     # 2. aa = v * 2 atan2(|v|, w) / |v|, which is invariant to the scale of q. For small
     #    t = |v| / w use 2 atan(t) / (t w) = (2 / w) (1 - t^2/3 + t^4/5 - ...): atan2 stays
     #    accurate near pi (w -> 0), the series stays accurate and differentiable near 0.
     w2 = w * w
     small = n2 < _SERIES_ANGLE2 * w2
-    n = _safe_sqrt(n2, ~small)
-    t2 = n2 / torch.where(small, w2, 1.0)
-    series = (2.0 / torch.where(small, w, 1.0)) * (1.0 - t2 * (1.0 / 3.0) + t2 * t2 * 0.2)
-    scale = torch.where(small, series, 2.0 * torch.atan2(n, w) / n) * sign
+    n = _safe_sqrt(n2, ~small, xp)
+    t2 = n2 / xp.where(small, w2, 1.0)
+    series = (2.0 / xp.where(small, w, 1.0)) * (1.0 - t2 * (1.0 / 3.0) + t2 * t2 * 0.2)
+    scale = xp.where(small, series, 2.0 * xp.atan2(n, w) / n) * sign
     return [x * scale, y * scale, z * scale], (3,)
 
 
-def _axis_angle_to_quat(aa):
+def _axis_angle_to_quat(aa, xp):
     x, y, z = aa
     th2 = x * x + y * y + z * z
     small = th2 < _SERIES_ANGLE2
-    th = _safe_sqrt(th2, ~small)
+    th = _safe_sqrt(th2, ~small, xp)
     half = 0.5 * th
     # sin(th/2)/th and cos(th/2), with Taylor series near 0 to keep gradients finite there.
-    k = torch.where(small, 0.5 - th2 / 48.0 + th2 * th2 / 3840.0, torch.sin(half) / th)
-    w = torch.where(small, 1.0 - th2 / 8.0 + th2 * th2 / 384.0, torch.cos(half))
+    k = xp.where(small, 0.5 - th2 / 48.0 + th2 * th2 / 3840.0, xp.sin(half) / th)
+    w = xp.where(small, 1.0 - th2 / 8.0 + th2 * th2 / 384.0, xp.cos(half))
     # Angles beyond pi give w < 0: flip to the equivalent quaternion with w >= 0.
-    k = torch.where(w < 0, -k, k)
-    return [w.abs(), x * k, y * k, z * k], (4,)
+    k = xp.where(w < 0, -k, k)
+    return [abs(w), x * k, y * k, z * k], (4,)
 
 
-def _matrix_to_rot6d(m, rows: bool):
+def _matrix_to_rot6d(m, xp, rows: bool):
     if rows:
         return m[:6], (6,)
     return [m[0], m[3], m[6], m[1], m[4], m[7]], (6,)
@@ -288,9 +392,9 @@ def _matrix_to_rot6d(m, rows: bool):
 
 def _then(*fns):
     """Compose core mappings left to right."""
-    def composed(c):
+    def composed(c, xp):
         for f in fns:
-            c, shape = f(c)
+            c, shape = f(c, xp)
         return c, shape
     return composed
 

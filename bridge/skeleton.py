@@ -6,9 +6,8 @@ Frame: metres, Y up, the body facing +Z, its left side towards +X (SMPL's own fr
 from __future__ import annotations
 
 import numpy as np
-import torch
 
-from bridge.rotations import axis_angle_to_matrix
+from bridge.rotations import axis_angle_to_matrix, is_tensor
 
 JOINT_NAMES = (
     "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
@@ -54,7 +53,9 @@ NEUTRAL_REST_JOINTS.setflags(write=False)
 def bone_offsets(rest_joints):
     """(..., 24, 3) offsets of each joint from its parent in the rest pose (the root's is its
     position); numpy (float64) or torch like the input."""
-    if isinstance(rest_joints, torch.Tensor):
+    if is_tensor(rest_joints):
+        import torch
+
         rest = rest_joints
         cat = torch.cat
     else:
@@ -74,28 +75,33 @@ def forward_kinematics(local_rotmats, rest_joints, trans=None):
     Returns:
         (global_rotmats (..., 24, 3, 3), joints (..., 24, 3)), numpy or torch like the input.
     """
-    is_numpy = not isinstance(local_rotmats, torch.Tensor)
-    R = torch.as_tensor(np.asarray(local_rotmats) if is_numpy else local_rotmats)
-    # np.array copies: the neutral skeleton is read-only, which torch warns about.
-    rest = rest_joints if isinstance(rest_joints, torch.Tensor) else torch.from_numpy(np.array(rest_joints))
-    rest = rest.to(dtype=R.dtype, device=R.device)
+    if is_tensor(local_rotmats):
+        import torch
+
+        R, stack, expand = local_rotmats, torch.stack, torch.Tensor.expand
+        # np.array copies: the neutral skeleton is read-only, which torch warns about.
+        rest = rest_joints if is_tensor(rest_joints) else torch.from_numpy(np.array(rest_joints))
+        rest = rest.to(dtype=R.dtype, device=R.device)
+        trans = None if trans is None else torch.as_tensor(trans, dtype=R.dtype, device=R.device)
+    else:
+        R, stack, expand = np.asarray(local_rotmats), np.stack, np.broadcast_to
+        rest = np.asarray(rest_joints.detach().cpu().numpy() if is_tensor(rest_joints) else rest_joints, dtype=R.dtype)
+        trans = None if trans is None else np.asarray(trans, dtype=R.dtype)
     if R.shape[-3:] != (NUM_JOINTS, 3, 3):
         raise ValueError(f"forward_kinematics: local_rotmats: expected (..., 24, 3, 3), got {tuple(R.shape)}")
     if rest.shape[-2:] != (NUM_JOINTS, 3):
         raise ValueError(f"forward_kinematics: rest_joints: expected (24, 3), got {tuple(rest.shape)}")
     offsets = bone_offsets(rest)
     G = [R[..., 0, :, :]]
-    P = [offsets[..., 0, :].expand(R.shape[:-3] + (3,))]
+    P = [expand(offsets[..., 0, :], R.shape[:-3] + (3,))]
     for j in range(1, NUM_JOINTS):
         p = PARENTS[j]
         G.append(G[p] @ R[..., j, :, :])
         P.append(P[p] + (G[p] @ offsets[..., j, :, None])[..., 0])
-    G = torch.stack(G, -3)
-    P = torch.stack(P, -2)
+    G = stack(G, -3)
+    P = stack(P, -2)
     if trans is not None:
-        P = P + torch.as_tensor(trans, dtype=R.dtype, device=R.device)[..., None, :]
-    if is_numpy:
-        return G.numpy(), P.numpy()
+        P = P + trans[..., None, :]
     return G, P
 
 

@@ -18,6 +18,6 @@ args = parser.parse_args()
 
 body = BodyModel.default()
 # position-only inputs are solved on the body's own skeleton, so the file's bones fit its mesh
-motion = load_motion(args.motion, sample=args.sample, rest_joints=body.rest_joints.numpy())
+motion = load_motion(args.motion, sample=args.sample, rest_joints=body.arrays["rest_joints"])
 save_gltf([(motion.text or "motion", motion)], body, args.out)
 print(f"wrote {args.out}: {motion.num_frames} frames at {motion.fps:g} fps")

@@ -21,7 +21,7 @@ args = parser.parse_args()
 
 avatar = build_default_avatar()  # 30,000 Gaussians on the embedded default body
 motion = load_motion(args.results, sample=args.sample, repetition=args.repetition,
-                     rest_joints=avatar.body.rest_joints.numpy())
+                     rest_joints=avatar.body.arrays["rest_joints"])
 print(f"{motion.num_frames} frames at {motion.fps:g} fps: {motion.text!r}")
 frames = render_motion(motion, avatar, args.out, size=512, fps=30.0)  # camera="auto", floor="checker"
 print(f"wrote {args.out} ({frames} frames)")

@@ -24,9 +24,9 @@ parser.add_argument("--iters", type=int, default=1200)
 args = parser.parse_args()
 
 body = BodyModel.default()
-dataset = load_dataset(args.data, pelvis=body.rest_joints[0].numpy(), max_size=512)  # images at most 512 wide
+dataset = load_dataset(args.data, pelvis=body.arrays["rest_joints"][0], max_size=512)  # images at most 512 wide
 model = fit(dataset, body, "avatar.pt", iterations=args.iters)  # the lean model; checkpoints to avatar.pt
 avatar = FittedAvatar(model)
-motion = load_motion(args.motion, rest_joints=body.rest_joints.numpy())
+motion = load_motion(args.motion, rest_joints=body.arrays["rest_joints"])
 frames = render_motion(motion, avatar, args.out, size=512, fps=30.0)  # camera="auto", floor="checker"
 print(f"wrote {args.out} ({frames} frames)")

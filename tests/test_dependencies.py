@@ -132,3 +132,20 @@ def test_packages_stay_small_and_layered():
             assert not top & {"splat_cpu", "avatar"}, (m, deps)
         if m.startswith("splat_cpu"):
             assert "avatar" not in top, (m, deps)
+
+
+def test_converting_a_motion_to_glb_loads_neither_torch_nor_warp(tmp_path):
+    """`import torch` alone takes 2-3 s on these machines, 4x the rest of `convert`: reading a
+    motion, the default body and the glTF writer stay numpy-only (torch loads for IK, HumanML3D
+    features, posing and rendering, when they run)."""
+    import subprocess
+
+    from avatar.demo import procedural_walk
+
+    procedural_walk(seconds=1.0, fps=30.0).save(tmp_path / "walk.npz")
+    code = ("import sys; from avatar.cli import main; "
+            f"rc = main(['convert', {str(tmp_path / 'walk.npz')!r}, {str(tmp_path / 'walk.glb')!r}]); "
+            "print(rc, sorted(m for m in ('torch', 'warp') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip().splitlines()[-1] == "0 []"
+    assert (tmp_path / "walk.glb").stat().st_size > 0

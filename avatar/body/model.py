@@ -19,14 +19,17 @@ from __future__ import annotations
 import pickle
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
 from bridge.errors import UserError
-from bridge.rotations import axis_angle_to_matrix
+from bridge.rotations import axis_angle_to_matrix, is_tensor
 from bridge.safe_pickle import SafeUnpickler, UnsafePickleError, load_npz
 from bridge.skeleton import NUM_JOINTS, PARENTS, forward_kinematics
+
+if TYPE_CHECKING:
+    import torch
 
 __all__ = ["BodyModel", "BodyOutput", "BodyModelError"]
 
@@ -57,8 +60,31 @@ class BodyOutput:
     transforms: torch.Tensor
 
 
-def _tensor(x, dtype=torch.float32):
-    return None if x is None else torch.as_tensor(np.asarray(x), dtype=dtype)
+def _numpy(x):
+    return x.detach().cpu().numpy() if is_tensor(x) else x
+
+
+_FIELDS = ("v_template", "faces", "weights", "rest_joints", "shapedirs", "posedirs", "J_regressor", "segments")
+
+
+def _field(key: str):
+    """A torch view of one of the body's arrays, made on first use: loading a body (and
+    exporting it) needs no torch."""
+
+    def get(self):
+        if key not in self._tensors:
+            import torch
+
+            a = self.arrays[key]
+            self._tensors[key] = None if a is None else torch.from_numpy(a)
+        return self._tensors[key]
+
+    def set(self, value):  # as plain attributes could be set before (no checks then either)
+        dtype = np.int64 if key in ("faces", "segments") else np.float32
+        self.arrays[key] = None if value is None else np.array(_numpy(value), dtype=dtype)
+        self._tensors.pop(key, None)
+
+    return property(get, set)
 
 
 class BodyModel:
@@ -67,76 +93,107 @@ class BodyModel:
     Attributes (torch, float32): v_template (V, 3), faces (F, 3) int64, weights (V, 24),
     rest_joints (24, 3), parents (24,) int64 (SMPL's), and when the model has them shapedirs
     (V, 3, S), posedirs (207, V·3) as smplx stores it, J_regressor (24, V). `segments` (V,)
-    int64 indexes SEGMENT_NAMES for the default body, else None.
+    int64 indexes SEGMENT_NAMES for the default body, else None. `arrays` holds the same as
+    numpy arrays (the tensors share their memory), for code that runs without torch.
     """
 
     def __init__(self, v_template, faces, weights, rest_joints=None, shapedirs=None,
                  posedirs=None, J_regressor=None, segments=None, name="body"):
         self.name = name
-        self.v_template = _tensor(v_template)
-        self.faces = _tensor(faces, torch.int64)
-        self.weights = _tensor(weights)
-        self.shapedirs = _tensor(shapedirs)
-        self.posedirs = _tensor(posedirs)
-        self.J_regressor = _tensor(J_regressor)
-        self.segments = _tensor(segments, torch.int64)
-        self.parents = torch.tensor(PARENTS, dtype=torch.int64)
-        V = self.v_template.shape[0] if self.v_template.dim() == 2 else -1
+        f32 = lambda x: None if x is None else np.array(_numpy(x), dtype=np.float32)  # noqa: E731 (copies)
+        i64 = lambda x: None if x is None else np.array(_numpy(x), dtype=np.int64)  # noqa: E731
+        a = dict(v_template=f32(v_template), faces=i64(faces), weights=f32(weights), shapedirs=f32(shapedirs),
+                 posedirs=f32(posedirs), J_regressor=f32(J_regressor), segments=i64(segments))
+        V = a["v_template"].shape[0] if a["v_template"].ndim == 2 else -1
         checks = [
-            ("v_template", self.v_template, (V, 3)),
-            ("faces", self.faces, (self.faces.shape[0], 3)),
-            ("weights", self.weights, (V, NUM_JOINTS)),
+            ("v_template", (V, 3)),
+            ("faces", (a["faces"].shape[0] if a["faces"].ndim else -1, 3)),
+            ("weights", (V, NUM_JOINTS)),
         ]
-        if self.shapedirs is not None:
-            checks.append(("shapedirs", self.shapedirs, (V, 3, self.shapedirs.shape[-1])))
-        if self.posedirs is not None:
-            checks.append(("posedirs", self.posedirs, ((NUM_JOINTS - 1) * 9, V * 3)))
-        if self.J_regressor is not None:
-            checks.append(("J_regressor", self.J_regressor, (NUM_JOINTS, V)))
-        if self.segments is not None:
-            checks.append(("segments", self.segments, (V,)))
-        for key, value, shape in checks:
+        if a["shapedirs"] is not None:
+            checks.append(("shapedirs", (V, 3, a["shapedirs"].shape[-1])))
+        if a["posedirs"] is not None:
+            checks.append(("posedirs", ((NUM_JOINTS - 1) * 9, V * 3)))
+        if a["J_regressor"] is not None:
+            checks.append(("J_regressor", (NUM_JOINTS, V)))
+        if a["segments"] is not None:
+            checks.append(("segments", (V,)))
+        for key, shape in checks:
+            value = a[key]
             if V < 0 or tuple(value.shape) != shape:
                 raise BodyModelError(f"{name}: '{key}' must have shape {shape}, got {tuple(value.shape)}")
-            if value.is_floating_point() and not torch.isfinite(value).all():
+            if value.dtype.kind == "f" and not np.isfinite(value).all():
                 raise BodyModelError(f"{name}: '{key}' has non-finite values")
-        if self.faces.numel() and (self.faces.min() < 0 or self.faces.max() >= V):
+        if a["faces"].size and (a["faces"].min() < 0 or a["faces"].max() >= V):
             raise BodyModelError(f"{name}: 'faces' index vertices outside [0, {V})")
         if rest_joints is None:
-            if self.J_regressor is None:
+            if a["J_regressor"] is None:
                 raise BodyModelError(f"{name}: needs either 'rest_joints' or 'J_regressor'")
-            rest_joints = self.J_regressor @ self.v_template
-        self.rest_joints = _tensor(rest_joints)
-        if tuple(self.rest_joints.shape) != (NUM_JOINTS, 3):
-            raise BodyModelError(f"{name}: 'rest_joints' must have shape (24, 3), got {tuple(self.rest_joints.shape)}")
+            rest_joints = a["J_regressor"] @ a["v_template"]
+        a["rest_joints"] = f32(rest_joints)
+        if tuple(a["rest_joints"].shape) != (NUM_JOINTS, 3):
+            raise BodyModelError(f"{name}: 'rest_joints' must have shape (24, 3), got {tuple(a['rest_joints'].shape)}")
+        self.arrays = a
+        self._tensors = {}
+
+    v_template, faces, weights, rest_joints = (_field(k) for k in _FIELDS[:4])
+    shapedirs, posedirs, J_regressor, segments = (_field(k) for k in _FIELDS[4:])
+
+    @property
+    def parents(self):
+        import torch
+
+        return torch.tensor(PARENTS, dtype=torch.int64)
 
     @property
     def num_vertices(self) -> int:
-        return self.v_template.shape[0]
+        return self.arrays["v_template"].shape[0]
 
     @property
     def num_betas(self) -> int:
-        return 0 if self.shapedirs is None else self.shapedirs.shape[-1]
+        return 0 if self.arrays["shapedirs"] is None else self.arrays["shapedirs"].shape[-1]
 
     # ------------------------------------------------------------------ posing
 
+    def rest_shape(self, betas=None):
+        """Steps 1-2 in numpy: (v_shaped (B, V, 3), joints (B, 24, 3)) float32 for betas (B, S)
+        or (S,) (B = 1 for None), S ≤ num_betas."""
+        a = self.arrays
+        if betas is None:
+            return a["v_template"][None], a["rest_joints"][None]
+        betas = self._check_betas(np.asarray(_numpy(betas), dtype=np.float32))
+        return self._blend(betas, a, np.einsum, lambda x, n: np.broadcast_to(x, (n, *x.shape)).copy())
+
     def shape(self, betas=None):
-        """Steps 1-2: (v_shaped (B, V, 3) or (1, V, 3), joints (B, 24, 3) or (1, 24, 3))."""
+        """Steps 1-2 in torch, differentiable in `betas`: (v_shaped (B, V, 3) or (1, V, 3),
+        joints (B, 24, 3) or (1, 24, 3)); see `rest_shape`."""
+        import torch
+
         if betas is None:
             return self.v_template[None], self.rest_joints[None]
-        betas = torch.as_tensor(betas, dtype=torch.float32)
-        if betas.dim() == 1:
+        betas = self._check_betas(torch.as_tensor(betas, dtype=torch.float32))
+        fields = {k: getattr(self, k) for k in ("v_template", "shapedirs", "J_regressor", "rest_joints")}
+        return self._blend(betas, fields, torch.einsum, lambda x, n: x.expand(n, *x.shape))
+
+    def _check_betas(self, betas):
+        if betas.ndim == 1:
             betas = betas[None]
-        if betas.dim() != 2 or not torch.isfinite(betas).all():
+        finite = np.isfinite(_numpy(betas)).all() if betas.ndim == 2 else False
+        if betas.ndim != 2 or not finite:
             raise BodyModelError(f"{self.name}: betas must be finite, shape (B, S); got {tuple(betas.shape)}")
         if betas.shape[1] > self.num_betas:
             if self.num_betas == 0:
                 raise BodyModelError(f"{self.name}: this body has no shape space; pass betas=None")
             raise BodyModelError(
                 f"{self.name}: {betas.shape[1]} betas given, the model holds {self.num_betas}")
-        v = self.v_template + torch.einsum("bs,vcs->bvc", betas, self.shapedirs[..., :betas.shape[1]])
-        J = torch.einsum("jv,bvc->bjc", self.J_regressor, v) if self.J_regressor is not None else (
-            self.rest_joints.expand(v.shape[0], -1, -1))
+        return betas
+
+    @staticmethod
+    def _blend(betas, f, einsum, expand):
+        """Shape blend and joint regression, written once for numpy and torch."""
+        v = f["v_template"] + einsum("bs,vcs->bvc", betas, f["shapedirs"][..., :betas.shape[1]])
+        J = einsum("jv,bvc->bjc", f["J_regressor"], v) if f["J_regressor"] is not None else (
+            expand(f["rest_joints"], v.shape[0]))
         return v, J
 
     def forward(self, poses, trans=None, betas=None) -> BodyOutput:
@@ -149,6 +206,8 @@ class BodyModel:
         Returns:
             BodyOutput with vertices (B, V, 3), joints (B, 24, 3), transforms (B, 24, 4, 4).
         """
+        import torch
+
         poses = torch.as_tensor(poses, dtype=torch.float32)
         if poses.dim() == 2 and poses.shape[1] == NUM_JOINTS * 3:
             poses = poses.reshape(-1, NUM_JOINTS, 3)
@@ -186,6 +245,8 @@ class BodyModel:
     def transforms(self, poses, betas=None) -> torch.Tensor:
         """Steps 2-4 alone: the skinning transforms (B, 24, 4, 4) for poses (B, 24, 3), without
         posing the vertices (all a renderer of skinned Gaussians needs)."""
+        import torch
+
         poses = torch.as_tensor(poses, dtype=torch.float32)
         if poses.dim() != 3 or poses.shape[1:] != (NUM_JOINTS, 3):
             raise BodyModelError(f"{self.name}: poses must have shape (B, 24, 3), got {tuple(poses.shape)}")
@@ -215,13 +276,14 @@ class BodyModel:
         `from_smpl` and every `--body` read it back. Bodies with a shape space are not saved."""
         from bridge.outputs import atomic_output
 
-        if self.shapedirs is not None or self.posedirs is not None:
+        if self.arrays["shapedirs"] is not None or self.arrays["posedirs"] is not None:
             raise BodyModelError(f"{self.name}: a body with shape or pose blend shapes cannot be saved in "
                                  "this layout")
-        arrays = dict(v_template=self.v_template.numpy(), faces=self.faces.numpy().astype(np.int32),
-                      weights=self.weights.numpy(), rest_joints=self.rest_joints.numpy())
-        if self.segments is not None:
-            arrays.update(segments=self.segments.numpy().astype(np.uint8), segment_names=np.array(SEGMENT_NAMES))
+        a = self.arrays
+        arrays = dict(v_template=a["v_template"], faces=a["faces"].astype(np.int32), weights=a["weights"],
+                      rest_joints=a["rest_joints"])
+        if a["segments"] is not None:
+            arrays.update(segments=a["segments"].astype(np.uint8), segment_names=np.array(SEGMENT_NAMES))
         with atomic_output(Path(path)) as tmp, open(tmp, "wb") as f:
             np.savez_compressed(f, **arrays)
 
@@ -345,6 +407,8 @@ def _load_smpl_pickle(path):
 def _skinning_transforms(R: torch.Tensor, J: torch.Tensor):
     """Local rotations (B, 24, 3, 3) and rest joints (B or 1, 24, 3) -> the transforms (B, 24,
     4, 4) taking rest-pose points to posed ones, and the posed joints (B, 24, 3)."""
+    import torch
+
     G, joints = forward_kinematics(R, J)
     t = joints - (G @ J[..., None])[..., 0]
     A = torch.cat([torch.cat([G, t[..., None]], -1),

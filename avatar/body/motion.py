@@ -4,7 +4,6 @@ posed body frame by frame in bounded memory."""
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 from avatar.body.model import BodyModel
 from bridge.motion import Motion
@@ -18,13 +17,15 @@ def body_trans(motion: Motion, body: BodyModel) -> np.ndarray:
     pelvises to keep the pelvis where the motion puts it."""
     trans = np.asarray(motion.trans, dtype=np.float64)
     if motion.rest_joints is not None:
-        trans = trans + np.asarray(motion.rest_joints)[0] - body.rest_joints[0].double().numpy()
+        trans = trans + np.asarray(motion.rest_joints)[0] - body.arrays["rest_joints"][0].astype(np.float64)
     return trans
 
 
 def pose_motion(motion: Motion, body: BodyModel, frames=None, betas=None):
     """Yield (frame index, BodyOutput of one frame batch) for the motion's frames (all by
     default), BATCH frames at a time, without `trans` applied; also yields the trans used."""
+    import torch  # posing runs in torch; body_trans needs none
+
     frames = np.arange(motion.num_frames) if frames is None else np.asarray(frames)
     trans = body_trans(motion, body)
     poses = np.asarray(motion.poses, dtype=np.float32)

@@ -119,8 +119,8 @@ def clothing_offset(body: BodyModel, amount: float = 0.015) -> np.ndarray:
     """Per-vertex offsets along the normals: up to `amount` metres on the clothed segments,
     varying smoothly (a few cm scale) so the surface is no longer the template's."""
     v = body.v_template.double().numpy()
-    n = vertex_normals(v, body.faces.numpy())
-    clothed = np.isin(body.segments.numpy(), [2, 3]) if body.segments is not None else np.ones(len(v), bool)
+    n = vertex_normals(v, body.arrays["faces"])
+    clothed = np.isin(body.arrays["segments"], [2, 3]) if body.arrays["segments"] is not None else np.ones(len(v), bool)
     wave = 0.6 + 0.4 * np.sin(v[:, 1] * 25.0) * np.cos(v[:, 0] * 18.0)
     return n * (amount * wave * clothed)[:, None]
 
@@ -167,7 +167,7 @@ def write_synthetic(out, motion: Motion, *, cameras: int = 8, size: int = 512, f
     if cameras < 1 or size < 16:
         raise MotionFormatError(f"--cameras must be >= 1 and --size >= 16, got {cameras} and {size}")
     body = BodyModel.default() if body is None else body
-    if body.segments is None:
+    if body.arrays["segments"] is None:
         raise MotionFormatError(f"{body.name}: synth needs a body with segments (the default body, or one "
                                 "saved by BodyModel.save)")
     T = motion.num_frames if frames is None else min(frames, motion.num_frames)
@@ -183,8 +183,8 @@ def write_synthetic(out, motion: Motion, *, cameras: int = 8, size: int = 512, f
     K, R, centres = ring_cameras(cameras, size, target_y=(lo + hi) / 2 + float(trans[:, 1].mean()),
                                  subject_height=hi - lo, azimuth=azimuth, height=camera_height)
     T_mm = np.einsum("nij,nj->ni", -R, centres) * 1000.0
-    faces = body.faces.numpy()
-    face_seg = body.segments.numpy()[faces[:, 0]]
+    faces = body.arrays["faces"]
+    face_seg = body.arrays["segments"][faces[:, 0]]
     face_colors = wp.array(SEGMENT_COLORS[face_seg], dtype=wp.vec3, device=DEVICE)
     face_segments = wp.array(face_seg.astype(np.int32), dtype=int, device=DEVICE)
     rest_mesh = wp.Mesh(points=wp.array(rest.numpy(), dtype=wp.vec3, device=DEVICE),

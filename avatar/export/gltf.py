@@ -25,7 +25,6 @@ import struct
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from bridge.errors import UsageError
 from bridge.motion import Motion
@@ -45,10 +44,10 @@ INFLUENCES = 4  # glTF's JOINTS_0 / WEIGHTS_0 hold four per vertex
 
 def _segment_colours(body: BodyModel) -> np.ndarray:
     """(V, 4) linear RGBA vertex colours: the default avatar's palette by segment."""
-    if body.segments is None:
+    if body.arrays["segments"] is None:
         srgb = np.tile(SEGMENT_COLOURS["skin"], (body.num_vertices, 1))
     else:
-        srgb = np.array([SEGMENT_COLOURS[n] for n in SEGMENT_NAMES])[body.segments.numpy()]
+        srgb = np.array([SEGMENT_COLOURS[n] for n in SEGMENT_NAMES])[body.arrays["segments"]]
     return np.concatenate([np.asarray(srgb, np.float64) ** 2.2, np.ones((len(srgb), 1))], 1)
 
 
@@ -93,12 +92,11 @@ def gltf_document(body: BodyModel, motions: list[tuple[str, Motion]], betas=None
     """The glTF JSON and binary buffer for `body` (shaped by `betas`) and named motions."""
     buf = _Buffer()
     # 1. The mesh at rest.
-    with torch.no_grad():
-        v, J = body.shape(None if betas is None else torch.as_tensor(betas, dtype=torch.float32)[None])
-    v, J = v[0].double().numpy(), J[0].double().numpy()
-    faces = body.faces.numpy()
+    v, J = body.rest_shape(None if betas is None else np.asarray(betas, dtype=np.float32)[None])
+    v, J = v[0].astype(np.float64), J[0].astype(np.float64)
+    faces = body.arrays["faces"]
     normals = vertex_normals(v, faces)
-    joints4, weights4 = top_weights(body.weights.double().numpy())
+    joints4, weights4 = top_weights(body.arrays["weights"].astype(np.float64))
     attributes = {
         "POSITION": buf.add(v.astype(np.float32), "VEC3", FLOAT, ARRAY_BUFFER, bounds=True),
         "NORMAL": buf.add(normals.astype(np.float32), "VEC3", FLOAT, ARRAY_BUFFER),

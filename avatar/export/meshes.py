@@ -6,7 +6,6 @@ import re
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from bridge.outputs import MARKER, atomic_output, check_file_target, check_folder_target
 from bridge.errors import OutputError, UsageError
@@ -43,7 +42,7 @@ def save_arah_sequence(motion: Motion, body: BodyModel, folder, betas=None) -> l
         raise OutputError(f"{folder}: cannot create the output folder ({e})") from None
     nb = body.num_betas
     b = np.zeros(max(nb, 10), np.float32) if betas is None else np.asarray(betas, np.float32).ravel()
-    minimal_shape = body.shape(None if betas is None else torch.from_numpy(b)[None])[0][0].numpy()
+    minimal_shape = body.rest_shape(None if betas is None else b[None])[0][0]
     poses = np.asarray(motion.poses, dtype=np.float32)
     written = []
     for idx, out, trans in pose_motion(motion, body, betas=None if betas is None else b[None]):
@@ -88,7 +87,7 @@ def save_meshes(motion: Motion, body: BodyModel, out, frame: int | None = None) 
         except OSError as e:
             raise OutputError(f"{out}: cannot create the output folder ({e})") from None
         targets = {t: out / f"{t:06d}.ply" for t in frames}
-    faces = body.faces.numpy()
+    faces = body.arrays["faces"]
     written = []
     for idx, posed, trans in pose_motion(motion, body, frames):
         for k, t in enumerate(idx):

@@ -106,7 +106,7 @@ class GaussianAvatarModel(nn.Module):
         self.betas = None if betas is None else torch.as_tensor(betas, dtype=torch.float32)
         v_shaped = body.shape(None if self.betas is None else self.betas[None])[0][0]
         v = v_shaped.double().numpy()
-        f = body.faces.numpy()
+        f = body.arrays["faces"]
         rng = np.random.default_rng(seed)
         face, bary = sample_surface(v, f, num_gaussians, rng)
         xyz = np.einsum("nk,nkc->nc", bary, v[f[face]])

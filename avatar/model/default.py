@@ -98,10 +98,10 @@ def build_default_avatar(body: BodyModel | None = None, num_gaussians: int = 30_
                          seed: int = 0) -> GaussianAvatar:
     """Gaussians on `body` (the default body unless given, which must carry segments)."""
     body = BodyModel.default() if body is None else body
-    if body.segments is None:
+    if body.arrays["segments"] is None:
         raise ValueError("build_default_avatar: the body has no segment labels (use the default body)")
     v = body.v_template.double().numpy()
-    f = body.faces.numpy()
+    f = body.arrays["faces"]
     area = face_areas(v, f)
     vert_n = vertex_normals(v, f)
     faces, bary = sample_surface_evenly(v, f, num_gaussians, np.random.default_rng(seed), area)
@@ -110,13 +110,13 @@ def build_default_avatar(body: BodyModel | None = None, num_gaussians: int = 30_
     normals = np.einsum("nk,nkc->nc", bary, vert_n[idx])
     # interpolated vertex normals: shading varies smoothly across triangles
     normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
-    weights = np.einsum("nk,nkj->nj", bary, body.weights.double().numpy()[idx])
+    weights = np.einsum("nk,nkj->nj", bary, body.arrays["weights"].astype(np.float64)[idx])
 
     # discs about as wide as the spacing between samples, so the surface closes
     spacing = np.sqrt(area.sum() / num_gaussians)
     scales = np.tile([1.0 * spacing, 1.0 * spacing, 0.1 * spacing], (num_gaussians, 1))
 
-    segment = body.segments.numpy()[idx[np.arange(num_gaussians), bary.argmax(1)]]
+    segment = body.arrays["segments"][idx[np.arange(num_gaussians), bary.argmax(1)]]
     base = np.array([PALETTE[name] for name in SEGMENT_NAMES])[segment]
     key = np.clip(normals @ (KEY_LIGHT / np.linalg.norm(KEY_LIGHT)), 0.0, 1.0)
     ambient = 0.55 + 0.2 * normals[:, 1]  # brighter facing the sky than the ground

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -49,7 +50,7 @@ class LeanAvatarModel(nn.Module):
         self.body = body
         self.betas = None if betas is None else torch.as_tensor(betas, dtype=torch.float32)
         v = body.shape(None if self.betas is None else self.betas[None])[0][0].double().numpy()
-        g = surface_gaussians(v, body.faces.numpy(), body.weights.double().numpy(), num_gaussians, seed, flat=True)
+        g = surface_gaussians(v, body.arrays["faces"], body.arrays["weights"].astype(np.float64), num_gaussians, seed, flat=True)
         self.xyz = nn.Parameter(g["xyz"])
         self.log_scales = nn.Parameter(g["log_scales"])
         self.quats = nn.Parameter(g["quats"])

@@ -37,11 +37,11 @@ def test_arah_sequence_layout_and_consistency(tmp_path, body):
         np.testing.assert_allclose(np.concatenate([z["root_orient"], z["pose_body"], z["pose_hand"]]),
                                    m.poses[2].ravel(), atol=1e-6)
         # what ARAH does with the file: skin minimal_shape by bone_transforms, add trans
-        T = np.einsum("vj,jab->vab", body.weights.numpy(), z["bone_transforms"])
+        T = np.einsum("vj,jab->vab", body.arrays["weights"], z["bone_transforms"])
         verts = np.einsum("vab,vb->va", T[:, :3, :3], z["minimal_shape"]) + T[:, :3, 3] + z["trans"]
         ours = body.forward(torch.from_numpy(m.poses[2:3]).float(), torch.from_numpy(z["trans"][None])).vertices[0]
         np.testing.assert_allclose(verts, ours.numpy(), atol=1e-5)
-        np.testing.assert_allclose(z["Jtr_posed"][0], body.rest_joints[0].numpy() + z["trans"], atol=1e-5)
+        np.testing.assert_allclose(z["Jtr_posed"][0], body.arrays["rest_joints"][0] + z["trans"], atol=1e-5)
     assert not list((tmp_path / "seq" / "models").glob(".*"))  # no temporary files left
 
 

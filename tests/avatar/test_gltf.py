@@ -65,7 +65,7 @@ def test_structure_follows_the_spec(glb, body):
         for c in doc["nodes"][jn].get("children", []):
             assert PARENTS[skin["joints"].index(c)] == j
     ibm = accessor(doc, binary, skin["inverseBindMatrices"]).reshape(24, 4, 4).transpose(0, 2, 1)
-    np.testing.assert_allclose(ibm[:, :3, 3], -body.rest_joints.numpy(), atol=1e-6)
+    np.testing.assert_allclose(ibm[:, :3, 3], -body.arrays["rest_joints"], atol=1e-6)
     joints = accessor(doc, binary, prim["attributes"]["JOINTS_0"])
     weights = accessor(doc, binary, prim["attributes"]["WEIGHTS_0"])
     assert joints.max() < 24 and np.allclose(weights.sum(1), 1.0, atol=1e-6) and (weights >= 0).all()

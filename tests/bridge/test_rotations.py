@@ -280,7 +280,10 @@ def test_batch_shapes_kinds_and_dtypes(fn, shape, batch):
         out_t = fn(torch.from_numpy(x.astype(dtype)))
         assert out_np.dtype == dtype and out_t.dtype == getattr(torch, np.dtype(dtype).name)
         assert isinstance(out_t, torch.Tensor) and out_t.device == torch.device("cpu")
-        np.testing.assert_array_equal(out_t.numpy(), out_np)  # numpy/torch parity
+        # numpy/torch parity: the same arithmetic, whose sin, atan2 and rsqrt may differ in the
+        # last place of float64 (and so, rarely, round a float32 the other way)
+        eps = np.finfo(dtype).eps
+        np.testing.assert_allclose(out_t.numpy(), out_np, rtol=2 * eps, atol=2 * eps)
 
 
 def test_large_batch_is_chunked_consistently():

@@ -196,7 +196,7 @@ def main():
     if out.exists():
         out.unlink()
     body.save(out)
-    v, seg = body.v_template.numpy(), body.segments.numpy()
+    v, seg = body.arrays["v_template"], body.arrays["segments"]
     height = v[:, 1].max() - v[:, 1].min()
     counts = {n: int((seg == i).sum()) for i, n in enumerate(SEGMENT_NAMES)}
     print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB): {v.shape[0]} vertices, {body.faces.shape[0]} triangles, "

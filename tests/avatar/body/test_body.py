@@ -181,7 +181,7 @@ def test_loads_smpl_pickle_without_chumpy(tmp_path, fake_chumpy, protocol):
     body = BodyModel.from_smpl(path, gender="neutral")
     np.testing.assert_allclose(body.J_regressor.numpy(), d["J_regressor"], atol=1e-7)
     np.testing.assert_allclose(body.shapedirs.numpy(), d["shapedirs"], atol=1e-7)
-    np.testing.assert_allclose(body.weights.numpy(), d["weights"], atol=1e-7)
+    np.testing.assert_allclose(body.arrays["weights"], d["weights"], atol=1e-7)
     assert body.num_betas == 10 and body.name == "SMPL neutral"
     poses = random_poses(1)
     ref = model().forward(poses)

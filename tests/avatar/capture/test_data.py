@@ -37,7 +37,7 @@ def project(cam, points):
 
 
 def test_zju_round_trip(zju, body):
-    ds = load_zju(zju, pelvis=body.rest_joints[0].numpy())
+    ds = load_zju(zju, pelvis=body.arrays["rest_joints"][0])
     assert len(ds.cameras) == 3 and ds.frames == [0, 1, 2] and ds.poses.shape == (3, 24, 3)
     # the loaded SMPL parameters pose our body onto the vertices that were rendered
     out = body.forward(torch.from_numpy(ds.poses).float(), torch.from_numpy(ds.trans).float())
@@ -58,7 +58,7 @@ def test_zju_round_trip(zju, body):
 
 
 def test_zju_resizing_and_selection(zju, body):
-    ds = load_zju(zju, pelvis=body.rest_joints[0].numpy(), cameras=[2], frames=[1], size=24)
+    ds = load_zju(zju, pelvis=body.arrays["rest_joints"][0], cameras=[2], frames=[1], size=24)
     img, mask = ds.load(0, 0)
     assert img.shape == (24, 24, 3) and ds.cameras[0].name == "Camera_B3"
     assert ds.cameras[0].K[0, 2] == pytest.approx(12.0)
@@ -70,7 +70,7 @@ def test_arah_layout(tmp_path, zju, body):
     from avatar.export import save_arah_sequence
     from bridge.motion import Motion
 
-    zds = load_zju(zju, pelvis=body.rest_joints[0].numpy())
+    zds = load_zju(zju, pelvis=body.arrays["rest_joints"][0])
     root = tmp_path / "arah"
     save_arah_sequence(Motion(poses=zds.poses, trans=zds.trans, fps=15.0), body, root)
     cams = {"all_cam_names": ["1", "2"]}

@@ -26,7 +26,7 @@ def body():
 def data(tmp_path_factory, body):
     root = tmp_path_factory.mktemp("fit") / "subject"
     write_synthetic(root, procedural_walk(seconds=0.4, fps=15.0), cameras=2, size=64, frames=2, progress=False)
-    return root, load_zju(root, pelvis=body.rest_joints[0].numpy())
+    return root, load_zju(root, pelvis=body.arrays["rest_joints"][0])
 
 
 @pytest.mark.parametrize("kind", ["lean", "3dgs-avatar"])
