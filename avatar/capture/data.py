@@ -34,16 +34,20 @@ class DatasetError(MotionFormatError):
 
 
 def look_at(eye, target):
-    """World-to-camera 4x4 (OpenCV: x right, y down, z forward), world up +Y."""
-    eye, target = np.asarray(eye, float), np.asarray(target, float)
+    """World-to-camera 4x4 (OpenCV: x right, y down, z forward), world up +Y, for eyes and
+    targets (..., 3): (..., 4, 4)."""
+    eye, target = np.broadcast_arrays(np.asarray(eye, float), np.asarray(target, float))
     f = target - eye
-    f /= np.linalg.norm(f)
-    r = np.cross(f, [0.0, 1.0, 0.0])
-    r /= np.linalg.norm(r)
+    f = f / np.linalg.norm(f, axis=-1, keepdims=True)
+    # f x (0, 1, 0), written out: np.cross costs 0.3 ms a call, which a camera per frame of a
+    # long motion turned into half a second
+    r = np.stack([-f[..., 2], np.zeros_like(f[..., 0]), f[..., 0]], -1)
+    r = r / np.linalg.norm(r, axis=-1, keepdims=True)
     d = np.cross(f, r)
-    view = np.eye(4)
-    view[:3, :3] = np.stack([r, d, f])
-    view[:3, 3] = -view[:3, :3] @ eye
+    view = np.zeros(eye.shape[:-1] + (4, 4))
+    view[..., :3, :3] = np.stack([r, d, f], -2)
+    view[..., :3, 3] = -(view[..., :3, :3] @ eye[..., None])[..., 0]
+    view[..., 3, 3] = 1.0
     return view
 
 

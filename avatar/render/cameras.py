@@ -117,7 +117,7 @@ def _follow(eye_dir, joints, fps):
     target_y = float(pts[:, 1].min() + pts[:, 1].max()) / 2
     offset = dist * (math.cos(ELEVATION) * eye_dir + [0.0, math.sin(ELEVATION), 0.0])
     targets = np.stack([root[:, 0], np.full(len(root), target_y), root[:, 2]], 1)
-    return np.stack([look_at(p + offset, p) for p in targets])
+    return look_at(targets + offset, targets)
 
 
 def camera_path(kind: str, joints: np.ndarray, fps: float, size: int) -> CameraPath:
