@@ -28,7 +28,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from bridge.errors import UsageError
 from bridge.motion import Motion
@@ -80,7 +79,7 @@ def load_entries(paths, body: BodyModel, **options) -> list[Entry]:
     """Read and pose every motion before a server starts: a bad file is a UserError here."""
     from bridge.formats import load_motion, mdm_layout
 
-    rest = body.rest_joints.numpy()
+    rest = body.arrays["rest_joints"]
     entries = []
     for p in paths:
         layout = mdm_layout(p)
@@ -101,10 +100,10 @@ def load_entries(paths, body: BodyModel, **options) -> list[Entry]:
 def _segment_meshes(body: BodyModel):
     """Per segment (name, vertices, faces, skin weights, colour 0-255): the body split so each
     mesh has one colour, vertices re-indexed to those its faces use."""
-    v, f, w = body.v_template.numpy(), body.faces.numpy(), body.weights.numpy()
-    seg = body.segments.numpy()[f[:, 0]] if body.segments is not None else np.zeros(len(f), int)
+    v, f, w = body.arrays["v_template"], body.arrays["faces"], body.arrays["weights"]
+    seg = body.arrays["segments"][f[:, 0]] if body.arrays["segments"] is not None else np.zeros(len(f), int)
     out = []
-    for k, name in enumerate(SEGMENT_NAMES if body.segments is not None else ("skin",)):
+    for k, name in enumerate(SEGMENT_NAMES if body.arrays["segments"] is not None else ("skin",)):
         faces = f[seg == k]
         if not len(faces):
             continue
@@ -142,7 +141,7 @@ class Viewer:
         self.updates = 0
         self.stop = threading.Event()
         self._meshes = _segment_meshes(body)
-        self._whole = ("body", body.v_template.numpy(), body.faces.numpy(), body.weights.numpy(),
+        self._whole = ("body", body.arrays["v_template"], body.arrays["faces"], body.arrays["weights"],
                        tuple(int(round(255 * c)) for c in SEGMENT_COLOURS["upper_clothing"]))
         self._hidden = False
         sc = server.scene
@@ -192,7 +191,7 @@ class Viewer:
                 h.remove()
         self.figures = []
         clips = self.selection()
-        rest = self.body.rest_joints.numpy()
+        rest = self.body.arrays["rest_joints"]
         # every mesh costs 48 bone messages a frame: with many figures on stage, one mesh each
         meshes = self._meshes if len(clips) <= SEGMENTED_UP_TO else [self._whole]
         self._skinned = len(meshes)
@@ -334,6 +333,8 @@ class Viewer:
 
     def _avatar_image(self, client) -> np.ndarray:
         """The avatar of the first figure at the current frame from the client's camera."""
+        import torch  # the meshes need none: loaded when the avatar view is first turned on
+
         import splat_cpu
 
         cam = client.camera
@@ -341,16 +342,17 @@ class Viewer:
         W, H = (AVATAR_SIZE, max(16, round(AVATAR_SIZE / aspect))) if aspect >= 1 else \
             (max(16, round(AVATAR_SIZE * aspect)), AVATAR_SIZE)
         V, K = camera_matrices(cam.position, cam.wxyz, float(cam.fov), W, H)
+        Vt, Kt = torch.from_numpy(V).float(), torch.from_numpy(K).float()
         rgb = np.ones((H, W, 3), np.float32)
-        for clip, _, dx in self.figures:
-            t = min(self.frame, clip.num_frames - 1)
-            poses = torch.as_tensor(clip.motion.poses[t], dtype=torch.float32)
-            trans = torch.as_tensor(clip.trans[t] + [dx, 0, 0], dtype=torch.float32)
-            Vt = torch.from_numpy(V).float()
-            means, covs, colors, opacities = self.avatar.frame(poses, trans, -(Vt[:3, :3].T @ Vt[:3, 3]))
-            img, alpha, _ = splat_cpu.rasterization(means, None, None, opacities, colors, Vt[None],
-                                                    torch.from_numpy(K).float()[None], W, H, covars=covs)
-            rgb = img[0].numpy() + (1 - alpha[0].numpy()) * rgb
+        with torch.no_grad():
+            for clip, _, dx in self.figures:
+                t = min(self.frame, clip.num_frames - 1)
+                poses = torch.as_tensor(clip.motion.poses[t], dtype=torch.float32)
+                trans = torch.as_tensor(clip.trans[t] + [dx, 0, 0], dtype=torch.float32)
+                means, covs, colors, opacities = self.avatar.frame(poses, trans, -(Vt[:3, :3].T @ Vt[:3, 3]))
+                img, alpha, _ = splat_cpu.rasterization(means, None, None, opacities, colors, Vt[None], Kt[None],
+                                                        W, H, covars=covs)
+                rgb = img[0].numpy() + (1 - alpha[0].numpy()) * rgb
         return np.clip(rgb, 0, 1)
 
     def _avatar_loop(self) -> None:
@@ -376,8 +378,7 @@ class Viewer:
                        round(float(cam.fov), 5), round(float(cam.aspect), 4))
                 if drawn.get(cid) == key:
                     continue
-                with torch.no_grad():
-                    img = self._avatar_image(client)
+                img = self._avatar_image(client)
                 client.scene.set_background_image((img * 255).astype(np.uint8), format="jpeg", jpeg_quality=85)
                 drawn[cid] = key
                 self.avatar_frames += 1
