@@ -90,7 +90,7 @@ def protocol_data(folder: Path, protocol: str, body):
         for s, r in UNSEEN[protocol]:
             out = root / f"unseen_s{s}_r{r}"
             if not out.exists():
-                m = load_motion(SHARED, sample=s, repetition=r, rest_joints=body.rest_joints.numpy())
+                m = load_motion(SHARED, sample=s, repetition=r, rest_joints=body.arrays["rest_joints"])
                 m = m.resample(m.fps * 9.5 / (m.num_frames - 1))  # 10 frames over the whole motion
                 cams = dict(cameras=4, azimuth=22.5, camera_height=1.2) if hard else dict(cameras=8)
                 write_synthetic(out, m, size=512, frames=10, progress=False, body=body, **cams, **look)
@@ -104,7 +104,7 @@ def synthetic_split(folder, body):
     from avatar.capture.data import load_zju
 
     subject, unseen = protocol_data(Path(folder), "easy", body)
-    pelvis = body.rest_joints[0].numpy()
+    pelvis = body.arrays["rest_joints"][0]
     train_cams, test_cams = LAYOUTS["even"]
     return [load_zju(subject, pelvis=pelvis, cameras=train_cams, frames=list(range(30))),
             load_zju(subject, pelvis=pelvis, cameras=test_cams, frames=list(range(0, 30, 3))),
@@ -147,7 +147,7 @@ def main():
             subject, unseen = protocol_data(folder, protocol, body)
             print(json.dumps({"bench": "fit_data", "protocol": protocol, "synth_s": round(time.perf_counter() - t, 1)}),
                   flush=True)
-            pelvis = body.rest_joints[0].numpy()
+            pelvis = body.arrays["rest_joints"][0]
             for layout in (args.layout if protocol == "hard" else ["even"]):
                 train_cams, test_cams = LAYOUTS[layout]
                 train = load_zju(subject, pelvis=pelvis, cameras=train_cams[:args.train_cams], frames=list(range(30)))
@@ -171,7 +171,8 @@ def main():
                               "tag": args.tag}
                     print(json.dumps({"bench": "fit", **common, "iterations": args.iters, "lr": args.lr,
                                       "options": options, "loss_weights": weights, "gaussians_end": model.num_gaussians, "wall_s": round(wall, 1),
-                                      "it_per_s": round(args.iters / wall, 2)}), flush=True)
+                                      "it_per_s": round(args.iters / wall, 2),
+                                      "phase_s": {k: round(v, 1) for k, v in timings.items()}}), flush=True)
                     unseen_all = []
                     for split, ds in splits.items():
                         r = evaluate(model, ds, frame_latent=None)

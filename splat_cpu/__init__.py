@@ -7,7 +7,9 @@ that launches its own warp kernels beside splat_cpu's calls it first), and `KERN
 are the module options its kernels compile with (for such code's own modules);
 `quat_to_rotmat` and `rotmat_vjp` are its `wp.func`s for a unit quaternion's rotation and
 that rotation's vector-Jacobian product, and `exp_neg` its e^(−s) for s in [0, 6] as code
-clang can vectorise, for such code's kernels.
+clang can vectorise, for such code's kernels; `on_all_threads` runs a function once per slot
+on the rasterizer's threads and `thread_ranges` splits items into one range per slot (warp's
+CPU launches are serial: code that splits its own launches into ranges uses them).
 `configure_threads` chooses thread settings for a process that runs the rasterizer beside
 torch; it must run before torch is imported, so importing this package imports neither torch
 nor warp: the rest loads on first use.
@@ -16,7 +18,7 @@ nor warp: the rest loads on first use.
 from ._threads import WAIT_POLICY, configure_threads
 
 __all__ = ["rasterization", "init_warp", "KERNEL_OPTIONS", "quat_to_rotmat", "rotmat_vjp", "exp_neg",
-           "configure_threads",
+           "on_all_threads", "thread_ranges", "configure_threads",
            "WAIT_POLICY"]
 
 
@@ -33,10 +35,10 @@ def __getattr__(name):
         from ._warp import MODULE_OPTIONS
 
         return MODULE_OPTIONS
-    if name == "exp_neg":
-        from ._warp import exp_neg
+    if name in ("exp_neg", "on_all_threads", "thread_ranges"):
+        from . import _warp
 
-        return exp_neg
+        return getattr(_warp, name)
     if name in ("quat_to_rotmat", "rotmat_vjp"):
         from . import project
 

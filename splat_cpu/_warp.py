@@ -181,6 +181,14 @@ def set_threads(n: int) -> None:
         _pool = None
 
 
+def thread_ranges(n_items: int) -> list[tuple[int, int]]:
+    """Items 0..n_items split into contiguous (start, stop) ranges, one per slot that
+    `on_all_threads(fn, len(ranges))` runs: for launches that each own a range."""
+    parts = max(1, min(NUM_THREADS, n_items))
+    edges = [n_items * p // parts for p in range(parts + 1)]
+    return [(edges[p], edges[p + 1]) for p in range(parts)]
+
+
 def on_all_threads(fn, n_items: int) -> list:
     """Run fn(slot) on up to NUM_THREADS threads (at most one per item), the calling thread
     taking slot 0 itself (one hand-off fewer); returns the slots used (0, 1, ...). For

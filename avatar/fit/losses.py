@@ -86,8 +86,8 @@ def _aiap_kernels():
 
     @wp.kernel(module="unique", module_options=KERNEL_OPTIONS)
     def forward(a: wp.array2d(dtype=wp.float32), b: wp.array2d(dtype=wp.float32), nb: wp.array2d(dtype=wp.int64),
-                partial: wp.array(dtype=wp.float32)):
-        chunk = wp.tid()
+                first: int, partial: wp.array(dtype=wp.float32)):
+        chunk = first + wp.tid()
         total = float(0.0)
         for i in range(chunk * _CHUNK, wp.min((chunk + 1) * _CHUNK, a.shape[0])):
             for k in range(nb.shape[1]):
@@ -97,10 +97,10 @@ def _aiap_kernels():
 
     @wp.kernel(module="unique", module_options=KERNEL_OPTIONS)
     def backward(a: wp.array2d(dtype=wp.float32), b: wp.array2d(dtype=wp.float32), nb: wp.array2d(dtype=wp.int64),
-                 g: float, ga: wp.array2d(dtype=wp.float32), gb: wp.array2d(dtype=wp.float32)):
-        # the Gaussians are walked in order on one thread (warp runs a CPU launch serially),
-        # so the scatters into neighbours need no atomics
-        chunk = wp.tid()
+                 g: float, first: int, ga: wp.array2d(dtype=wp.float32), gb: wp.array2d(dtype=wp.float32)):
+        # a launch runs its chunks in order on one thread, and each thread has gradients of its
+        # own (summed after), so the scatters into neighbours need no atomics
+        chunk = first + wp.tid()
         for i in range(chunk * _CHUNK, wp.min((chunk + 1) * _CHUNK, a.shape[0])):
             for k in range(nb.shape[1]):
                 j = int(nb[i, k])
@@ -129,13 +129,21 @@ class _Aiap(torch.autograd.Function):
     def forward(ctx, canonical, deformed, neighbours):
         import warp as wp
 
+        from splat_cpu import on_all_threads, thread_ranges
+
         if _Aiap.kernels is None:
             _Aiap.kernels = _aiap_kernels()
         a, b, nb = canonical.detach().contiguous(), deformed.detach().contiguous(), neighbours.contiguous()
-        chunks = (a.shape[0] + _CHUNK - 1) // _CHUNK
-        partial = torch.zeros(chunks)
-        wp.launch(_Aiap.kernels[0], dim=chunks, device="cpu",
-                  inputs=[wp.from_torch(a), wp.from_torch(b), wp.from_torch(nb), wp.from_torch(partial)])
+        ranges = thread_ranges((a.shape[0] + _CHUNK - 1) // _CHUNK)
+        partial = torch.zeros(max(ranges[-1][1], 1))
+        args = [wp.from_torch(a), wp.from_torch(b), wp.from_torch(nb)]
+        out = wp.from_torch(partial)
+
+        def run(slot):
+            lo, hi = ranges[slot]
+            wp.launch(_Aiap.kernels[0], dim=hi - lo, device="cpu", inputs=[*args, lo, out])
+
+        on_all_threads(run, len(ranges))
         ctx.save_for_backward(a, b, nb)
         return partial.sum() / max(nb.numel(), 1)
 
@@ -143,12 +151,20 @@ class _Aiap(torch.autograd.Function):
     def backward(ctx, g_out):
         import warp as wp
 
+        from splat_cpu import on_all_threads, thread_ranges
+
         a, b, nb = ctx.saved_tensors
-        ga, gb = torch.zeros_like(a), torch.zeros_like(b)
-        wp.launch(_Aiap.kernels[1], dim=(a.shape[0] + _CHUNK - 1) // _CHUNK, device="cpu",
-                  inputs=[wp.from_torch(a), wp.from_torch(b), wp.from_torch(nb), float(g_out) / max(nb.numel(), 1),
-                          wp.from_torch(ga), wp.from_torch(gb)])
-        return ga, gb, None
+        ranges = thread_ranges((a.shape[0] + _CHUNK - 1) // _CHUNK)
+        ga, gb = torch.zeros(len(ranges), *a.shape), torch.zeros(len(ranges), *b.shape)
+        args = [wp.from_torch(a), wp.from_torch(b), wp.from_torch(nb), float(g_out) / max(nb.numel(), 1)]
+
+        def run(slot):
+            lo, hi = ranges[slot]
+            wp.launch(_Aiap.kernels[1], dim=hi - lo, device="cpu",
+                      inputs=[*args, lo, wp.from_torch(ga[slot]), wp.from_torch(gb[slot])])
+
+        on_all_threads(run, len(ranges))
+        return ga.sum(0), gb.sum(0), None
 
 
 def _window(size: int = 11, sigma: float = 1.5) -> torch.Tensor:
@@ -185,5 +201,10 @@ def ssim(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None) -> 
 def psnr(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None) -> float:
     """Peak signal-to-noise ratio in dB of images in [0, 1], over `mask`'s pixels if given."""
     err = (a - b).square()
-    mse = err[mask].mean() if mask is not None else err.mean()
+    # a product and two sums: gathering the masked pixels took 15 ms of each fitting iteration
+    if mask is None:
+        mse = err.mean()
+    else:  # a mask of the leading dims covers every channel, as err[mask] would
+        m = mask[(...,) + (None,) * (err.ndim - mask.ndim)].expand_as(err)
+        mse = (err * m).sum() / m.sum()
     return float(10 * torch.log10(1.0 / mse.clamp(min=1e-12)))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 import torch
 
 from avatar.fit.losses import (as_isometric_as_possible, cov6, knn, mask_l1, psnr, rgb_l1, skinning_mse,
@@ -56,8 +57,8 @@ def test_skinning_field_learns_body_weights():
     from avatar.body.model import BodyModel
 
     body = BodyModel.default()
-    v = body.v_template.numpy().astype(np.float64)
-    points, target = surface_samples(v, body.faces.numpy(), body.weights.numpy(), 2000,
+    v = body.arrays["v_template"].astype(np.float64)
+    points, target = surface_samples(v, body.arrays["faces"], body.arrays["weights"], 2000,
                                      np.random.default_rng(0))
     torch.testing.assert_close(target.sum(-1), torch.ones(2000), atol=1e-5, rtol=0)
     field = SkinningField(v.min(0) - 0.1, v.max(0) + 0.1)
@@ -88,17 +89,26 @@ def test_hash_grid_encoding_is_smooth_and_trainable():
     assert enc.tables.grad.abs().sum() > 0
 
 
-def test_aiap_kernel_matches_torch_value_and_gradients():
+@pytest.mark.parametrize("n, threads", [(500, 1), (5000, 3)])
+def test_aiap_kernel_matches_torch_value_and_gradients(n, threads):
+    """Also split over threads, each with gradients of its own: the neighbours' scatters cross
+    the ranges' edges."""
     from avatar.fit.losses import as_isometric_as_possible, as_isometric_as_possible_torch, knn
+    from splat_cpu import _warp
 
     g = torch.Generator().manual_seed(0)
-    for C in (3, 6):
-        a = torch.randn(500, C, generator=g).requires_grad_()
-        b = (a.detach() * 1.1 + 0.05 * torch.randn(500, C, generator=g)).requires_grad_()
-        nb = knn(a, 5)
-        got = as_isometric_as_possible(a, b, nb)
-        want = as_isometric_as_possible_torch(a, b, nb)
-        assert torch.allclose(got, want, rtol=1e-5)
-        ga, gb = torch.autograd.grad(got * 3.0, (a, b))
-        wa, wb = torch.autograd.grad(want * 3.0, (a, b))
-        assert torch.allclose(ga, wa, atol=1e-6) and torch.allclose(gb, wb, atol=1e-6)
+    before = _warp.NUM_THREADS
+    _warp.set_threads(threads)
+    try:
+        for C in (3, 6):
+            a = torch.randn(n, C, generator=g).requires_grad_()
+            b = (a.detach() * 1.1 + 0.05 * torch.randn(n, C, generator=g)).requires_grad_()
+            nb = knn(a, 5)
+            got = as_isometric_as_possible(a, b, nb)
+            want = as_isometric_as_possible_torch(a, b, nb)
+            assert torch.allclose(got, want, rtol=1e-5)
+            ga, gb = torch.autograd.grad(got * 3.0, (a, b))
+            wa, wb = torch.autograd.grad(want * 3.0, (a, b))
+            assert torch.allclose(ga, wa, atol=1e-6) and torch.allclose(gb, wb, atol=1e-6)
+    finally:
+        _warp.set_threads(before)
