@@ -24,7 +24,9 @@ def configure_threads(wait_policy: str | None = WAIT_POLICY, torch_threads: int 
       they spin; None: leave it). OpenMP reads it when torch loads, so call this before the
       first `import torch`; afterwards only a warning says it came too late. A value already in
       the environment is kept: the user's choice wins.
-    - `torch_threads`: torch.set_num_threads (None: torch's default, one per core).
+    - `torch_threads`: torch.set_num_threads, or before torch loads OMP_NUM_THREADS, which it
+      reads then (None: torch's default, one per core; a value already in the environment is
+      kept).
     - `warp_threads`: the rasterizer's threads (None: SPLAT_CPU_THREADS, or one per core).
 
     Library callers that import torch themselves should call this first (or set
@@ -39,10 +41,14 @@ def configure_threads(wait_policy: str | None = WAIT_POLICY, torch_threads: int 
             os.environ["OMP_WAIT_POLICY"] = wait_policy
             done["OMP_WAIT_POLICY"] = wait_policy
     if torch_threads is not None:
-        import torch
-
-        torch.set_num_threads(int(torch_threads))
-        done["torch_threads"] = int(torch_threads)
+        if "torch" in sys.modules:
+            sys.modules["torch"].set_num_threads(int(torch_threads))
+            done["torch_threads"] = int(torch_threads)
+        elif "OMP_NUM_THREADS" not in os.environ:
+            # torch takes its thread count from here when it loads; importing it now would
+            # cost 2-3 s to the commands that never need it (view's meshes, convert)
+            os.environ["OMP_NUM_THREADS"] = str(int(torch_threads))
+            done["torch_threads"] = int(torch_threads)
     if warp_threads is not None:
         from . import _warp
 
