@@ -10,14 +10,20 @@ term, so form reads in a render without any lighting model at render time.
 from __future__ import annotations
 
 import functools
+import hashlib
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
 
+from bridge.errors import OutputError
+from bridge.outputs import atomic_output
+
+from avatar.body import blue_noise, surface
 from avatar.body.model import SEGMENT_COLOURS as PALETTE
 from avatar.body.model import SEGMENT_NAMES, BodyModel
-from avatar.body.blue_noise import sample_surface_evenly
 from avatar.body.surface import face_areas, vertex_normals
 KEY_LIGHT = np.array([0.35, 0.75, 0.55])
 
@@ -78,6 +84,41 @@ class GaussianAvatar:
         return means, covs, self.colors, self.opacities
 
 
+def cache_dir() -> Path:
+    """Where results worth keeping between runs live: $MOTION2AVATAR_CACHE, else
+    $XDG_CACHE_HOME/motion2avatar, else ~/.cache/motion2avatar."""
+    if os.environ.get("MOTION2AVATAR_CACHE"):
+        return Path(os.environ["MOTION2AVATAR_CACHE"])
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "motion2avatar"
+
+
+def _even_samples(v: np.ndarray, f: np.ndarray, n: int, seed: int, area: np.ndarray):
+    """`sample_surface_evenly`'s (faces, barycentrics) for this surface, count and seed, kept in
+    the cache: thinning 60,000 samples was 0.4 s of every render's, batch's and viewer's start.
+    The key covers the surface, the arguments and the samplers' source, so a changed sampler
+    never reads an old result; an unreadable or unwritable cache only costs the time."""
+    key = hashlib.sha1()
+    for part in (v.tobytes(), f.tobytes(), f"{n} {seed}".encode(),
+                 Path(blue_noise.__file__).read_bytes(), Path(surface.__file__).read_bytes()):
+        key.update(part)
+    path = cache_dir() / f"even_samples_{key.hexdigest()[:24]}.npz"
+    try:
+        with np.load(path) as d:
+            faces, bary = d["faces"], d["bary"]
+        if faces.shape == (n,) and bary.shape == (n, 3):
+            return faces, bary
+    except (OSError, KeyError, ValueError, EOFError):
+        pass
+    faces, bary = blue_noise.sample_surface_evenly(v, f, n, np.random.default_rng(seed), area)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_output(path) as tmp, open(tmp, "wb") as out:
+            np.savez(out, faces=faces, bary=bary)
+    except (OSError, OutputError):
+        pass
+    return faces, bary
+
+
 def _frames(normals: np.ndarray) -> np.ndarray:
     """(N, 3, 3) rotations whose third column is each unit normal."""
     helper = np.where(np.abs(normals[:, 1:2]) < 0.9, [[0.0, 1.0, 0.0]], [[1.0, 0.0, 0.0]])
@@ -104,7 +145,7 @@ def build_default_avatar(body: BodyModel | None = None, num_gaussians: int = 30_
     f = body.arrays["faces"]
     area = face_areas(v, f)
     vert_n = vertex_normals(v, f)
-    faces, bary = sample_surface_evenly(v, f, num_gaussians, np.random.default_rng(seed), area)
+    faces, bary = _even_samples(v, f, num_gaussians, seed, area)
     idx = f[faces]
     means = np.einsum("nk,nkc->nc", bary, v[idx])
     normals = np.einsum("nk,nkc->nc", bary, vert_n[idx])
