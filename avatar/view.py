@@ -57,7 +57,7 @@ class Clip:
     def of(cls, name: str, motion: Motion, body: BodyModel) -> "Clip":
         R = axis_angle_to_matrix(np.asarray(motion.poses, np.float64))
         trans = body_trans(motion, body)
-        G, P = forward_kinematics(R, body.rest_joints.double().numpy(), trans)
+        G, P = forward_kinematics(R, body.arrays["rest_joints"].astype(np.float64), trans)
         return cls(name, motion, matrix_to_quat(G), P, trans)
 
     @property
@@ -149,8 +149,8 @@ class Viewer:
         # the floor under the feet: the lowest ankle of the first figure's first frame, less the
         # body's ankle height at rest
         first = entries[0].clips[next(iter(entries[0].clips))]
-        self.floor_y = float(first.positions[:, [7, 8], 1].min() + body.v_template[:, 1].min()
-                             - body.rest_joints[[7, 8], 1].min())
+        self.floor_y = float(first.positions[:, [7, 8], 1].min() + body.arrays["v_template"][:, 1].min()
+                             - body.arrays["rest_joints"][[7, 8], 1].min())
         sc.add_grid("/floor", width=20, height=20, plane="xz", cell_size=0.5, section_size=1.0,
                     position=(0.0, self.floor_y, 0.0))
         self._gui()

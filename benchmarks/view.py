@@ -1,6 +1,9 @@
 """The viewer's figures in a real headless Chromium (software WebGL), one JSON line each.
 
-- start_to_first_frame_s: `motion2avatar view` launched (kernels compiled) -> the figure on the page;
+- start_to_first_frame_s: `motion2avatar view` launched (kernels compiled) -> the figure on the
+  page of a browser that was already running, as a user's is (split into the command's start
+  to its URL, and the page's load to the figure drawn); browser_launch_s, headless Chromium's
+  own start, is not part of it;
 - all_mode: the 30 motions of ../shared's MDM results: load (read + IK + pose) seconds, and
   playback rate in "All samples" against the motions' fps;
 - avatar_view_fps: server images (512², default avatar) reaching the page per second, playing;
@@ -56,21 +59,27 @@ def colourful(driver) -> int:
     return int(((img.max(-1) - img.min(-1)) > 60).sum())
 
 
-def start_to_first_frame(motion: Path) -> float:
+def start_to_first_frame(motion: Path) -> dict:
     p = port()
+    t = time.perf_counter()
+    d = browser("about:blank")
+    launch = time.perf_counter() - t
+    time.sleep(3.0)  # a user's browser is not starting up beside the command
     t0 = time.perf_counter()
     proc = subprocess.Popen([sys.executable, "-m", "avatar.cli", "view", str(motion), "--port", str(p)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     while "motion2avatar view: http" not in proc.stdout.readline():
         pass
-    d = browser(f"http://127.0.0.1:{p}")
+    t1 = time.perf_counter()
+    d.get(f"http://127.0.0.1:{p}")
     while colourful(d) < 400:
         time.sleep(0.05)
-    dt = time.perf_counter() - t0
+    t2 = time.perf_counter()
     d.quit()
     proc.terminate()
     proc.wait()
-    return dt
+    return {"start_to_first_frame_s": round(t2 - t0, 2), "start_to_url_s": round(t1 - t0, 2),
+            "page_to_figure_s": round(t2 - t1, 2), "browser_launch_s": round(launch, 2)}
 
 
 def in_process(paths, all_samples: bool):
@@ -103,8 +112,8 @@ def main():
     tmp = Path("/tmp/m2a-view-bench")
     tmp.mkdir(exist_ok=True)
     np.save(tmp / "walk.npy", procedural_walk(seconds=10, fps=30).joints()[:, :22].astype(np.float32))
-    print(json.dumps({"bench": "view", "start_to_first_frame_s": round(start_to_first_frame(tmp / "walk.npy"), 2)}),
-          flush=True)
+    for _ in range(3):
+        print(json.dumps({"bench": "view", **start_to_first_frame(tmp / "walk.npy")}), flush=True)
     if SHARED.exists():
         viewer, d, load = in_process([SHARED], all_samples=True)
         p0, u0, t0 = viewer.played, viewer.updates, time.perf_counter()
