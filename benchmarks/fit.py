@@ -129,11 +129,13 @@ def main():
                     help="passed to the model (ablations), e.g. shading=0")
     ap.add_argument("--loss-weight", action="append", default=[], metavar="NAME=VALUE")
     ap.add_argument("--tag", default="", help="a name for this variant in the output and the avatar files")
+    ap.add_argument("--reuse", action="store_true",
+                    help="evaluate the avatar files already in --data instead of fitting them again")
     args = ap.parse_args()
     from avatar.body import BodyModel
     from avatar.capture.data import load_zju
     from avatar.fit.evaluate import evaluate
-    from avatar.fit.train import fit
+    from avatar.fit.train import fit, load_avatar
 
     options = {k: json.loads(v) for k, v in (o.split("=", 1) for o in args.model_option)}
     weights = {k: float(v) for k, v in (o.split("=", 1) for o in args.loss_weight)}
@@ -161,18 +163,23 @@ def main():
                     timings = {}
                     t0 = time.perf_counter()
                     out = folder / f"{name}.pt"
-                    if out.exists():
-                        out.unlink()
-                    model = fit(train, body, out, iterations=args.iters, num_gaussians=args.gaussians,
-                                progress=False, timings=timings, model=kind, body_source=source,
-                                model_options=options, loss_weights=weights or None, lr=args.lr)
-                    wall = time.perf_counter() - t0
                     common = {"protocol": protocol, "layout": layout, "train_cams": args.train_cams, "model": kind,
                               "tag": args.tag}
-                    print(json.dumps({"bench": "fit", **common, "iterations": args.iters, "lr": args.lr,
-                                      "options": options, "loss_weights": weights, "gaussians_end": model.num_gaussians, "wall_s": round(wall, 1),
-                                      "it_per_s": round(args.iters / wall, 2),
-                                      "phase_s": {k: round(v, 1) for k, v in timings.items()}}), flush=True)
+                    if args.reuse and out.exists():
+                        model = load_avatar(out, body)
+                        print(json.dumps({"bench": "fit", **common, "reused": str(out)}), flush=True)
+                    if out.exists() and not args.reuse:
+                        out.unlink()
+                    if not out.exists():
+                        model = fit(train, body, out, iterations=args.iters, num_gaussians=args.gaussians,
+                                    progress=False, timings=timings, model=kind, body_source=source,
+                                    model_options=options, loss_weights=weights or None, lr=args.lr)
+                        wall = time.perf_counter() - t0
+                        print(json.dumps({"bench": "fit", **common, "iterations": args.iters, "lr": args.lr,
+                                          "options": options, "loss_weights": weights,
+                                          "gaussians_end": model.num_gaussians, "wall_s": round(wall, 1),
+                                          "it_per_s": round(args.iters / wall, 2),
+                                          "phase_s": {k: round(v, 1) for k, v in timings.items()}}), flush=True)
                     unseen_all = []
                     for split, ds in splits.items():
                         r = evaluate(model, ds, frame_latent=None)
