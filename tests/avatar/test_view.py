@@ -146,6 +146,10 @@ def test_the_viewer_in_a_real_browser(browser_session, tmp_path):
         field.click()
         time.sleep(0.3)
         driver.find_element(By.XPATH, "//*[@role='option' and normalize-space()='1']").click()
+    # paused mid-way, the new sample's figure may stand outside the old framing (the wander goes
+    # 2.3 m sideways): the front preset frames every figure at the current frame
+    time.sleep(0.5)
+    _click(driver, "front")
     # the new figure's meshes are uploaded and drawn by software WebGL: the page may be blank a while
     deadline = time.time() + 60
     while True:
