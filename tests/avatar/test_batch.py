@@ -185,8 +185,10 @@ def test_ray_missing_is_a_clear_usage_error(tmp_path, capsys, monkeypatch):
 def test_ctrl_c_stops_the_pool_and_leaves_no_partial_outputs(tmp_path):
     """SIGINT to the whole process group, as a terminal's Ctrl-C sends it: the driver stops its
     workers, each removes the output it was writing, and the exit status is 130."""
+    # enough work that the batch cannot finish between its first record and the signal, even
+    # when a loaded machine delays the test process (it did, once the workers started faster)
     for i in range(6):
-        joints(tmp_path / f"m{i}.npy", frames=60)
+        joints(tmp_path / f"m{i}.npy", frames=240)
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "avatar.cli", "batch", str(tmp_path / "*.npy"), "--out", str(out), "--workers", "2",
            "--size", "64", "--gaussians", "1000", "--fps", "20"]
@@ -204,4 +206,4 @@ def test_ctrl_c_stops_the_pool_and_leaves_no_partial_outputs(tmp_path):
     videos = set(names) - {"manifest.jsonl"}
     assert recorded <= videos and len(videos) < 6  # stopped early
     for name in videos:  # whatever is there is complete: a re-run skips it rightly
-        assert len(video_frames(out / name)) == 60
+        assert len(video_frames(out / name)) == 240

@@ -164,12 +164,13 @@ def test_the_viewer_in_a_real_browser(browser_session, tmp_path):
     cv2.imwrite(str(tmp_path / "view.png"), shot[..., ::-1])
     if os.environ.get("M2A_VIEW_SCREENSHOT"):
         shutil.copyfile(tmp_path / "view.png", os.environ["M2A_VIEW_SCREENSHOT"])
-    # a browser that goes away leaves the server serving; Ctrl-C then stops it at once, status 0
+    # a browser that goes away leaves the server serving; Ctrl-C then stops it, status 0 (the
+    # wait allows for a machine loaded by other work, where stopping took over 10 s once)
     driver.get("about:blank")
     time.sleep(1.0)
     assert proc.poll() is None
     proc.send_signal(signal.SIGINT)
-    assert proc.wait(timeout=10) == 0
+    assert proc.wait(timeout=60) == 0
 
 
 def test_avatar_view_and_render_video_from_a_camera(tmp_path):
