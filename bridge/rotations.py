@@ -160,7 +160,8 @@ def _apply(fn, x, name: str, in_shape: tuple[int, ...]):
         torch = sys.modules["torch"]
         a = np.asarray(x)
         if np.issubdtype(a.dtype, np.floating) and a.dtype.isnative and a.dtype != np.float16:
-            return _apply(fn, torch.from_numpy(np.array(a, copy=not a.flags.writeable, order="C")), name, in_shape).numpy()
+            b = np.ascontiguousarray(a)
+            return _apply(fn, torch.from_numpy(b if b.flags.writeable else b.copy()), name, in_shape).numpy()
     if is_tensor(x):
         xp = _ops_for_torch()
         if not x.is_floating_point():

@@ -292,6 +292,19 @@ def test_large_batch_is_chunked_consistently():
     np.testing.assert_array_equal(aa[-5:], rt.matrix_to_axis_angle(R[-5:]))
 
 
+def test_large_numpy_batches_through_torch_take_any_layout_and_agree_with_numpy():
+    """With torch loaded, large numpy batches are computed by torch (for its threads): any
+    memory layout, read-only arrays included, and the numpy path's values to rounding."""
+    R = np.swapaxes(Rotation.random(rt._CHUNK // 4, random_state=3).as_matrix(), -1, -2)  # not C-contiguous
+    frozen = R.copy()
+    frozen.setflags(write=False)
+    a, b = rt.matrix_to_axis_angle(R), rt.matrix_to_axis_angle(frozen)
+    assert isinstance(a, np.ndarray) and a.dtype == np.float64
+    np.testing.assert_array_equal(a, b)
+    small = rt.matrix_to_axis_angle(np.ascontiguousarray(R[:100]))  # below the size: numpy's own
+    np.testing.assert_allclose(a[:100], small, rtol=0, atol=2e-15)
+
+
 def test_bad_inputs_name_argument():
     with pytest.raises(ValueError, match=r"matrix_to_quat: R: expected shape \(\.\.\., 3, 3\), got \(4, 3\)"):
         rt.matrix_to_quat(np.zeros((4, 3)))
