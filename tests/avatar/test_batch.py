@@ -182,17 +182,23 @@ def test_ray_missing_is_a_clear_usage_error(tmp_path, capsys, monkeypatch):
     assert "pip install 'motion2avatar[ray]'" in capsys.readouterr().err
 
 
+def _ctrl_c_as_usual():
+    """In the child: Ctrl-C raises KeyboardInterrupt even where this test runs with SIGINT
+    ignored (a background job of a non-interactive shell passes that on, and Python then
+    installs no handler of its own)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_stops_the_pool_and_leaves_no_partial_outputs(tmp_path):
     """SIGINT to the whole process group, as a terminal's Ctrl-C sends it: the driver stops its
     workers, each removes the output it was writing, and the exit status is 130."""
-    # enough work that the batch cannot finish between its first record and the signal, even
-    # when a loaded machine delays the test process (it did, once the workers started faster)
     for i in range(6):
-        joints(tmp_path / f"m{i}.npy", frames=240)
+        joints(tmp_path / f"m{i}.npy", frames=60)
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "avatar.cli", "batch", str(tmp_path / "*.npy"), "--out", str(out), "--workers", "2",
            "--size", "64", "--gaussians", "1000", "--fps", "20"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True,
+                            preexec_fn=_ctrl_c_as_usual)
     deadline = time.time() + 120
     while time.time() < deadline and not ((out / "manifest.jsonl").exists() and manifest(out)):
         time.sleep(0.05)
@@ -206,4 +212,4 @@ def test_ctrl_c_stops_the_pool_and_leaves_no_partial_outputs(tmp_path):
     videos = set(names) - {"manifest.jsonl"}
     assert recorded <= videos and len(videos) < 6  # stopped early
     for name in videos:  # whatever is there is complete: a re-run skips it rightly
-        assert len(video_frames(out / name)) == 240
+        assert len(video_frames(out / name)) == 60

@@ -70,6 +70,13 @@ def _colourful(img: np.ndarray) -> int:
     return int(((mx - mn) > 60).sum())
 
 
+def _ctrl_c_as_usual():
+    """In the child: Ctrl-C raises KeyboardInterrupt even where this test runs with SIGINT
+    ignored (a background job of a non-interactive shell passes that on, and Python then
+    installs no handler of its own)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.fixture
 def browser_session(tmp_path):
     if CHROMIUM is None or DRIVER is None:
@@ -80,7 +87,8 @@ def browser_session(tmp_path):
     port = _free_port()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen([sys.executable, "-m", "avatar.cli", "view", str(_results(tmp_path)), "--port", str(port),
-                             "--gaussians", "8000"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+                             "--gaussians", "8000"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+                            preexec_fn=_ctrl_c_as_usual)
     deadline = time.time() + 120
     line = ""
     while time.time() < deadline and "motion2avatar view: http" not in line:
@@ -135,7 +143,6 @@ def test_the_viewer_in_a_real_browser(browser_session, tmp_path):
     assert np.abs(a - b).mean() < 0.01
     # the sample picker changes the figure
     from selenium.webdriver.common.by import By
-    from selenium.webdriver.common.keys import Keys
 
     field = driver.find_element(By.XPATH, "//label[normalize-space()='Sample']/following::*[self::input or self::select][1]")
     if field.tag_name == "select":
@@ -164,13 +171,12 @@ def test_the_viewer_in_a_real_browser(browser_session, tmp_path):
     cv2.imwrite(str(tmp_path / "view.png"), shot[..., ::-1])
     if os.environ.get("M2A_VIEW_SCREENSHOT"):
         shutil.copyfile(tmp_path / "view.png", os.environ["M2A_VIEW_SCREENSHOT"])
-    # a browser that goes away leaves the server serving; Ctrl-C then stops it, status 0 (the
-    # wait allows for a machine loaded by other work, where stopping took over 10 s once)
+    # a browser that goes away leaves the server serving; Ctrl-C then stops it at once, status 0
     driver.get("about:blank")
     time.sleep(1.0)
     assert proc.poll() is None
     proc.send_signal(signal.SIGINT)
-    assert proc.wait(timeout=60) == 0
+    assert proc.wait(timeout=10) == 0
 
 
 def test_avatar_view_and_render_video_from_a_camera(tmp_path):
