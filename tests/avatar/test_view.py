@@ -117,9 +117,13 @@ def _shot(driver) -> np.ndarray:
 
 
 def _click(driver, text: str) -> None:
+    """Click a button by its text, waiting for it: the panel redraws after a change."""
     from selenium.webdriver.common.by import By
+    from selenium.webdriver.support import expected_conditions
+    from selenium.webdriver.support.ui import WebDriverWait
 
-    driver.find_element(By.XPATH, f"//button[normalize-space()='{text}']").click()
+    WebDriverWait(driver, 30).until(
+        expected_conditions.element_to_be_clickable((By.XPATH, f"//button[normalize-space()='{text}']"))).click()
 
 
 def test_the_viewer_in_a_real_browser(browser_session, tmp_path):
@@ -130,11 +134,8 @@ def test_the_viewer_in_a_real_browser(browser_session, tmp_path):
         time.sleep(0.5)
     first = _figure(_shot(driver))
     assert _colourful(first) >= 400, "no figure on the page"
-    # playing: two screenshots a second apart differ
-    time.sleep(1.0)
-    second = _figure(_shot(driver))
-    assert np.abs(second - first).mean() > 0.05
-    # paused: nothing changes
+    # paused at once, near the start: nothing changes (later the wander may stand 2.3 m aside,
+    # outside the first framing)
     _click(driver, "Pause")
     time.sleep(1.0)
     a = _figure(_shot(driver))
@@ -153,10 +154,6 @@ def test_the_viewer_in_a_real_browser(browser_session, tmp_path):
         field.click()
         time.sleep(0.3)
         driver.find_element(By.XPATH, "//*[@role='option' and normalize-space()='1']").click()
-    # paused mid-way, the new sample's figure may stand outside the old framing (the wander goes
-    # 2.3 m sideways): the front preset frames every figure at the current frame
-    time.sleep(0.5)
-    _click(driver, "front")
     # the new figure's meshes are uploaded and drawn by software WebGL: the page may be blank a while
     deadline = time.time() + 60
     while True:
@@ -166,6 +163,13 @@ def test_the_viewer_in_a_real_browser(browser_session, tmp_path):
         if (_colourful(c) >= 400 and np.abs(c - b).mean() > 0.05) or time.time() > deadline:
             break
     assert _colourful(c) >= 400 and np.abs(c - b).mean() > 0.05
+    # playing: two screenshots a second apart differ
+    _click(driver, "Play")
+    time.sleep(1.0)
+    first = _figure(_shot(driver))
+    time.sleep(1.0)
+    second = _figure(_shot(driver))
+    assert np.abs(second - first).mean() > 0.05
     import cv2
 
     cv2.imwrite(str(tmp_path / "view.png"), shot[..., ::-1])
