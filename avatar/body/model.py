@@ -64,6 +64,11 @@ def _numpy(x):
     return x.detach().cpu().numpy() if is_tensor(x) else x
 
 
+def _as_array(key: str, x):
+    """A body field as the body holds it: a copy, int64 for indices, float32 otherwise."""
+    return None if x is None else np.array(_numpy(x), dtype=np.int64 if key in ("faces", "segments") else np.float32)
+
+
 _FIELDS = ("v_template", "faces", "weights", "rest_joints", "shapedirs", "posedirs", "J_regressor", "segments")
 
 
@@ -80,8 +85,7 @@ def _field(key: str):
         return self._tensors[key]
 
     def set(self, value):  # as plain attributes could be set before (no checks then either)
-        dtype = np.int64 if key in ("faces", "segments") else np.float32
-        self.arrays[key] = None if value is None else np.array(_numpy(value), dtype=dtype)
+        self.arrays[key] = _as_array(key, value)
         self._tensors.pop(key, None)
 
     return property(get, set)
@@ -100,10 +104,9 @@ class BodyModel:
     def __init__(self, v_template, faces, weights, rest_joints=None, shapedirs=None,
                  posedirs=None, J_regressor=None, segments=None, name="body"):
         self.name = name
-        f32 = lambda x: None if x is None else np.array(_numpy(x), dtype=np.float32)  # noqa: E731 (copies)
-        i64 = lambda x: None if x is None else np.array(_numpy(x), dtype=np.int64)  # noqa: E731
-        a = dict(v_template=f32(v_template), faces=i64(faces), weights=f32(weights), shapedirs=f32(shapedirs),
-                 posedirs=f32(posedirs), J_regressor=f32(J_regressor), segments=i64(segments))
+        given = dict(v_template=v_template, faces=faces, weights=weights, shapedirs=shapedirs, posedirs=posedirs,
+                     J_regressor=J_regressor, segments=segments)
+        a = {k: _as_array(k, x) for k, x in given.items()}
         V = a["v_template"].shape[0] if a["v_template"].ndim == 2 else -1
         checks = [
             ("v_template", (V, 3)),
@@ -130,7 +133,7 @@ class BodyModel:
             if a["J_regressor"] is None:
                 raise BodyModelError(f"{name}: needs either 'rest_joints' or 'J_regressor'")
             rest_joints = a["J_regressor"] @ a["v_template"]
-        a["rest_joints"] = f32(rest_joints)
+        a["rest_joints"] = _as_array("rest_joints", rest_joints)
         if tuple(a["rest_joints"].shape) != (NUM_JOINTS, 3):
             raise BodyModelError(f"{name}: 'rest_joints' must have shape (24, 3), got {tuple(a['rest_joints'].shape)}")
         self.arrays = a
