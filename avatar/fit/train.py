@@ -7,11 +7,14 @@ margin, at the image's own resolution) through a shifted principal point. Adam s
 
     L = rgb·L1 + dssim·(1 − SSIM) + mask·|alpha − mask| + isopos·AIAP(xyz) + isocov·AIAP(cov)
         [+ skinning·MSE(w, body weights) for the 3DGS-Avatar-style model]
+        [+ augment·(isopos·AIAP(xyz) + isocov·AIAP(cov)) at a random pose no image shows]
 
 over those crops, with 3DGS-Avatar's weights (rgb 1, mask 0.1, isopos 1, isocov 100; skinning
 10, then 0.1 after the first tenth of the budget) and 3DGS's D-SSIM weight 0.2 (on one of the
 iteration's views, at random: its image-sized autograd on every view cost as much as the rest
-of the iteration). The centres'
+of the iteration). The augmentation term (weight 0 by default: it did not win on the hard
+protocol) poses the avatar at one of AUGMENT_POSES random poses within joint limits
+(`avatar.capture.poses.random_pose`) and asks its neighbourhoods to keep their shape there. The centres'
 learning rate decays exponentially to a hundredth, as in 3DGS. The 3DGS-Avatar-style model's
 non-rigid deformer is switched on after the first third. Neighbours for the isometry losses
 are recomputed from the canonical centres every KNN_EVERY iterations.
@@ -52,7 +55,8 @@ from avatar.body.surface import face_areas
 MODELS = {LeanAvatarModel.KIND: LeanAvatarModel, GaussianAvatarModel.KIND: GaussianAvatarModel}
 KNN_EVERY = 100
 VIEWS_PER_ITERATION = 4
-WEIGHTS = {"rgb": 1.0, "mask": 0.1, "isopos": 1.0, "isocov": 100.0}
+WEIGHTS = {"rgb": 1.0, "mask": 0.1, "isopos": 1.0, "isocov": 100.0, "augment": 0.0}
+AUGMENT_POSES = 256
 CROP_MARGIN = 0.08  # of the subject box's larger side, on each side
 
 
@@ -103,6 +107,27 @@ def render(model, dataset: MultiViewDataset, cam: int, frame: int, non_rigid: bo
     if with_meta:
         return img[0], alpha[0], posed, meta
     return img[0], alpha[0], posed
+
+
+def pixel_footprints(model, dataset: MultiViewDataset, frames: int = 8) -> torch.Tensor:
+    """(N,) each Gaussian's finest pixel footprint in metres (depth / focal length) over the
+    training cameras and up to `frames` training frames that see its centre (within the image
+    grown by 15 %, as Mip-Splatting counts); Gaussians no view saw get the coarsest found."""
+    best = torch.full((model.num_gaussians,), math.inf)
+    for frame in np.linspace(0, len(dataset.frames) - 1, min(frames, len(dataset.frames))).round().astype(int):
+        with torch.no_grad():
+            means = _pose(model, dataset, int(frame), -1)["means"]
+        for cam in dataset.cameras:
+            V, K = torch.from_numpy(cam.viewmat).float(), torch.from_numpy(cam.K).float()
+            p = means @ V[:3, :3].T + V[:3, 3]
+            z = p[:, 2]
+            u = K[0, 0] * p[:, 0] / z.clamp(min=1e-6) + K[0, 2]
+            v = K[1, 1] * p[:, 1] / z.clamp(min=1e-6) + K[1, 2]
+            w, h = cam.size
+            seen = (z > 0.01) & (u > -0.15 * w) & (u < 1.15 * w) & (v > -0.15 * h) & (v < 1.15 * h)
+            best = torch.where(seen, torch.minimum(best, z / max(float(K[0, 0]), float(K[1, 1]))), best)
+    found = torch.isfinite(best)
+    return torch.where(found, best, best[found].max() if found.any() else torch.tensor(0.0))
 
 
 class TrainingViews:
@@ -204,6 +229,9 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         net.load_state_dict(state["model"])
     elif model == "lean":
         net.set_base_colors(initial_colors(net, dataset, views))
+    smoothing = getattr(net, "smoothing_var", None) is not None
+    if smoothing:
+        net.set_smoothing(pixel_footprints(net, dataset))
     # fused: one kernel per parameter for the whole update, 4-5x faster a step than the
     # default per-tensor loop on CPU (same maths)
     opt = torch.optim.Adam(net.param_groups(lr), eps=1e-15, fused=True)
@@ -224,6 +252,11 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         faces, body_weights = net.body.arrays["faces"], net.body.arrays["weights"]
         areas = face_areas(v, faces)  # the skinning loss samples this surface every iteration
     warmup = iterations // 3
+    if {**WEIGHTS, **(loss_weights or {})}["augment"] > 0:
+        from avatar.capture.poses import random_pose
+
+        pose_rng = np.random.default_rng(seed + 1)
+        augment_poses = torch.from_numpy(np.stack([random_pose(pose_rng) for _ in range(AUGMENT_POSES)])).float()
     skin_switch = max(iterations // 10, 1)
     neighbours = knn(net.xyz, 5)
     n_cams, n_frames = len(dataset.cameras), len(dataset.frames)
@@ -261,6 +294,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         img, alpha, meta = rasterize(net, posed, Vs, Ks, W, H, dataset.background)
         meta["means2d"].retain_grad()
         t = tick("raster", t)
+        weights = {**WEIGHTS, "skinning": 10.0 if it < skin_switch else 0.1, "dssim": dssim, **(loss_weights or {})}
         losses = {
             "rgb": rgb_l1(img, target),
             "mask": mask_l1(alpha, mask),
@@ -268,13 +302,18 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
             "isocov": as_isometric_as_possible(cov6(posed["cov_canonical"]), cov6(posed["cov_deformed"]),
                                                neighbours),
         }
+        if weights["augment"] > 0:  # a pose no image shows: the skinning must keep the surface's neighbourhoods
+            extra = net.pose(augment_poses[int(rng.integers(len(augment_poses)))], torch.zeros(3), None, it >= warmup)
+            losses["augment"] = (
+                weights["isopos"] * as_isometric_as_possible(extra["xyz_canonical"], extra["xyz_deformed"], neighbours)
+                + weights["isocov"] * as_isometric_as_possible(cov6(extra["cov_canonical"]), cov6(extra["cov_deformed"]),
+                                                               neighbours))
         if skin_prior:
             pts, w_target = surface_samples(v, faces, body_weights, 1024, rng, areas)
             losses["skinning"] = skinning_mse(net.skinning(pts), w_target)
         if dssim > 0:  # on one of the views: SSIM's image-sized autograd on all would lead the cost
             k = int(rng.integers(len(cams)))
             losses["dssim"] = 1.0 - ssim(img[k], target[k])
-        weights = {**WEIGHTS, "skinning": 10.0 if it < skin_switch else 0.1, "dssim": dssim, **(loss_weights or {})}
         loss = sum(weights[k] * v_ for k, v_ in losses.items())
         t = tick("losses", t)
         opt.zero_grad()
@@ -289,6 +328,9 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         t = tick("step", t)
         if density is not None and density.step(it, opt):
             neighbours = knn(net.xyz, 5)
+            if smoothing:  # densification changed the set: the old variances no longer fit it
+                net.set_smoothing(torch.zeros(net.num_gaussians))
+                net.set_smoothing(pixel_footprints(net, dataset))
         t = tick("densify", t)
         with torch.no_grad():
             p = psnr(img, target, mask[..., None].expand_as(target))
@@ -359,7 +401,8 @@ class FittedAvatar:
         self.body = model.body
         self._poser = model.poser() if hasattr(model, "poser") else None
         if self._poser is not None:
-            self._opacities = torch.sigmoid(model.opacity_logits.detach())
+            with torch.no_grad():
+                self._opacities = model.smoothed()[1]
 
     def body_transforms(self, poses):
         """(T, 24, 4, 4) skinning transforms of the avatar's body for poses (T, 24, 3)."""

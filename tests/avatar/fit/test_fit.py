@@ -288,3 +288,53 @@ def test_fit_and_eval_user_errors_exit_2_before_any_work(tmp_path, data, capsys)
             main(argv)
         assert e.value.code == 2, argv
     assert (root / "annots.npy").read_bytes() == annots and not (tmp_path / "a.pt").exists()
+
+
+def test_smoothing_filter_widens_thin_gaussians_and_keeps_their_integral(body):
+    from avatar.model.lean import LeanAvatarModel
+
+    model = LeanAvatarModel(body, 500, 1, smoothing=True)
+    s2 = torch.exp(2 * model.log_scales.detach())
+    o = torch.sigmoid(model.opacity_logits.detach())
+    footprint = torch.full((500,), 0.004)
+    model.set_smoothing(footprint)
+    log_s, opac = model.smoothed()
+    assert torch.allclose(torch.exp(2 * log_s), s2 + 0.2 * 0.004 ** 2, rtol=1e-5)
+    # opacity × √det Σ is unchanged: the filtered Gaussian carries the same mass
+    assert torch.allclose(opac * torch.exp(log_s).prod(-1), o * s2.sqrt().prod(-1), rtol=1e-5)
+    assert (opac < o).all()
+    posed = model.pose(torch.zeros(24, 3), torch.zeros(3))
+    assert torch.allclose(torch.linalg.det(posed["covars"].double()), torch.exp(2 * log_s).prod(-1).double(),
+                          rtol=1e-3)
+
+
+def test_pixel_footprints_are_depth_over_focal(data, body):
+    from avatar.fit.train import pixel_footprints
+    from avatar.model.lean import LeanAvatarModel
+
+    _, ds = data
+    model = LeanAvatarModel(body, 300, 2, smoothing=True)
+    got = pixel_footprints(model, ds)
+    with torch.no_grad():
+        means = model.pose(torch.from_numpy(ds.poses[0]).float(), torch.from_numpy(ds.trans[0]).float())["means"]
+    depths = [means @ torch.from_numpy(c.viewmat[:3, :3]).float().T[:, 2] + float(c.viewmat[2, 3])
+              for c in ds.cameras]
+    finest = torch.stack([d / float(c.K[0, 0]) for d, c in zip(depths, ds.cameras)]).min(0).values
+    # frame 1 of the walk moves the body a little: within a few per cent of frame 0's figure
+    assert torch.allclose(got, finest, rtol=0.05)
+    assert (got > 0).all()
+
+
+def test_fit_with_smoothing_and_pose_augmentation(tmp_path, data, body):
+    _, ds = data
+    out = tmp_path / "a.pt"
+    seen = []
+    fit(ds, body, out, iterations=30, num_gaussians=2000, progress=False, model_options={"smoothing": True},
+        loss_weights={"augment": 1.0}, log=lambda it, losses, p, m: seen.append(losses))
+    assert all(x["augment"] > 0 for x in seen)
+    model = load_avatar(out)
+    assert model.smoothing_var is not None and (model.smoothing_var > 0).all()
+    assert model.smoothing_var.shape == (model.num_gaussians,)
+    fit(ds, body, tmp_path / "b.pt", iterations=2, num_gaussians=2000, progress=False,
+        log=lambda it, losses, p, m: seen.append(losses))
+    assert "augment" not in seen[-1]
