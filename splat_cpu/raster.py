@@ -222,8 +222,10 @@ def forward_kernel(nch: int):
 
 
 @kernel_factory
-def backward_kernel(nch: int):
-    """The backward kernel for groups of nch (1-4) channels, as `forward_kernel`."""
+def backward_kernel(nch: int, absgrad: bool = False):
+    """The backward kernel for groups of nch (1-4) channels, as `forward_kernel`; with
+    `absgrad` it also sums each pixel's |dL/d means2d| per component (AbsGS), which costs two
+    more sums in the pixel loop and so is compiled only when asked for."""
 
     @wp.kernel(module="unique", module_options=_OPTIONS)
     def raster_backward(
@@ -247,6 +249,7 @@ def backward_kernel(nch: int):
         v_conics: wp.array(dtype=wp.vec3),
         v_opacities: wp.array(dtype=float),
         v_colors: wp.array2d(dtype=float),
+        v_means2d_abs: wp.array(dtype=wp.vec2),
     ):
         """Gradients of one tile, walking its list back to front.
 
@@ -328,6 +331,8 @@ def backward_kernel(nch: int):
             a_c1 = row_vec(0.0)
             a_c2 = row_vec(0.0)
             a_c3 = row_vec(0.0)
+            a_ax = row_vec(0.0)
+            a_ay = row_vec(0.0)
             touched = int(0)
             for r in range(r0, r1 + 1):
                 dy = y0 + float(r) + 0.5 - m[1]
@@ -361,6 +366,9 @@ def backward_kernel(nch: int):
                         a_p0[i] = a_p0[i] + v_sig
                         a_p1[i] = a_p1[i] + v_sig * dy
                         a_p2[i] = a_p2[i] + v_sig * dy2
+                        if wp.static(absgrad):
+                            a_ax[i] = a_ax[i] + wp.abs(v_sig * (q[0] * dx + q[1] * dy))
+                            a_ay[i] = a_ay[i] + wp.abs(v_sig * (q[1] * dx + q[2] * dy))
                         S[r, i] = S[r, i] + w * u
                         T[r, i] = Tb
             # a Gaussian none of whose rows passed the tests has nothing to add
@@ -378,6 +386,8 @@ def backward_kernel(nch: int):
                 v_means2d[g] = v_means2d[g] - wp.vec2(q[0] * s_vx + q[1] * s_vy, q[1] * s_vx + q[2] * s_vy)
                 v_conics[g] = v_conics[g] + wp.vec3(0.5 * s_vxx, s_vxy, 0.5 * s_vyy)
                 v_opacities[g] = v_opacities[g] + wp.dot(a_o, ones)
+                if wp.static(absgrad):
+                    v_means2d_abs[g] = v_means2d_abs[g] + wp.vec2(wp.dot(a_ax, ones), wp.dot(a_ay, ones))
                 v_col = wp.vec4(wp.dot(a_c0, ones), wp.dot(a_c1, ones), wp.dot(a_c2, ones), wp.dot(a_c3, ones))
                 for c in range(wp.static(nch)):
                     v_colors[g, ch0 + c] = v_colors[g, ch0 + c] + v_col[c]
@@ -398,12 +408,12 @@ def forward(tile_offsets, flatten_ids, pairs, colors, channels, tiles_x, n_tiles
 
 
 def backward(tile_offsets, flatten_ids, pairs, colors, channels, tiles_x, n_tiles, width, height,
-             next_tile, out_T, out_last, v_color, v_alpha, alpha_weight, grads):
+             next_tile, out_T, out_last, v_color, v_alpha, alpha_weight, grads, absgrad=False):
     """One thread's share of the backward, as `forward`; grads are its own buffers
-    (v_means2d, v_conics, v_opacities, v_colors)."""
+    (v_means2d, v_conics, v_opacities, v_colors, v_means2d_abs: only written with absgrad)."""
     ch0, nch = channels
     n_total = tile_offsets.shape[0] - 1
-    wp.launch(backward_kernel(nch), n_total,
+    wp.launch(backward_kernel(nch, absgrad), n_total,
               inputs=[tile_offsets, flatten_ids, pairs, colors, ch0, tiles_x, n_tiles, width, height,
                       n_total, next_tile, out_T, out_last, v_color, v_alpha, alpha_weight],
               outputs=list(grads), device=DEVICE)

@@ -212,7 +212,7 @@ def _channel_groups(D: int):
 
 class _Composite(torch.autograd.Function):
     @staticmethod
-    def forward(ctx, means2d, conics, opacities, colors, radii, depths, width, height):
+    def forward(ctx, means2d, conics, opacities, colors, radii, depths, width, height, absgrad):
         # means2d [C,N,2], conics [C,N,3], opacities [C,N], colors [C,N,D], radii, depths [C,N]
         _init()
         C, N, D = colors.shape
@@ -256,6 +256,7 @@ class _Composite(torch.autograd.Function):
         ctx.save_for_backward(means2d, conics, opacities, colors, tile_offsets, flatten_ids, T,
                               last, pairs)
         ctx.dims = (width, height, tiles_x, n_tiles)
+        ctx.absgrad = means2d if absgrad else None
         ctx.set_materialize_grads(False)
         ctx.mark_non_differentiable(tile_offsets, flatten_ids)
         return render, A[..., None], tile_offsets, flatten_ids
@@ -266,8 +267,10 @@ class _Composite(torch.autograd.Function):
         width, height, tiles_x, n_tiles = ctx.dims
         C, N, D = colors.shape
         if flatten_ids.numel() == 0:
+            if ctx.absgrad is not None:
+                ctx.absgrad.absgrad = torch.zeros_like(means2d)
             return (torch.zeros_like(means2d), torch.zeros_like(conics),
-                    torch.zeros_like(opacities), torch.zeros_like(colors), None, None, None, None)
+                    torch.zeros_like(opacities), torch.zeros_like(colors), None, None, None, None, None)
         v_render = _zeros((C, height, width, D)) if v_render is None else _contiguous(v_render)
         v_alpha = (_zeros((C, height, width)) if v_alphas is None
                    else _contiguous(v_alphas[..., 0]))
@@ -279,10 +282,13 @@ class _Composite(torch.autograd.Function):
         # per-thread gradient buffers (tiles on different threads share Gaussians), one tensor
         # so that zeroing and the final sum are one op each; a Gaussian's gradients share a
         # row, so a tile's update touches one cache line, not four:
-        # [thread, C·N, (means2d 2, conics 3, opacity 1, colours D)]
-        buf = _zeros((_warp.NUM_THREADS, C * N, 6 + D))
+        # [thread, C·N, (means2d 2, conics 3, opacity 1, colours D[, |means2d| 2])]
+        absgrad = ctx.absgrad is not None
+        buf = _zeros((_warp.NUM_THREADS, C * N, 6 + D + 2 * absgrad))
         w_bufs = [(view(b[:, 0:2], dtype=wp.vec2), view(b[:, 2:5], dtype=wp.vec3),
-                   view(b[:, 5]), view(b[:, 6:])) for b in buf]
+                   view(b[:, 5]), view(b[:, 6:6 + D]),
+                   view(b[:, 6 + D:], dtype=wp.vec2) if absgrad else view(b[:, 0:2], dtype=wp.vec2))
+                  for b in buf]
         used = 1
         counters = torch.zeros(D, dtype=torch.int32)
         for channels in _channel_groups(D):
@@ -291,14 +297,16 @@ class _Composite(torch.autograd.Function):
 
             def run(slot, channels=channels, w_next=w_next, alpha_weight=alpha_weight):
                 _raster.backward(*common, channels, tiles_x, n_tiles, width, height, w_next,
-                                 *pixels, alpha_weight, w_bufs[slot])
+                                 *pixels, alpha_weight, w_bufs[slot], absgrad)
 
             used = max(used, len(on_all_threads(run, C * n_tiles)))
         for slot in range(1, used):  # into the first buffer, in numpy (see _zeros above)
             np.add(buf[0].numpy(), buf[slot].numpy(), out=buf[0].numpy())
         total = buf[0]
+        if absgrad:  # where gsplat leaves it: an attribute of the means2d tensor
+            ctx.absgrad.absgrad = total[:, 6 + D:].reshape(C, N, 2)
         return (total[:, 0:2].reshape(C, N, 2), total[:, 2:5].reshape(C, N, 3),
-                total[:, 5].reshape(C, N), total[:, 6:].reshape(C, N, D), None, None, None, None)
+                total[:, 5].reshape(C, N), total[:, 6:6 + D].reshape(C, N, D), None, None, None, None, None)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -322,6 +330,7 @@ def rasterization(
     render_mode: str = "RGB",
     covars: torch.Tensor | None = None,
     sh_degree: int | None = None,
+    absgrad: bool = False,
 ):
     """Render 3D Gaussians to C images: gsplat's `rasterization` for classic 3DGS, on the CPU.
 
@@ -348,6 +357,10 @@ def rasterization(
         sh_degree: None, or 0-3: colors are SH coefficients (K ≥ (sh_degree + 1)²),
             evaluated per camera at the direction from its centre to each mean, + 0.5 and
             clamped at 0, as gsplat does (`splat_cpu.sh`).
+        absgrad: also sum each pixel's |dL/d means2d| per component, as gsplat does for
+            AbsGS's densification (Ye et al. 2024): after backward, `meta["means2d"].absgrad`
+            [C, N, 2]. Gradients that cancel between pixels, as across a stripe, still count.
+            With more than 4 channels it is summed per group of 4.
 
     Returns:
         render_colors: [C, height, width, X], X = D, 1 or D + 1 by render_mode.
@@ -393,7 +406,7 @@ def rasterization(
         colors = torch.cat([colors, depths[..., None]], dim=-1)
     opac = opacities[None] if C == 1 else opacities.expand(C, N)
     render, alphas, tile_offsets, flatten_ids = _Composite.apply(
-        means2d, conics, opac, colors, radii, depths, width, height
+        means2d, conics, opac, colors, radii, depths, width, height, bool(absgrad)
     )
     if backgrounds is not None and render_mode not in ("D", "ED"):
         bg = backgrounds

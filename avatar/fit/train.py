@@ -77,7 +77,7 @@ def camera_centre(viewmat: torch.Tensor) -> torch.Tensor:
 
 
 def rasterize(model, posed: dict, viewmats: torch.Tensor, Ks: torch.Tensor, width: int, height: int,
-              background, render_mode: str = "RGB"):
+              background, render_mode: str = "RGB", absgrad: bool = False):
     """Posed Gaussians at C cameras (viewmats (C, 4, 4), Ks (C, 3, 3)) in one rasterizer call:
     (images (C, H, W, 3 or 4), alpha (C, H, W), meta)."""
     import splat_cpu
@@ -86,7 +86,7 @@ def rasterize(model, posed: dict, viewmats: torch.Tensor, Ks: torch.Tensor, widt
     bg = None if background is None else torch.tensor(background, dtype=torch.float32).expand(len(viewmats), 3)
     img, alpha, meta = splat_cpu.rasterization(posed["means"], None, None, posed["opacities"], colors, viewmats,
                                                Ks, width, height, backgrounds=bg, covars=posed["covars"],
-                                               render_mode=render_mode)
+                                               render_mode=render_mode, absgrad=absgrad)
     return img, alpha[..., 0], meta
 
 
@@ -202,7 +202,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         body_source: str = "default", densify: bool = True, model: str = "lean",
         timings: dict | None = None, encoding: str = "frequency", dssim: float = 0.2,
         views_per_iteration: int = VIEWS_PER_ITERATION, loss_weights: dict | None = None,
-        model_options: dict | None = None):
+        model_options: dict | None = None, absgrad: bool = False):
     """Fit and save to `out` (a .pt file holding the model's kind, state and configuration, the
     body it was fitted on (`body_source`: "default" or an SMPL file's path), the training poses
     and the training curve). Returns the model. `timings`, if given, accumulates seconds spent
@@ -210,7 +210,8 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     optimiser step, neighbours and densification. `log`, if given, is called after every
     iteration as log(iteration, {loss name: value}, masked PSNR of the crops, model).
     `loss_weights` overrides entries of WEIGHTS and `model_options` are passed to the model's
-    constructor (for ablations, e.g. {"pose_dropout": 0.0})."""
+    constructor (for ablations, e.g. {"pose_dropout": 0.0}); `absgrad` densifies by AbsGS's
+    statistic (`avatar.fit.densify`)."""
     from tqdm import tqdm
 
     if model not in MODELS:
@@ -245,7 +246,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         if start >= iterations:
             raise UserError(f"{out}: the checkpoint has done {start} iterations already; pass --iters above "
                             f"{start} to continue it")
-    density = DensityControl(net, iterations, max_gaussians=3 * num_gaussians) if densify else None
+    density = DensityControl(net, iterations, max_gaussians=3 * num_gaussians, absgrad=absgrad) if densify else None
     skin_prior = model == GaussianAvatarModel.KIND
     if skin_prior:
         v = net.body.shape(None if net.betas is None else net.betas[None])[0][0].double().numpy()
@@ -291,7 +292,8 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         t = tick("neighbours", t)
         posed = _pose(net, dataset, frame, -1, non_rigid=it >= warmup)
         t = tick("pose", t)
-        img, alpha, meta = rasterize(net, posed, Vs, Ks, W, H, dataset.background)
+        img, alpha, meta = rasterize(net, posed, Vs, Ks, W, H, dataset.background,
+                                     absgrad=density is not None and density.absgrad)
         meta["means2d"].retain_grad()
         t = tick("raster", t)
         weights = {**WEIGHTS, "skinning": 10.0 if it < skin_switch else 0.1, "dssim": dssim, **(loss_weights or {})}

@@ -310,6 +310,34 @@ def test_means2d_retain_grad():
     assert (g[meta["radii"].min(-1).values == 0] == 0).all()
 
 
+def test_absgrad_sums_each_pixels_absolute_gradient():
+    """AbsGS's densification statistic: Σ over pixels of |dℓ_pixel / d means2d|, per component,
+    against the reference compositing's per-pixel Jacobian."""
+    means, quats, scales, opac, colors, views, Ks, W, H = scene(N=40, W=24, H=20, seed=4)
+    means = means.clone().requires_grad_()
+    g = torch.Generator().manual_seed(5)
+    G, Ga = torch.randn(1, H, W, 3, generator=g), torch.randn(1, H, W, 1, generator=g)
+    img, alpha, meta = splat_cpu.rasterization(means, quats, scales, opac, colors, views, Ks, W, H, absgrad=True)
+    meta["means2d"].retain_grad()
+    ((img * G).sum() + (alpha * Ga).sum()).backward()
+    m2d = meta["means2d"].detach()[0]
+
+    def per_pixel(m):
+        rgb, a = reference.composite(m, meta["conics"][0].detach(), opac, colors, meta["depths"][0].detach(),
+                                     meta["radii"][0], W, H)
+        return ((rgb * G[0]).sum(-1) + (a * Ga[0]).sum(-1)).reshape(-1)
+
+    jac = torch.autograd.functional.jacobian(per_pixel, m2d)  # [H·W, N, 2]
+    torch.testing.assert_close(meta["means2d"].grad[0], jac.sum(0), atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(meta["means2d"].absgrad[0], jac.abs().sum(0), atol=1e-4, rtol=1e-4)
+    assert (meta["means2d"].absgrad >= meta["means2d"].grad.abs() - 1e-5).all()
+    assert (jac.abs().sum(0) > jac.sum(0).abs() + 1e-3).any()  # cancelling gradients exist here
+
+    img, alpha, meta = splat_cpu.rasterization(means, quats, scales, opac, colors, views, Ks, W, H)
+    img.sum().backward()
+    assert not hasattr(meta["means2d"], "absgrad")
+
+
 @pytest.mark.parametrize("change,needle", [
     (dict(means=torch.zeros(5, 3)), "opacities"),
     (dict(means=torch.zeros(300, 2)), "means"),

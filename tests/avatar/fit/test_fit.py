@@ -325,14 +325,15 @@ def test_pixel_footprints_are_depth_over_focal(data, body):
     assert (got > 0).all()
 
 
-def test_fit_with_smoothing_and_pose_augmentation(tmp_path, data, body):
+def test_fit_with_smoothing_pose_augmentation_and_absgrad(tmp_path, data, body):
     _, ds = data
     out = tmp_path / "a.pt"
     seen = []
     fit(ds, body, out, iterations=30, num_gaussians=2000, progress=False, model_options={"smoothing": True},
-        loss_weights={"augment": 1.0}, log=lambda it, losses, p, m: seen.append(losses))
+        loss_weights={"augment": 1.0}, absgrad=True, log=lambda it, losses, p, m: seen.append(losses))
     assert all(x["augment"] > 0 for x in seen)
     model = load_avatar(out)
+    assert model.num_gaussians != 2000  # AbsGS's statistic densified
     assert model.smoothing_var is not None and (model.smoothing_var > 0).all()
     assert model.smoothing_var.shape == (model.num_gaussians,)
     fit(ds, body, tmp_path / "b.pt", iterations=2, num_gaussians=2000, progress=False,
