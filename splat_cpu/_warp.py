@@ -1,5 +1,5 @@
-"""Warp set-up shared by the kernel modules: device, compiler flags, torch views, exp and log,
-threads."""
+"""Warp set-up shared by the kernel modules: device, compiler flags, views of numpy arrays and
+torch tensors, exp and log, threads."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import tempfile
 import threading
 from concurrent.futures import ThreadPoolExecutor
 
+import numpy as np
 import warp as wp
 
 # warp announces every module load at INFO; a rasterizer should be silent unless asked
@@ -77,11 +78,29 @@ def init() -> None:
     _initialised = True
 
 
-def view(t, dtype=None):
-    """A warp view of the CPU torch tensor t, no copy, as the low-level descriptor that kernel
-    launches take: a third of `wp.from_torch`'s cost (2.4 against 6 µs, and a rasterization
-    makes ~30). It does not keep t alive: the caller holds t until the launch returns."""
-    return wp.from_torch(t, dtype=dtype, requires_grad=False, return_ctype=True)
+_SCALARS = {np.dtype(np.float32): wp.float32, np.dtype(np.int32): wp.int32}
+
+
+def view(a, dtype=None):
+    """A warp view of a numpy array (float32 or int32) or CPU torch tensor a, no copy, as the
+    low-level descriptor that kernel launches take: a third of `wp.from_torch`'s cost (2.4
+    against 6 µs, and a rasterization makes ~30). Vector and matrix dtypes take a's trailing
+    dimensions, which must be contiguous. It does not keep a alive: the caller holds a until
+    the launch returns."""
+    if not isinstance(a, np.ndarray):
+        return wp.from_torch(a, dtype=dtype, requires_grad=False, return_ctype=True)
+    scalar = _SCALARS[a.dtype]
+    dtype = dtype or scalar
+    shape, strides = a.shape, a.strides
+    if not a.size:  # numpy gives some empty arrays zero strides
+        strides = tuple(int(np.prod(shape[k + 1:])) * a.itemsize for k in range(len(shape)))
+    inner = getattr(dtype, "_shape_", ())
+    if inner:
+        k = len(inner)
+        if shape[-k:] != tuple(inner) or strides[-1] != a.itemsize or (k > 1 and strides[-2] != a.itemsize * inner[-1]):
+            raise ValueError(f"view: an array of shape {shape}, strides {strides} is no {dtype.__name__} array")
+        shape, strides = shape[:-k] or (1,), strides[:-k] or (a.itemsize,)
+    return wp._src.types.array_t(a.__array_interface__["data"][0], 0, len(shape), shape, strides)
 
 
 @wp.func_native("union { int i; float f; } u; u.i = (127 - k) << 23; return u.f;")

@@ -12,7 +12,7 @@ backward one Gaussian, which owns its gradient. The semantics are those of
 
 from __future__ import annotations
 
-import torch
+import numpy as np
 import warp as wp
 
 from . import _warp
@@ -396,9 +396,9 @@ def _arrays(means, quats, scales, covars):
     """Warp views of the geometry; the unused representation is an empty array."""
     use_quats = covars is None
     if use_quats:
-        covars = torch.empty(0, 3, 3)
+        covars = np.empty((0, 3, 3), np.float32)
     else:
-        quats, scales = torch.empty(0, 4), torch.empty(0, 3)
+        quats, scales = np.empty((0, 4), np.float32), np.empty((0, 3), np.float32)
     return (
         view(means, dtype=wp.vec3),
         view(quats, dtype=wp.vec4),
@@ -419,7 +419,7 @@ def _share(run, n_gaussians, n_chunks):
 
 def project(means, quats, scales, covars, opacities, viewmats, Ks, width, height, eps2d, near,
             far, out):
-    """Forward projection. Torch tensors in (contiguous float32; covars [N,3,3] or None, then
+    """Forward projection. Numpy arrays in (contiguous float32; covars [N,3,3] or None, then
     quats/scales are used); out = (means2d [C,N,2], conics [C,N,3], depths [C,N],
     radii [C,N,2] int32), written in place."""
     N, C = means.shape[0], viewmats.shape[0]
@@ -429,7 +429,7 @@ def project(means, quats, scales, covars, opacities, viewmats, Ks, width, height
     cams = (view(viewmats, dtype=wp.mat44), view(Ks, dtype=wp.mat33))
 
     n_chunks = (N + CHUNK - 1) // CHUNK
-    counter = torch.zeros(1, dtype=torch.int32)
+    counter = np.zeros(1, np.int32)
     ins = [*geo, view(opacities), *cams, C, width, height, eps2d, near, far, N, view(counter)]
 
     def run(_slot):
@@ -444,10 +444,10 @@ def project_vjp(means, quats, scales, covars, viewmats, Ks, width, height, eps2d
     N, C = means.shape[0], viewmats.shape[0]
     geo = _arrays(means, quats, scales, covars)
     # every Gaussian's task writes its own rows
-    v_means = torch.empty(N, 3)
-    v_quats = torch.empty(N if covars is None else 0, 4)
-    v_scales = torch.empty(N if covars is None else 0, 3)
-    v_covars = torch.empty(0 if covars is None else N, 3, 3)
+    v_means = np.empty((N, 3), np.float32)
+    v_quats = np.empty((N if covars is None else 0, 4), np.float32)
+    v_scales = np.empty((N if covars is None else 0, 3), np.float32)
+    v_covars = np.empty((0 if covars is None else N, 3, 3), np.float32)
     ins = [*geo, view(viewmats, dtype=wp.mat44), view(Ks, dtype=wp.mat33), C,
            width, height, eps2d, near]
     tail = [view(conics, dtype=wp.vec3), view(radii, dtype=wp.vec2i),
@@ -457,7 +457,7 @@ def project_vjp(means, quats, scales, covars, viewmats, Ks, width, height, eps2d
             view(v_scales, dtype=wp.vec3), view(v_covars, dtype=wp.mat33)]
 
     n_chunks = (N + CHUNK - 1) // CHUNK
-    counter = torch.zeros(1, dtype=torch.int32)
+    counter = np.zeros(1, np.int32)
 
     def run(_slot):
         wp.launch(project_backward, n_chunks, inputs=[*ins, N, view(counter), *tail],

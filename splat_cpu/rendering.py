@@ -2,10 +2,15 @@
 
 Per call: validation -> EWA projection of every Gaussian for every camera (`project`) ->
 per-camera tile lists in depth order (`tiles`) -> tile compositing (`raster`) -> background
-and expected depth (torch). Kernels run on all cores: the projection's and the compositing's
+and expected depth. Kernels run on all cores: the projection's and the compositing's
 launches run on every thread and take chunks of Gaussians or tiles from a shared counter
-(`_warp.on_all_threads`); the binning gives each thread one range of the depth order. The
-torch work around them avoids torch's OpenMP threads (see below). Two `torch.autograd.Function`s join the kernels to torch: projection and compositing, so
+(`_warp.on_all_threads`); the binning gives each thread one range of the depth order.
+
+The kernels' buffers are numpy arrays: a program that only renders (numpy in, numpy out, no
+gradients) never imports torch, and the work around the kernels stays off torch's OpenMP
+threads, which after each large op spin for milliseconds on the core that the kernels'
+second thread needs (measured in benchmarks/RESULTS.md). With torch tensors, two
+`torch.autograd.Function`s join the kernels to autograd, projection and compositing, so
 `meta["means2d"]` is a real graph node and `.retain_grad()` on it gives the screen-space
 gradients that 3DGS densification reads, as with gsplat.
 """
@@ -13,9 +18,9 @@ gradients that 3DGS densification reads, as with gsplat.
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
-import torch
 import warp as wp
 
 from . import project as _project
@@ -37,9 +42,15 @@ def _fail(name: str, expected: str, got) -> None:
     raise ValueError(f"rasterization: `{name}` must be {expected}; got {got}")
 
 
-def _check_tensor(name, x, shape, allow_none=False):
-    """shape: tuple of ints or None (any size) per dim. Returns x's (min, max) as floats,
-    (nan, nan) when empty.
+def _is_tensor(x) -> bool:
+    torch = sys.modules.get("torch")  # a tensor exists only if torch is loaded
+    return torch is not None and isinstance(x, torch.Tensor)
+
+
+def _check_tensor(name, x, shape, allow_none=False, numpy=False):
+    """shape: tuple of ints or None (any size) per dim. x must be a float32 CPU torch tensor,
+    or with `numpy` a float32 numpy array. Returns x's (min, max) as floats, (nan, nan) when
+    empty.
 
     The reductions run in numpy: torch would run them on its OpenMP threads from 32k values
     up, which then spin on the core that the kernels' second thread needs."""
@@ -47,18 +58,25 @@ def _check_tensor(name, x, shape, allow_none=False):
         if allow_none:
             return None
         _fail(name, "a tensor", None)
-    if not isinstance(x, torch.Tensor):
-        _fail(name, "a torch.Tensor", type(x).__name__)
-    if x.dtype != torch.float32:
-        _fail(name, "float32", x.dtype)
-    if x.device.type != "cpu":
-        _fail(name, "on the CPU", x.device)
-    if x.dim() != len(shape) or any(s is not None and s != d for s, d in zip(shape, x.shape)):
+    if numpy:
+        if not isinstance(x, np.ndarray):
+            _fail(name, "a numpy array, as `means` is", type(x).__name__)
+        if x.dtype != np.float32:
+            _fail(name, "float32", x.dtype)
+    else:
+        if not _is_tensor(x):
+            _fail(name, "a torch.Tensor" + (" or, with every input, a numpy array" if name == "means" else ""),
+                  type(x).__name__)
+        if x.dtype != sys.modules["torch"].float32:
+            _fail(name, "float32", x.dtype)
+        if x.device.type != "cpu":
+            _fail(name, "on the CPU", x.device)
+    if x.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, x.shape)):
         want = "[" + ",".join("*" if s is None else str(s) for s in shape) + "]"
         _fail(name, f"of shape {want}", list(x.shape))
-    if not x.numel():
+    a = x if numpy else x.detach().numpy()
+    if not a.size:
         return float("nan"), float("nan")
-    a = x.detach().numpy()
     # min and max propagate NaN and expose ±inf: finite iff both are
     lo, hi = float(a.min()), float(a.max())
     if not (math.isfinite(lo) and math.isfinite(hi)):
@@ -66,10 +84,9 @@ def _check_tensor(name, x, shape, allow_none=False):
     return lo, hi
 
 
-def _row_max_abs(x: torch.Tensor) -> np.ndarray:
-    """max_j |x[i, j]| per row, column by column (numpy's reduction along a short last axis
+def _row_max_abs(a: np.ndarray) -> np.ndarray:
+    """max_j |a[i, j]| per row, column by column (numpy's reduction along a short last axis
     is 20× slower)."""
-    a = x.detach().numpy()
     m = np.abs(a[:, 0])
     for j in range(1, a.shape[1]):
         np.maximum(m, np.abs(a[:, j]), out=m)
@@ -87,122 +104,79 @@ def _validate(means, quats, scales, opacities, colors, viewmats, Ks, width, heig
         _fail("near_plane/far_plane", "0 <= near_plane < far_plane", (near_plane, far_plane))
     if not eps2d >= 0.0:
         _fail("eps2d", ">= 0", eps2d)
-    _check_tensor("means", means, (None, 3))
+    numpy = isinstance(means, np.ndarray)
+
+    def check(name, x, shape, allow_none=False):
+        return _check_tensor(name, x, shape, allow_none, numpy)
+
+    def shape_of(x):
+        return list(x.shape) if hasattr(x, "shape") else type(x).__name__
+
+    check("means", means, (None, 3))
     N = means.shape[0]
-    lo, hi = _check_tensor("opacities", opacities, (N,))
+    lo, hi = check("opacities", opacities, (N,))
     if N:
         if lo < 0 or hi > 1:
             _fail("opacities", "in [0, 1]", f"values in [{lo:g}, {hi:g}]")
-    _check_tensor("viewmats", viewmats, (None, 4, 4))
+    check("viewmats", viewmats, (None, 4, 4))
     C = viewmats.shape[0]
     if C == 0:
         _fail("viewmats", "at least one camera", "[0,4,4]")
-    _check_tensor("Ks", Ks, (C, 3, 3))
+    check("Ks", Ks, (C, 3, 3))
     if min(Ks[:, 0, 0].min(), Ks[:, 1, 1].min()) <= 0:
         _fail("Ks", "pinhole matrices with positive focal lengths fx, fy",
               f"fx={Ks[:, 0, 0].tolist()}, fy={Ks[:, 1, 1].tolist()}")
     if covars is None:
-        _check_tensor("quats", quats, (N, 4))
-        lo, _ = _check_tensor("scales", scales, (N, 3))
-        if N and _row_max_abs(quats).min() == 0:
+        check("quats", quats, (N, 4))
+        lo, _ = check("scales", scales, (N, 3))
+        if N and _row_max_abs(_np(quats)).min() == 0:
             _fail("quats", "non-zero", "a zero quaternion")
         if N and lo <= 0:
             _fail("scales", "positive (linear, not log)", f"min {lo:g}")
     else:
-        if not isinstance(covars, torch.Tensor) or covars.shape[1:] not in ((6,), (3, 3)):
-            _fail("covars", "of shape [N,6] or [N,3,3]",
-                  list(covars.shape) if isinstance(covars, torch.Tensor) else type(covars))
-        _check_tensor("covars", covars, (N,) + tuple(covars.shape[1:]))
+        if not hasattr(covars, "shape") or tuple(covars.shape[1:]) not in ((6,), (3, 3)):
+            _fail("covars", "of shape [N,6] or [N,3,3]", shape_of(covars))
+        check("covars", covars, (N,) + tuple(covars.shape[1:]))
     if sh_degree is None:
-        if not isinstance(colors, torch.Tensor) or colors.dim() not in (2, 3):
-            _fail("colors", "of shape [N,D] or [C,N,D]",
-                  list(colors.shape) if isinstance(colors, torch.Tensor) else type(colors))
-        _check_tensor("colors", colors, ((N, None) if colors.dim() == 2 else (C, N, None)))
+        if not hasattr(colors, "shape") or colors.ndim not in (2, 3):
+            _fail("colors", "of shape [N,D] or [C,N,D]", shape_of(colors))
+        check("colors", colors, ((N, None) if colors.ndim == 2 else (C, N, None)))
         D = colors.shape[-1]
         if render_mode in ("RGB", "RGB+D", "RGB+ED") and D < 1:
             _fail("colors", "at least one channel", list(colors.shape))
     else:
         if isinstance(sh_degree, bool) or not isinstance(sh_degree, int) or not 0 <= sh_degree <= MAX_DEGREE:
             _fail("sh_degree", f"None or an int in [0, {MAX_DEGREE}]", repr(sh_degree))
-        if not isinstance(colors, torch.Tensor) or colors.dim() not in (3, 4):
+        if not hasattr(colors, "shape") or colors.ndim not in (3, 4):
             _fail("colors", "SH coefficients of shape [N,K,3] or [C,N,K,3] when sh_degree is set",
-                  list(colors.shape) if isinstance(colors, torch.Tensor) else type(colors))
-        _check_tensor("colors", colors, ((N, None, 3) if colors.dim() == 3 else (C, N, None, 3)))
+                  shape_of(colors))
+        check("colors", colors, ((N, None, 3) if colors.ndim == 3 else (C, N, None, 3)))
         if colors.shape[-2] < (sh_degree + 1) ** 2:
             _fail("colors", f"at least {(sh_degree + 1) ** 2} SH coefficients for sh_degree "
                   f"{sh_degree}", list(colors.shape))
         D = 3
-    _check_tensor("backgrounds", backgrounds, (C, D), allow_none=True)
+    check("backgrounds", backgrounds, (C, D), allow_none=True)
     return C, N, D
 
 
 # ---------------------------------------------------------------------------------------------
-# the torch work around the kernels, without torch's OpenMP threads: torch runs fills, copies,
-# sums and concatenations of large tensors on them, and after each such op libgomp's worker
-# spins for milliseconds on the core that the kernels' second thread needs (measured in
-# benchmarks/RESULTS.md); numpy does the same work on the calling thread
+# the two steps on numpy buffers
 
 
-def _zeros(shape) -> torch.Tensor:
-    """A float32 zero tensor, from numpy."""
-    return torch.from_numpy(np.zeros(shape, dtype=np.float32))
+def _np(t) -> np.ndarray:
+    """t (a numpy array or a CPU torch tensor) as a C-contiguous numpy array, without a copy
+    when it is one already."""
+    return np.ascontiguousarray(t if isinstance(t, np.ndarray) else t.detach().numpy())
 
 
-def _contiguous(t: torch.Tensor) -> torch.Tensor:
-    """t detached and contiguous, copied by numpy if need be."""
-    t = t.detach()
-    return t if t.is_contiguous() else torch.from_numpy(np.ascontiguousarray(t.numpy()))
-
-
-def _cat(tensors: list) -> torch.Tensor:
-    """torch.cat in numpy, and no copy of a single tensor (torch.cat copies one too)."""
-    if len(tensors) == 1:
-        return tensors[0]
-    out = np.concatenate([t.numpy() for t in tensors])
-    # (an empty result can come with strides warp rejects)
-    return torch.from_numpy(out) if out.size else torch.empty(out.shape, dtype=tensors[0].dtype)
-
-
-# ---------------------------------------------------------------------------------------------
-# autograd functions
-
-
-class _Projection(torch.autograd.Function):
-    """(means, quats, scales | covars) -> (means2d, conics, depths, radii), all cameras."""
-
-    @staticmethod
-    def forward(ctx, means, quats, scales, covars, opacities, viewmats, Ks, width, height, eps2d,
-                near, far):
-        _init()
-        C, N = viewmats.shape[0], means.shape[0]
-        outs = (torch.empty(C, N, 2), torch.empty(C, N, 3), torch.empty(C, N),
-                torch.empty(C, N, 2, dtype=torch.int32))
-        geo = [_contiguous(t) if t is not None else None
-               for t in (means, quats, scales, covars)]
-        cams = (_contiguous(viewmats), _contiguous(Ks))
-        _project.project(*geo, _contiguous(opacities), *cams, width, height, eps2d,
-                         near, far, outs)
-        ctx.geo, ctx.cams = geo, cams
-        ctx.set_materialize_grads(False)  # unused outputs get None, not zeros torch fills
-        ctx.args = (width, height, eps2d, near)
-        ctx.save_for_backward(outs[1], outs[3])
-        ctx.mark_non_differentiable(outs[3])
-        return outs
-
-    @staticmethod
-    def backward(ctx, v_means2d, v_conics, v_depths, _v_radii):
-        conics, radii = (t.detach() for t in ctx.saved_tensors)
-        # strided views are fine (the composite's gradients come as columns of one buffer),
-        # as long as each row's components are adjacent
-        grads = [_zeros(o.shape) if v is None else v if v.stride(-1) == 1 else _contiguous(v)
-                 for v, o in zip((v_means2d, v_conics, v_depths), (conics[..., :2], conics,
-                                                                  conics[..., 0]))]
-        vjp = _project.project_vjp(*ctx.geo, *ctx.cams, *ctx.args, conics, radii, *grads)
-        if ctx.geo[3] is None:
-            v_means, v_quats, v_scales = vjp
-            return v_means, v_quats, v_scales, None, None, None, None, None, None, None, None, None
-        v_means, v_covars = vjp
-        return v_means, None, None, v_covars, None, None, None, None, None, None, None, None
+def _project_all(means, quats, scales, covars, opacities, viewmats, Ks, width, height, eps2d, near, far):
+    """numpy in and out: (means2d [C,N,2], conics [C,N,3], depths [C,N], radii [C,N,2] int32)."""
+    _init()
+    C, N = viewmats.shape[0], means.shape[0]
+    outs = (np.empty((C, N, 2), np.float32), np.empty((C, N, 3), np.float32), np.empty((C, N), np.float32),
+            np.empty((C, N, 2), np.int32))
+    _project.project(means, quats, scales, covars, opacities, viewmats, Ks, width, height, eps2d, near, far, outs)
+    return outs
 
 
 def _channel_groups(D: int):
@@ -210,103 +184,159 @@ def _channel_groups(D: int):
     return [(j, min(4, D - j)) for j in range(0, D, 4)]
 
 
-class _Composite(torch.autograd.Function):
-    @staticmethod
-    def forward(ctx, means2d, conics, opacities, colors, radii, depths, width, height, absgrad):
-        # means2d [C,N,2], conics [C,N,3], opacities [C,N], colors [C,N,D], radii, depths [C,N]
-        _init()
-        C, N, D = colors.shape
-        tiles_x = (width + TILE - 1) // TILE
-        n_tiles = tiles_x * ((height + TILE - 1) // TILE)
-        offsets, flats, packed, total = [], [], [], 0
-        cols = _contiguous(colors)
-        for cam in range(C):
-            off, flat, pairs = bin_gaussians(means2d[cam].detach(), conics[cam].detach(),
-                                             opacities[cam].detach(), cols[cam], radii[cam],
-                                             depths[cam].detach(), width, height, base=cam * N)
-            offsets.append(off if cam == 0 else off[1:] + total)
-            flats.append(flat)
-            packed.append(pairs)
-            total += flat.numel()
-        tile_offsets, flatten_ids, pairs = _cat(offsets), _cat(flats), _cat(packed)
+def _composite_all(means2d, conics, opacities, colors, radii, depths, width, height):
+    """numpy in and out, all cameras: means2d [C,N,2], conics [C,N,3], opacities [C,N], colors
+    [C,N,D], radii [C,N,2], depths [C,N]. Returns (render [C,H,W,D], alpha [C,H,W], and what
+    the backward reads: tile_offsets, flatten_ids, pairs, T and the index of each pixel's last
+    blend (from its tile's list start, −1: none), tile by tile)."""
+    _init()
+    C, N, D = colors.shape
+    tiles_x = (width + TILE - 1) // TILE
+    n_tiles = tiles_x * ((height + TILE - 1) // TILE)
+    offsets, flats, packed, total = [], [], [], 0
+    for cam in range(C):
+        off, flat, pairs = bin_gaussians(means2d[cam], conics[cam], opacities[cam], colors[cam], radii[cam],
+                                         depths[cam], width, height, base=cam * N)
+        offsets.append(off if cam == 0 else off[1:] + total)
+        flats.append(flat)
+        packed.append(pairs)
+        total += flat.size
+    tile_offsets, flatten_ids, pairs = (x[0] if len(x) == 1 else np.concatenate(x) for x in (offsets, flats, packed))
+    # every pixel is written by its tile's task
+    render = np.empty((C, height, width, D), np.float32)
+    A = np.empty((C, height, width), np.float32)
+    T = np.empty((C * n_tiles, TILE, TILE), np.float32)
+    last = np.empty((C * n_tiles, TILE, TILE), np.float32)
+    common = (view(tile_offsets), view(flatten_ids), view(pairs, pair_vec), view(colors.reshape(C * N, D)))
+    outs = (view(render), view(A), view(T, _raster.tile_mat), view(last, _raster.tile_mat))
+    counters = np.zeros(D, np.int32)  # one per channel group: tiles taken
+    for channels in _channel_groups(D):
+        w_next = view(counters[channels[0]:channels[0] + 1])
 
-        # every pixel is written by its tile's task; T and the index of the last blend (from
-        # the tile's list start, −1: none), which only the backward reads, tile by tile
-        render = torch.empty(C, height, width, D)
-        A = torch.empty(C, height, width)
-        T = torch.empty(C * n_tiles, TILE, TILE)
-        last = torch.empty(C * n_tiles, TILE, TILE)
-        common = (view(tile_offsets), view(flatten_ids), view(pairs, pair_vec),
-                  view(cols.view(C * N, D)))
-        outs = (view(render), view(A), view(T, _raster.tile_mat), view(last, _raster.tile_mat))
-        counters = torch.zeros(D, dtype=torch.int32)  # one per channel group: tiles taken
-        for channels in _channel_groups(D):
-            w_next = view(counters[channels[0]:channels[0] + 1])
+        def run(_slot, channels=channels, w_next=w_next):
+            _raster.forward(*common, channels, tiles_x, n_tiles, width, height, w_next, *outs)
 
-            def run(_slot, channels=channels, w_next=w_next):
-                _raster.forward(*common, channels, tiles_x, n_tiles, width, height, w_next, *outs)
+        if total:
+            on_all_threads(run, C * n_tiles)
+    if not total:
+        render[:] = 0.0
+        A[:] = 0.0
+        T[:] = 1.0
+        last[:] = -1.0
+    return render, A, (tile_offsets, flatten_ids, pairs, T, last)
 
-            if total:
-                on_all_threads(run, C * n_tiles)
-        if not total:
-            render.zero_()
-            A.zero_()
-            T.fill_(1.0)
-            last.fill_(-1)
-        ctx.save_for_backward(means2d, conics, opacities, colors, tile_offsets, flatten_ids, T,
-                              last, pairs)
-        ctx.dims = (width, height, tiles_x, n_tiles)
-        ctx.absgrad = means2d if absgrad else None
-        ctx.set_materialize_grads(False)
-        ctx.mark_non_differentiable(tile_offsets, flatten_ids)
-        return render, A[..., None], tile_offsets, flatten_ids
 
-    @staticmethod
-    def backward(ctx, v_render, v_alphas, _v_off, _v_flat):
-        means2d, conics, opacities, colors, tile_offsets, flatten_ids, T, last, pairs = ctx.saved_tensors
-        width, height, tiles_x, n_tiles = ctx.dims
-        C, N, D = colors.shape
-        if flatten_ids.numel() == 0:
-            if ctx.absgrad is not None:
-                ctx.absgrad.absgrad = torch.zeros_like(means2d)
-            return (torch.zeros_like(means2d), torch.zeros_like(conics),
-                    torch.zeros_like(opacities), torch.zeros_like(colors), None, None, None, None, None)
-        v_render = _zeros((C, height, width, D)) if v_render is None else _contiguous(v_render)
-        v_alpha = (_zeros((C, height, width)) if v_alphas is None
-                   else _contiguous(v_alphas[..., 0]))
-        cols = _contiguous(colors)
-        common = (view(tile_offsets), view(flatten_ids), view(pairs, pair_vec),
-                  view(cols.view(C * N, D)))
-        pixels = (view(T, _raster.tile_mat), view(last, _raster.tile_mat), view(v_render),
-                  view(v_alpha))
-        # per-thread gradient buffers (tiles on different threads share Gaussians), one tensor
-        # so that zeroing and the final sum are one op each; a Gaussian's gradients share a
-        # row, so a tile's update touches one cache line, not four:
-        # [thread, C·N, (means2d 2, conics 3, opacity 1, colours D[, |means2d| 2])]
-        absgrad = ctx.absgrad is not None
-        buf = _zeros((_warp.NUM_THREADS, C * N, 6 + D + 2 * absgrad))
-        w_bufs = [(view(b[:, 0:2], dtype=wp.vec2), view(b[:, 2:5], dtype=wp.vec3),
-                   view(b[:, 5]), view(b[:, 6:6 + D]),
-                   view(b[:, 6 + D:], dtype=wp.vec2) if absgrad else view(b[:, 0:2], dtype=wp.vec2))
-                  for b in buf]
-        used = 1
-        counters = torch.zeros(D, dtype=torch.int32)
-        for channels in _channel_groups(D):
-            w_next = view(counters[channels[0]:channels[0] + 1])
-            alpha_weight = 1.0 if channels[0] == 0 else 0.0
+def _composite_vjp(colors, saved, width, height, v_render, v_alpha, absgrad):
+    """The compositing's gradients, numpy: (v_means2d [C,N,2], v_conics [C,N,3], v_opacities
+    [C,N], v_colors [C,N,D], and with absgrad Σ|per-pixel v_means2d| [C,N,2], else None)."""
+    tile_offsets, flatten_ids, pairs, T, last = saved
+    C, N, D = colors.shape
+    tiles_x = (width + TILE - 1) // TILE
+    n_tiles = tiles_x * ((height + TILE - 1) // TILE)
+    common = (view(tile_offsets), view(flatten_ids), view(pairs, pair_vec), view(colors.reshape(C * N, D)))
+    pixels = (view(T, _raster.tile_mat), view(last, _raster.tile_mat), view(v_render), view(v_alpha))
+    # per-thread gradient buffers (tiles on different threads share Gaussians), one array so
+    # that zeroing and the final sum are one op each; a Gaussian's gradients share a row, so a
+    # tile's update touches one cache line, not four:
+    # [thread, C·N, (means2d 2, conics 3, opacity 1, colours D[, |means2d| 2])]
+    buf = np.zeros((_warp.NUM_THREADS, C * N, 6 + D + 2 * absgrad), np.float32)
+    w_bufs = [(view(b[:, 0:2], dtype=wp.vec2), view(b[:, 2:5], dtype=wp.vec3), view(b[:, 5]), view(b[:, 6:6 + D]),
+               view(b[:, 6 + D:] if absgrad else b[:, 0:2], dtype=wp.vec2)) for b in buf]
+    used = 1
+    counters = np.zeros(D, np.int32)
+    for channels in _channel_groups(D):
+        w_next = view(counters[channels[0]:channels[0] + 1])
+        alpha_weight = 1.0 if channels[0] == 0 else 0.0
 
-            def run(slot, channels=channels, w_next=w_next, alpha_weight=alpha_weight):
-                _raster.backward(*common, channels, tiles_x, n_tiles, width, height, w_next,
-                                 *pixels, alpha_weight, w_bufs[slot], absgrad)
+        def run(slot, channels=channels, w_next=w_next, alpha_weight=alpha_weight):
+            _raster.backward(*common, channels, tiles_x, n_tiles, width, height, w_next,
+                             *pixels, alpha_weight, w_bufs[slot], absgrad)
 
-            used = max(used, len(on_all_threads(run, C * n_tiles)))
-        for slot in range(1, used):  # into the first buffer, in numpy (see _zeros above)
-            np.add(buf[0].numpy(), buf[slot].numpy(), out=buf[0].numpy())
-        total = buf[0]
-        if absgrad:  # where gsplat leaves it: an attribute of the means2d tensor
-            ctx.absgrad.absgrad = total[:, 6 + D:].reshape(C, N, 2)
-        return (total[:, 0:2].reshape(C, N, 2), total[:, 2:5].reshape(C, N, 3),
-                total[:, 5].reshape(C, N), total[:, 6:6 + D].reshape(C, N, D), None, None, None, None, None)
+        used = max(used, len(on_all_threads(run, C * n_tiles)))
+    for slot in range(1, used):  # into the first buffer
+        np.add(buf[0], buf[slot], out=buf[0])
+    total = buf[0]
+    return (total[:, 0:2].reshape(C, N, 2), total[:, 2:5].reshape(C, N, 3), total[:, 5].reshape(C, N),
+            total[:, 6:6 + D].reshape(C, N, D), total[:, 6 + D:].reshape(C, N, 2) if absgrad else None)
+
+
+# ---------------------------------------------------------------------------------------------
+# autograd functions (imported only with torch)
+
+
+def _autograd():
+    """The two autograd functions, defined on first use so that numpy callers never import
+    torch."""
+    global _AUTOGRAD
+    if _AUTOGRAD is not None:
+        return _AUTOGRAD
+    import torch
+
+    def tensor(a):
+        return torch.from_numpy(a)
+
+    class Projection(torch.autograd.Function):
+        """(means, quats, scales | covars) -> (means2d, conics, depths, radii), all cameras."""
+
+        @staticmethod
+        def forward(ctx, means, quats, scales, covars, opacities, viewmats, Ks, width, height, eps2d, near, far):
+            geo = [None if t is None else _np(t) for t in (means, quats, scales, covars)]
+            cams = (_np(viewmats), _np(Ks))
+            outs = _project_all(*geo, _np(opacities), *cams, width, height, eps2d, near, far)
+            ctx.geo, ctx.cams, ctx.outs = geo, cams, outs
+            ctx.set_materialize_grads(False)  # unused outputs get None, not zeros torch fills
+            ctx.args = (width, height, eps2d, near)
+            outs = tuple(tensor(o) for o in outs)
+            ctx.mark_non_differentiable(outs[3])
+            return outs
+
+        @staticmethod
+        def backward(ctx, v_means2d, v_conics, v_depths, _v_radii):
+            _, conics, _, radii = ctx.outs
+            grads = [np.zeros(o.shape, np.float32) if v is None else _np(v)
+                     for v, o in zip((v_means2d, v_conics, v_depths), (conics[..., :2], conics, conics[..., 0]))]
+            vjp = [tensor(g) for g in _project.project_vjp(*ctx.geo, *ctx.cams, *ctx.args, conics, radii, *grads)]
+            if ctx.geo[3] is None:
+                v_means, v_quats, v_scales = vjp
+                return v_means, v_quats, v_scales, None, None, None, None, None, None, None, None, None
+            v_means, v_covars = vjp
+            return v_means, None, None, v_covars, None, None, None, None, None, None, None, None
+
+    class Composite(torch.autograd.Function):
+        @staticmethod
+        def forward(ctx, means2d, conics, opacities, colors, radii, depths, width, height, absgrad):
+            cols = _np(colors)
+            render, A, saved = _composite_all(_np(means2d), _np(conics), _np(opacities), cols, _np(radii),
+                                              _np(depths), width, height)
+            ctx.cols, ctx.saved, ctx.dims = cols, saved, (width, height)
+            ctx.absgrad = means2d if absgrad else None
+            ctx.set_materialize_grads(False)
+            tile_offsets, flatten_ids = tensor(saved[0]), tensor(saved[1])
+            ctx.mark_non_differentiable(tile_offsets, flatten_ids)
+            return tensor(render), tensor(A)[..., None], tile_offsets, flatten_ids
+
+        @staticmethod
+        def backward(ctx, v_render, v_alphas, _v_off, _v_flat):
+            width, height = ctx.dims
+            C, N, D = ctx.cols.shape
+            if ctx.saved[1].size == 0:
+                grads = [np.zeros((C, N, k), np.float32) for k in (2, 3, 1, D)]
+                grads[2] = grads[2][..., 0]
+                absgrad = np.zeros((C, N, 2), np.float32)
+            else:
+                v_render = np.zeros((C, height, width, D), np.float32) if v_render is None else _np(v_render)
+                v_alpha = np.zeros((C, height, width), np.float32) if v_alphas is None else _np(v_alphas[..., 0])
+                *grads, absgrad = _composite_vjp(ctx.cols, ctx.saved, width, height, v_render, v_alpha,
+                                                 ctx.absgrad is not None)
+            if ctx.absgrad is not None:  # where gsplat leaves it: an attribute of the means2d tensor
+                ctx.absgrad.absgrad = tensor(absgrad)
+            return (*(tensor(g) for g in grads), None, None, None, None, None)
+
+    _AUTOGRAD = (Projection, Composite)
+    return _AUTOGRAD
+
+
+_AUTOGRAD = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -314,28 +344,30 @@ class _Composite(torch.autograd.Function):
 
 
 def rasterization(
-    means: torch.Tensor,
-    quats: torch.Tensor | None,
-    scales: torch.Tensor | None,
-    opacities: torch.Tensor,
-    colors: torch.Tensor,
-    viewmats: torch.Tensor,
-    Ks: torch.Tensor,
+    means,
+    quats,
+    scales,
+    opacities,
+    colors,
+    viewmats,
+    Ks,
     width: int,
     height: int,
     near_plane: float = 0.01,
     far_plane: float = 1e10,
     eps2d: float = 0.3,
-    backgrounds: torch.Tensor | None = None,
+    backgrounds=None,
     render_mode: str = "RGB",
-    covars: torch.Tensor | None = None,
+    covars=None,
     sh_degree: int | None = None,
     absgrad: bool = False,
 ):
     """Render 3D Gaussians to C images: gsplat's `rasterization` for classic 3DGS, on the CPU.
 
     Differentiable with respect to means, quats, scales, covars, opacities, colors and
-    backgrounds (not viewmats or Ks). All tensors float32 on the CPU.
+    backgrounds (not viewmats or Ks). All tensors float32 on the CPU; or all numpy float32
+    arrays, for rendering without torch: then the outputs and meta are numpy arrays too (no
+    gradients, and this never imports torch).
 
     Args:
         means: Gaussian centres, world space. [N, 3]
@@ -386,35 +418,50 @@ def rasterization(
     """
     C, N, D = _validate(means, quats, scales, opacities, colors, viewmats, Ks, width, height,
                         near_plane, far_plane, eps2d, backgrounds, render_mode, covars, sh_degree)
+    numpy = isinstance(means, np.ndarray)
+    if numpy:
+        xp = np
+        cat = (lambda xs: np.concatenate(xs, -1))
+    else:
+        import torch as xp
+
+        cat = (lambda xs: xp.cat(xs, -1))
     if covars is not None:
         quats = scales = None
         if covars.shape[-1] == 6:
-            xx, xy, xz, yy, yz, zz = covars.unbind(-1)
-            covars = torch.stack([xx, xy, xz, xy, yy, yz, xz, yz, zz], dim=-1).reshape(N, 3, 3)
-    means2d, conics, depths, radii = _Projection.apply(
-        means, quats, scales, covars, opacities, viewmats, Ks, width, height, float(eps2d),
-        float(near_plane), float(far_plane),
-    )
+            xx, xy, xz, yy, yz, zz = (covars[:, k] for k in range(6))
+            covars = xp.stack([xx, xy, xz, xy, yy, yz, xz, yz, zz], -1).reshape(N, 3, 3)
+    args = (width, height, float(eps2d), float(near_plane), float(far_plane))
+    if numpy:
+        means2d, conics, depths, radii = _project_all(*(None if t is None else _np(t) for t in (means, quats, scales, covars)),
+                                                      _np(opacities), _np(viewmats), _np(Ks), *args)
+    else:
+        Projection, Composite = _autograd()
+        means2d, conics, depths, radii = Projection.apply(means, quats, scales, covars, opacities, viewmats, Ks, *args)
     if sh_degree is not None:
         colors = sh_colors(sh_degree, means, colors, viewmats)
-    elif colors.dim() == 2:
+    elif colors.ndim == 2:
         # a view for one camera: expand's backward would copy
-        colors = colors[None] if C == 1 else colors.expand(C, N, D)
+        colors = colors[None] if C == 1 else (np.broadcast_to(colors, (C, N, D)) if numpy else colors.expand(C, N, D))
     if render_mode in ("D", "ED"):
         colors = depths[..., None]
     elif render_mode in ("RGB+D", "RGB+ED"):
-        colors = torch.cat([colors, depths[..., None]], dim=-1)
-    opac = opacities[None] if C == 1 else opacities.expand(C, N)
-    render, alphas, tile_offsets, flatten_ids = _Composite.apply(
-        means2d, conics, opac, colors, radii, depths, width, height, bool(absgrad)
-    )
+        colors = cat([colors, depths[..., None]])
+    opac = opacities[None] if C == 1 else (np.broadcast_to(opacities, (C, N)) if numpy else opacities.expand(C, N))
+    if numpy:
+        render, alphas, saved = _composite_all(means2d, conics, _np(opac), _np(colors), radii, depths, width, height)
+        alphas, tile_offsets, flatten_ids = alphas[..., None], saved[0], saved[1]
+    else:
+        render, alphas, tile_offsets, flatten_ids = Composite.apply(means2d, conics, opac, colors, radii, depths,
+                                                                    width, height, bool(absgrad))
     if backgrounds is not None and render_mode not in ("D", "ED"):
         bg = backgrounds
         if render_mode != "RGB":
-            bg = torch.cat([bg, bg.new_zeros(C, 1)], dim=-1)
+            bg = cat([bg, bg[:, :1] * 0])
         render = render + bg[:, None, None, :] * (1.0 - alphas)
     if render_mode in ("ED", "RGB+ED"):
-        render = torch.cat([render[..., :-1], render[..., -1:] / alphas.clamp(min=1e-10)], dim=-1)
+        floor = np.maximum(alphas, 1e-10) if numpy else alphas.clamp(min=1e-10)
+        render = cat([render[..., :-1], render[..., -1:] / floor])
     tiles_x = (width + TILE - 1) // TILE
     tiles_y = (height + TILE - 1) // TILE
     meta = {

@@ -16,7 +16,7 @@ Gaussians at 256²: binning 1.7 -> 1.3 ms).
 
 from __future__ import annotations
 
-import torch
+import numpy as np
 import warp as wp
 
 from . import _warp
@@ -300,7 +300,7 @@ def emit_pairs(
 def bin_gaussians(means2d, conics, opacities, colors, radii, depths, width, height, base=0):
     """Per-tile, front-to-back Gaussian lists for one camera.
 
-    Args (torch, one camera): means2d [N,2], conics [N,3], opacities [N], colors [N, D] (the
+    Args (numpy, one camera): means2d [N,2], conics [N,3], opacities [N], colors [N, D] (the
     first four channels travel in the lists), radii [N,2] int32, depths [N]; base is added to
     the ids written (gsplat flattens camera c's ids to c·N + i).
 
@@ -318,27 +318,27 @@ def bin_gaussians(means2d, conics, opacities, colors, radii, depths, width, heig
     tiles_x = (width + TILE - 1) // TILE
     tiles_y = (height + TILE - 1) // TILE
     n_tiles = tiles_x * tiles_y
-    offsets = torch.zeros(n_tiles + 1, dtype=torch.int32)
+    offsets = np.zeros(n_tiles + 1, np.int32)
     if N == 0:
-        return offsets, torch.empty(0, dtype=torch.int32), torch.empty(0, PAIR)
+        return offsets, np.empty(0, np.int32), np.empty((0, PAIR), np.float32)
     # 1. (radix sort wants room for twice the keys)
-    keys = torch.empty(2 * N, dtype=torch.float32)
-    order = torch.empty(2 * N, dtype=torch.int32)
-    kept = torch.empty(1, dtype=torch.int32)
+    keys = np.empty(2 * N, np.float32)
+    order = np.empty(2 * N, np.int32)
+    kept = np.empty(1, np.int32)
     wp.launch(depth_keys, 1, inputs=[view(radii, dtype=wp.vec2i), view(depths), N],
               outputs=[view(keys), view(order), view(kept)], device=DEVICE)
-    m = int(kept)
+    m = int(kept[0])
     if m == 0:
-        return offsets, torch.empty(0, dtype=torch.int32), torch.empty(0, PAIR)
-    wp.utils.radix_sort_pairs(wp.from_torch(keys), wp.from_torch(order), N)
+        return offsets, np.empty(0, np.int32), np.empty((0, PAIR), np.float32)
+    wp.utils.radix_sort_pairs(wp.array(keys, copy=False), wp.array(order, copy=False), N)
     order = order[:m]
     # 2.
     n_threads = _warp.NUM_THREADS if m >= _warp.PARALLEL_MIN else 1
     cuts = [m * j // n_threads for j in range(n_threads + 1)]
-    splats = torch.empty(m, PAIR)
-    n_tiles_of = torch.empty(m, dtype=torch.int32)
-    n_pairs = torch.zeros(n_threads, dtype=torch.int32)
-    counts = torch.zeros(n_threads, n_tiles, dtype=torch.int32)
+    splats = np.empty((m, PAIR), np.float32)
+    n_tiles_of = np.empty(m, np.int32)
+    n_pairs = np.zeros(n_threads, np.int32)
+    counts = np.zeros((n_threads, n_tiles), np.int32)
     w_order, w_splats, w_n_tiles_of = view(order), view(splats, dtype=pair_vec), view(n_tiles_of)
     w_counts = view(counts)
     gathered = [w_order, view(means2d, dtype=wp.vec2), view(conics, dtype=wp.vec3),
@@ -348,7 +348,7 @@ def bin_gaussians(means2d, conics, opacities, colors, radii, depths, width, heig
     room = [PAIRS_GUESS * (cuts[j + 1] - cuts[j]) for j in range(n_threads)]
     for _attempt in range(2):
         firsts = [sum(room[:j]) for j in range(n_threads + 1)]
-        tile_of = torch.empty(firsts[-1], dtype=torch.int32)
+        tile_of = np.empty(firsts[-1], np.int32)
         w_tile_of, w_n_pairs = view(tile_of), view(n_pairs)
 
         def count(slot):
@@ -363,13 +363,13 @@ def bin_gaussians(means2d, conics, opacities, colors, radii, depths, width, heig
         if all(f <= r for f, r in zip(found, room)):
             break
         room = found
-        counts.zero_()
+        counts[:] = 0
     # 3.
-    cursors = torch.empty(n_threads, n_tiles, dtype=torch.int32)
+    cursors = np.empty((n_threads, n_tiles), np.int32)
     wp.launch(tile_starts, 1, inputs=[w_counts], outputs=[view(offsets), view(cursors)],
               device=DEVICE)
-    flatten_ids = torch.empty(int(offsets[-1]), dtype=torch.int32)
-    pairs = torch.empty(len(flatten_ids), PAIR)
+    flatten_ids = np.empty(int(offsets[-1]), np.int32)
+    pairs = np.empty((len(flatten_ids), PAIR), np.float32)
     # 4.
     emitted = [w_order, w_splats, w_n_tiles_of, w_tile_of]
     outs = [view(cursors), view(flatten_ids), view(pairs, dtype=pair_vec)]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -336,6 +337,39 @@ def test_absgrad_sums_each_pixels_absolute_gradient():
     img, alpha, meta = splat_cpu.rasterization(means, quats, scales, opac, colors, views, Ks, W, H)
     img.sum().backward()
     assert not hasattr(meta["means2d"], "absgrad")
+
+
+@pytest.mark.parametrize("mode", ["RGB", "RGB+ED", "D"])
+def test_numpy_in_numpy_out_matches_torch(mode):
+    means, quats, scales, opac, colors, views, Ks, W, H = scene(N=300, C=2, seed=6)
+    bg = torch.rand(2, 3, generator=torch.Generator().manual_seed(1))
+    kw = dict(render_mode=mode, backgrounds=None if mode == "D" else bg)
+    img, alpha, meta = splat_cpu.rasterization(means, quats, scales, opac, colors, views, Ks, W, H, **kw)
+    kw["backgrounds"] = None if mode == "D" else bg.numpy()
+    args = [t.numpy() for t in (means, quats, scales, opac, colors, views, Ks)]
+    nimg, nalpha, nmeta = splat_cpu.rasterization(*args, W, H, **kw)
+    assert isinstance(nimg, np.ndarray) and nimg.dtype == np.float32 and nimg.shape == img.shape
+    np.testing.assert_array_equal(nimg, img.numpy())
+    np.testing.assert_array_equal(nalpha, alpha.numpy())
+    for key in ("radii", "means2d", "flatten_ids", "isect_offsets"):
+        assert isinstance(nmeta[key], np.ndarray)
+        np.testing.assert_array_equal(nmeta[key], meta[key].numpy())
+    # covariances and SH coefficients take the same path
+    cov = reference.quat_scale_to_covar(quats, scales)
+    sh = torch.randn(300, 4, 3, generator=torch.Generator().manual_seed(2)) * 0.3
+    a = splat_cpu.rasterization(means, None, None, opac, sh, views, Ks, W, H, covars=cov, sh_degree=1)[0]
+    b = splat_cpu.rasterization(means.numpy(), None, None, opac.numpy(), sh.numpy(), views.numpy(), Ks.numpy(),
+                                W, H, covars=cov.numpy(), sh_degree=1)[0]
+    np.testing.assert_allclose(b, a.numpy(), atol=1e-6)
+
+
+def test_mixed_numpy_and_torch_inputs_are_refused():
+    means, quats, scales, opac, colors, views, Ks, W, H = scene(N=10)
+    with pytest.raises(ValueError, match="`opacities` must be a numpy array"):
+        splat_cpu.rasterization(means.numpy(), quats.numpy(), scales.numpy(), opac, colors.numpy(),
+                                views.numpy(), Ks.numpy(), W, H)
+    with pytest.raises(ValueError, match="`means` must be a torch.Tensor or, with every input, a numpy array"):
+        splat_cpu.rasterization(means.tolist(), quats, scales, opac, colors, views, Ks, W, H)
 
 
 @pytest.mark.parametrize("change,needle", [
