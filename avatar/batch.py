@@ -128,12 +128,12 @@ def _worker_init(threads: int) -> None:
     """A pool process: its share of the cores; Ctrl-C is the driver's to handle (it stops the
     pool). SIGTERM from the driver unwinds the job under way, which removes its temporaries,
     and ends the process (`_pool_job`); an idle process just ends."""
-    from bridge.errors import Interrupted
+    from bridge.errors import interrupt
 
     def stop(signum, frame):
         if not _busy:
             os._exit(128 + signum)
-        raise Interrupted(signum)
+        interrupt(signum, frame)
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, stop)

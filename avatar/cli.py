@@ -695,15 +695,12 @@ def _quiet_libraries(verb: str):
 def _raise_on_signals() -> dict:
     """SIGTERM (timeout, docker stop) and SIGHUP (a closed terminal) unwind like Ctrl-C, so
     temporaries are removed and a fit checkpoints; returns the handlers replaced."""
-    from bridge.errors import Interrupted
-
-    def handler(signum, frame):
-        raise Interrupted(signum)
+    from bridge.errors import interrupt
 
     previous = {}
     for signum in (signal.SIGTERM, signal.SIGHUP):
         try:
-            previous[signum] = signal.signal(signum, handler)
+            previous[signum] = signal.signal(signum, interrupt)
         except ValueError:  # not the main thread: leave signals alone
             pass
     return previous

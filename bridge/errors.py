@@ -26,6 +26,21 @@ class Interrupted(BaseException):
         self.signum = signum
 
 
+def interrupt(signum: int, frame) -> None:
+    """A signal handler's body: raise Interrupted(signum) where the process is, except inside a
+    finaliser (`__del__`, as warp's arrays have), where Python would print the exception and
+    carry on without it; there the signal is sent again, to be taken as soon as the finaliser
+    returns."""
+    import os
+
+    while frame is not None:
+        if frame.f_code.co_name == "__del__":
+            os.kill(os.getpid(), signum)
+            return
+        frame = frame.f_back
+    raise Interrupted(signum)
+
+
 class UnreadableFileError(UserError):
     """A file that is not what its extension says, is truncated, or claims more data than it holds."""
 

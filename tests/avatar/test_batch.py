@@ -205,7 +205,7 @@ def test_ctrl_c_stops_the_pool_and_leaves_no_partial_outputs(tmp_path):
     os.killpg(proc.pid, signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
-    assert b"Traceback" not in err
+    assert b"Traceback" not in err, err.decode()
     names = [p.name for p in out.iterdir()]
     assert not [n for n in names if n.startswith(".")], names  # no temporaries
     recorded = {Path(r["output"]).name for r in manifest(out) if r["status"] == "ok"}

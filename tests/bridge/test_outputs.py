@@ -120,3 +120,29 @@ def test_killed_runs_temporaries_are_swept(tmp_path):
     (tmp_path / ".walk.mp4.notours.tmp").write_text("unrelated")
     assert sweep_temporaries(out) == left
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([mine.name, ".walk.mp4.notours.tmp"])
+
+
+def test_a_signal_inside_a_finaliser_is_taken_again_after_it(monkeypatch):
+    """Python prints and drops an exception raised in __del__: a SIGTERM landing in one of
+    warp's array finalisers must not be lost (the job would carry on)."""
+    import os
+    import sys
+
+    from bridge.errors import Interrupted, interrupt
+
+    sent = []
+    monkeypatch.setattr(os, "kill", lambda pid, signum: sent.append((pid, signum)))
+
+    def nested():
+        interrupt(15, sys._getframe())
+
+    class Finalised:
+        def __del__(self):
+            nested()
+
+    kept = Finalised()
+    kept.__del__()
+    assert sent == [(os.getpid(), 15)]
+    with pytest.raises(Interrupted) as e:
+        nested()
+    assert e.value.signum == 15
