@@ -333,26 +333,21 @@ class Viewer:
 
     def _avatar_image(self, client) -> np.ndarray:
         """The avatar of the first figure at the current frame from the client's camera."""
-        import torch  # the meshes need none: loaded when the avatar view is first turned on
-
-        import splat_cpu
+        from avatar.render.motion import splat_frame
 
         cam = client.camera
         aspect = max(float(cam.aspect), 1e-3)
         W, H = (AVATAR_SIZE, max(16, round(AVATAR_SIZE / aspect))) if aspect >= 1 else \
             (max(16, round(AVATAR_SIZE * aspect)), AVATAR_SIZE)
         V, K = camera_matrices(cam.position, cam.wxyz, float(cam.fov), W, H)
-        Vt, Kt = torch.from_numpy(V).float(), torch.from_numpy(K).float()
         rgb = np.ones((H, W, 3), np.float32)
-        with torch.no_grad():
-            for clip, _, dx in self.figures:
-                t = min(self.frame, clip.num_frames - 1)
-                poses = torch.as_tensor(clip.motion.poses[t], dtype=torch.float32)
-                trans = torch.as_tensor(clip.trans[t] + [dx, 0, 0], dtype=torch.float32)
-                means, covs, colors, opacities = self.avatar.frame(poses, trans, -(Vt[:3, :3].T @ Vt[:3, 3]))
-                img, alpha, _ = splat_cpu.rasterization(means, None, None, opacities, colors, Vt[None], Kt[None],
-                                                        W, H, covars=covs)
-                rgb = img[0].numpy() + (1 - alpha[0].numpy()) * rgb
+        for clip, _, dx in self.figures:
+            t = min(self.frame, clip.num_frames - 1)
+            poses = np.asarray(clip.motion.poses[t], dtype=np.float32)
+            trans = np.asarray(clip.trans[t] + [dx, 0, 0], dtype=np.float32)
+            gaussians = self.avatar.frame(poses, trans, (-(V[:3, :3].T @ V[:3, 3])).astype(np.float32))
+            img, alpha = splat_frame(gaussians, V, K, W, H)
+            rgb = img + (1 - alpha) * rgb
         return np.clip(rgb, 0, 1)
 
     def _avatar_loop(self) -> None:

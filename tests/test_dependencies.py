@@ -137,7 +137,7 @@ def test_packages_stay_small_and_layered():
 def test_converting_a_motion_to_glb_loads_neither_torch_nor_warp(tmp_path):
     """`import torch` alone takes 2-3 s on these machines, 4x the rest of `convert`: reading a
     motion, the default body and the glTF writer stay numpy-only (torch loads for IK, HumanML3D
-    features, posing and rendering, when they run)."""
+    features and fitted avatars, when they run)."""
     import subprocess
 
     from avatar.demo import procedural_walk
@@ -149,3 +149,19 @@ def test_converting_a_motion_to_glb_loads_neither_torch_nor_warp(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip().splitlines()[-1] == "0 []"
     assert (tmp_path / "walk.glb").stat().st_size > 0
+
+
+def test_rendering_the_default_avatar_does_not_load_torch(tmp_path):
+    """The default avatar poses and rasterizes in numpy arrays, so `render` with it (video,
+    contact sheet, frames) never pays for `import torch`."""
+    import subprocess
+
+    from avatar.demo import procedural_walk
+
+    procedural_walk(seconds=0.5, fps=30.0).save(tmp_path / "walk.npz")
+    code = ("import sys; from avatar.cli import main; "
+            f"rc = main(['render', {str(tmp_path / 'walk.npz')!r}, '--out', {str(tmp_path / 'sheet.png')!r}, "
+            "'--size', '64']); print(rc, 'torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip().splitlines()[-1] == "0 False"
+    assert (tmp_path / "sheet.png").stat().st_size > 0

@@ -245,15 +245,24 @@ class BodyModel:
 
     __call__ = forward
 
-    def transforms(self, poses, betas=None) -> torch.Tensor:
+    def transforms(self, poses, betas=None):
         """Steps 2-4 alone: the skinning transforms (B, 24, 4, 4) for poses (B, 24, 3), without
-        posing the vertices (all a renderer of skinned Gaussians needs)."""
-        import torch
+        posing the vertices (all a renderer of skinned Gaussians needs). A torch tensor in
+        gives a tensor out (differentiable in betas); anything else is computed in numpy and
+        gives a float32 array, so that rendering need not import torch."""
+        tensor = is_tensor(poses) or is_tensor(betas)
+        if tensor:
+            import torch
 
-        poses = torch.as_tensor(poses, dtype=torch.float32)
-        if poses.dim() != 3 or poses.shape[1:] != (NUM_JOINTS, 3):
+            poses = torch.as_tensor(poses, dtype=torch.float32)
+        else:
+            poses = np.asarray(poses, dtype=np.float32)
+        if poses.ndim != 3 or tuple(poses.shape[1:]) != (NUM_JOINTS, 3):
             raise BodyModelError(f"{self.name}: poses must have shape (B, 24, 3), got {tuple(poses.shape)}")
-        J = self.rest_joints[None] if betas is None else self.shape(betas)[1]
+        if tensor:
+            J = self.rest_joints[None] if betas is None else self.shape(betas)[1]
+        else:
+            J = self.rest_shape(betas)[1]
         return _skinning_transforms(axis_angle_to_matrix(poses), J)[0]
 
     # ------------------------------------------------------------------ loading
@@ -407,13 +416,18 @@ def _load_smpl_pickle(path):
     return {k: _to_array(v, k, path) for k, v in data.items()}
 
 
-def _skinning_transforms(R: torch.Tensor, J: torch.Tensor):
+def _skinning_transforms(R, J):
     """Local rotations (B, 24, 3, 3) and rest joints (B or 1, 24, 3) -> the transforms (B, 24,
-    4, 4) taking rest-pose points to posed ones, and the posed joints (B, 24, 3)."""
-    import torch
-
+    4, 4) taking rest-pose points to posed ones, and the posed joints (B, 24, 3); numpy arrays
+    or torch tensors."""
     G, joints = forward_kinematics(R, J)
     t = joints - (G @ J[..., None])[..., 0]
+    if isinstance(R, np.ndarray):
+        A = np.zeros(R.shape[:2] + (4, 4), dtype=R.dtype)
+        A[..., :3, :3], A[..., :3, 3], A[..., 3, 3] = G, t, 1.0
+        return A, joints
+    import torch
+
     A = torch.cat([torch.cat([G, t[..., None]], -1),
                    torch.tensor([0.0, 0.0, 0.0, 1.0]).expand(R.shape[0], NUM_JOINTS, 1, 4)], -2)
     return A, joints

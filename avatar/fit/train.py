@@ -407,15 +407,17 @@ class FittedAvatar:
                 self._opacities = model.smoothed()[1]
 
     def body_transforms(self, poses):
-        """(T, 24, 4, 4) skinning transforms of the avatar's body for poses (T, 24, 3)."""
+        """(T, 24, 4, 4) skinning transforms of the avatar's body for poses (T, 24, 3), torch."""
+        poses = torch.as_tensor(poses, dtype=torch.float32)
         if hasattr(self.model, "body_transforms"):
             return self.model.body_transforms(poses)
         return self.body.transforms(poses)
 
     def frame(self, poses, trans, cam_centre, transforms=None):
-        """means, covariances, colours, opacities for poses (24, 3), trans (3,), seen from
-        cam_centre (3,); `transforms` (24, 4, 4): `body_transforms` of poses, if the caller
-        has them."""
+        """means, covariances, colours, opacities (torch) for poses (24, 3), trans (3,), seen
+        from cam_centre (3,) (numpy or torch); `transforms` (24, 4, 4): `body_transforms` of
+        poses, if the caller has them."""
+        poses, trans, cam_centre = (torch.as_tensor(x, dtype=torch.float32) for x in (poses, trans, cam_centre))
         if self._poser is not None:
             if transforms is None:
                 transforms = self.model.body_transforms(poses)

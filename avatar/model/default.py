@@ -16,7 +16,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from bridge.errors import OutputError
 from bridge.outputs import atomic_output
@@ -33,34 +32,37 @@ class GaussianAvatar:
     """Canonical (rest-pose) Gaussians of an avatar and the body that skins them.
 
     means (N, 3), rotations (N, 3, 3) (columns: tangent, bitangent, normal), scales (N, 3),
-    opacities (N,), colors (N, 3), weights (N, 24), all float32 torch tensors.
+    opacities (N,), colors (N, 3), weights (N, 24), all float32 numpy arrays: rendering the
+    default avatar needs no torch.
     """
 
     body: BodyModel
-    means: torch.Tensor
-    rotations: torch.Tensor
-    scales: torch.Tensor
-    opacities: torch.Tensor
-    colors: torch.Tensor
-    weights: torch.Tensor
+    means: np.ndarray
+    rotations: np.ndarray
+    scales: np.ndarray
+    opacities: np.ndarray
+    colors: np.ndarray
+    weights: np.ndarray
 
     @property
     def num_gaussians(self) -> int:
         return self.means.shape[0]
 
-    def pose(self, poses: torch.Tensor, trans: torch.Tensor | None = None):
-        """Posed means (B, N, 3) and covariances (B, N, 3, 3) for SMPL poses (B, 24, 3).
+    def pose(self, poses, trans=None):
+        """Posed means (B, N, 3) and covariances (B, N, 3, 3), numpy, for SMPL poses (B, 24, 3)
+        and trans (B, 3) (numpy or torch).
 
         Linear blend skinning of the centres, and of the covariances by the blended
-        transform's linear part: Σ' = M Σ Mᵀ with M = Σⱼ wⱼ Aⱼ[:3, :3].
+        transform's linear part: Σ' = M Σ Mᵀ with M = Σⱼ wⱼ Aⱼ[:3, :3]. The reference that
+        `frame`'s kernel is tested against.
         """
-        A = self.body.forward(poses, None).transforms  # (B, 24, 4, 4)
-        T = torch.einsum("nj,bjrc->bnrc", self.weights, A[..., :3, :])  # (B, N, 3, 4)
+        A = self.body.transforms(_numpy(poses))  # (B, 24, 4, 4)
+        T = np.einsum("nj,bjrc->bnrc", self.weights, A[..., :3, :])  # (B, N, 3, 4)
         means = (T[..., :3] @ self.means[..., None])[..., 0] + T[..., 3]
         if trans is not None:
-            means = means + torch.as_tensor(trans, dtype=torch.float32)[:, None]
+            means = means + np.asarray(_numpy(trans), dtype=np.float32)[:, None]
         L = T[..., :3] @ (self.rotations * self.scales[:, None, :])  # M R S
-        return means, L @ L.transpose(-1, -2)
+        return means, L @ L.swapaxes(-1, -2)
 
     @functools.cached_property
     def _poser(self):
@@ -68,20 +70,23 @@ class GaussianAvatar:
 
         return GaussianPoser(self.weights, self.means, self.rotations * self.scales[:, None, :])
 
-    def body_transforms(self, poses: torch.Tensor) -> torch.Tensor:
-        """(T, 24, 4, 4) skinning transforms of the body for poses (T, 24, 3)."""
-        return self.body.transforms(poses)
+    def body_transforms(self, poses):
+        """(T, 24, 4, 4) skinning transforms of the body for poses (T, 24, 3), numpy."""
+        return self.body.transforms(_numpy(poses))
 
-    def frame(self, poses: torch.Tensor, trans: torch.Tensor, cam_centre: torch.Tensor,
-              transforms: torch.Tensor | None = None):
-        """One frame for the renderer: means, covariances, colours, opacities (poses (24, 3),
-        trans (3,); `transforms` (24, 4, 4) the body's for those poses, if the caller has
+    def frame(self, poses, trans, cam_centre, transforms=None):
+        """One frame for the renderer, numpy: means, covariances, colours, opacities (poses (24,
+        3), trans (3,); `transforms` (24, 4, 4) the body's for those poses, if the caller has
         them); colours do not depend on the view. `pose`'s maths in one kernel
         (`avatar.model.posing`)."""
         if transforms is None:
-            transforms = self.body.transforms(poses[None])[0]
-        means, covs, _ = self._poser(transforms, trans, cam_centre)
+            transforms = self.body_transforms(_numpy(poses)[None])[0]
+        means, covs, _ = self._poser(_numpy(transforms), _numpy(trans), _numpy(cam_centre))
         return means, covs, self.colors, self.opacities
+
+
+def _numpy(x):
+    return x.detach().cpu().numpy() if hasattr(x, "detach") else np.asarray(x)
 
 
 def cache_dir() -> Path:
@@ -141,7 +146,7 @@ def build_default_avatar(body: BodyModel | None = None, num_gaussians: int = 30_
     body = BodyModel.default() if body is None else body
     if body.arrays["segments"] is None:
         raise ValueError("build_default_avatar: the body has no segment labels (use the default body)")
-    v = body.v_template.double().numpy()
+    v = body.arrays["v_template"].astype(np.float64)
     f = body.arrays["faces"]
     area = face_areas(v, f)
     vert_n = vertex_normals(v, f)
@@ -163,6 +168,6 @@ def build_default_avatar(body: BodyModel | None = None, num_gaussians: int = 30_
     ambient = 0.55 + 0.2 * normals[:, 1]  # brighter facing the sky than the ground
     colors = np.clip(base * (ambient + 0.45 * key)[:, None], 0.0, 1.0)
 
-    as_t = (lambda a: torch.from_numpy(np.ascontiguousarray(a)).float())
-    return GaussianAvatar(body, as_t(means), as_t(_frames(normals)), as_t(scales),
-                          torch.full((num_gaussians,), 0.95), as_t(colors), as_t(weights))
+    f32 = (lambda a: np.ascontiguousarray(a, dtype=np.float32))
+    return GaussianAvatar(body, f32(means), f32(_frames(normals)), f32(scales),
+                          np.full(num_gaussians, 0.95, np.float32), f32(colors), f32(weights))

@@ -20,7 +20,6 @@ in order, so gradients accumulate without atomics.
 from __future__ import annotations
 
 import numpy as np
-import torch
 import warp as wp
 
 from splat_cpu import KERNEL_OPTIONS, quat_to_rotmat, rotmat_vjp
@@ -106,7 +105,7 @@ class GaussianPoser:
     weights (N, 24) skinning weights, xyz (N, 3) canonical centres, RS (N, 3, 3) the canonical
     rotation times the scales (Σ = RS RSᵀ), sh (N, K, 3) SH coefficients with K = 1 or 4
     (degree 0 or 1) or None (colours stay the caller's), light (9, 3) the lean model's shared
-    irradiance or None (unshaded); float32 torch tensors, copied once."""
+    irradiance or None (unshaded); float32 numpy arrays or torch tensors, copied once."""
 
     def __init__(self, weights, xyz, RS, sh=None, light=None):
         from splat_cpu import init_warp
@@ -114,7 +113,8 @@ class GaussianPoser:
         init_warp()
         if sh is not None and sh.shape[1] not in (1, 4):
             raise ValueError(f"GaussianPoser: SH of degree 0 or 1 ((N, 1 or 4, 3)), got {tuple(sh.shape)}")
-        f32 = (lambda x: np.ascontiguousarray(x.detach().cpu().numpy(), dtype=np.float32))
+        f32 = (lambda x: np.ascontiguousarray(x if isinstance(x, np.ndarray) else x.detach().cpu().numpy(),
+                                              dtype=np.float32))
         self.n = xyz.shape[0]
         # each Gaussian's weights as a sparse row: those above WEIGHT_MIN, rescaled to sum to 1
         w = f32(weights)
@@ -136,20 +136,27 @@ class GaussianPoser:
         self._light = wp.array(f32(light) if light is not None else np.zeros((1, 3), np.float32), dtype=float,
                                device="cpu")
 
-    def __call__(self, transforms: torch.Tensor, trans: torch.Tensor, eye: torch.Tensor):
+    def __call__(self, transforms, trans, eye):
         """transforms (24, 4, 4) the body's skinning transforms, trans (3,), eye (3,) the camera
-        centre -> means (N, 3), covariances (N, 3, 3), colours (N, 3) (None without SH)."""
-        A = np.ascontiguousarray(transforms.detach().numpy()[:, :3, :], dtype=np.float32)
-        means = torch.empty(self.n, 3)
-        covs = torch.empty(self.n, 3, 3)
-        colors = torch.empty(self.n, 3) if self.n_sh else torch.empty(1, 3)
+        centre -> means (N, 3), covariances (N, 3, 3), colours (N, 3) (None without SH): numpy
+        arrays for numpy transforms, torch tensors for tensors."""
+        tensor = not isinstance(transforms, np.ndarray)
+        A = np.ascontiguousarray(transforms.detach().numpy() if tensor else transforms, dtype=np.float32)[:, :3, :]
+        means = np.empty((self.n, 3), np.float32)
+        covs = np.empty((self.n, 3, 3), np.float32)
+        colors = np.empty((self.n if self.n_sh else 1, 3), np.float32)
+        trans, eye = (np.asarray(x.tolist() if hasattr(x, "tolist") else x, dtype=np.float64) for x in (trans, eye))
         wp.launch(_pose, dim=(self.n + CHUNK - 1) // CHUNK, device="cpu",
                   inputs=[self._offsets, self._joints, self._weights, self._xyz, self._RS,
                           wp.array(np.ascontiguousarray(A[:, :, :3]), dtype=wp.mat33, device="cpu"),
                           wp.array(np.ascontiguousarray(A[:, :, 3]), dtype=wp.vec3, device="cpu"),
-                          wp.vec3(*trans.tolist()), wp.vec3(*eye.tolist()), self._sh, self.n_sh, self._light, self.n_light,
-                          wp.from_torch(means, dtype=wp.vec3), wp.from_torch(covs, dtype=wp.mat33),
-                          wp.from_torch(colors, dtype=wp.vec3)])
+                          wp.vec3(*trans), wp.vec3(*eye), self._sh, self.n_sh, self._light, self.n_light,
+                          wp.array(means, dtype=wp.vec3, copy=False), wp.array(covs, dtype=wp.mat33, copy=False),
+                          wp.array(colors, dtype=wp.vec3, copy=False)])
+        if tensor:
+            import torch
+
+            means, covs, colors = (torch.from_numpy(x) for x in (means, covs, colors))
         return means, covs, colors if self.n_sh else None
 
 
@@ -282,64 +289,78 @@ def _colors_backward(sh: wp.array3d(dtype=float), means: wp.array(dtype=wp.vec3)
         g_Ms[i] = gM
 
 
-def _vec(t: torch.Tensor, dtype):
-    return wp.from_torch(t.detach().contiguous(), dtype=dtype)
-
-
 def _launch(kernel, n, inputs):
     wp.launch(kernel, dim=(n + CHUNK - 1) // CHUNK, device="cpu", inputs=inputs)
 
 
-class _SkinGaussians(torch.autograd.Function):
-    @staticmethod
-    def forward(ctx, w, xyz, quats, log_scales, transforms, trans):
-        n = xyz.shape[0]
-        A = transforms[:, :3, :3].contiguous()
-        At = transforms[:, :3, 3].contiguous()
-        means, covs, covc, Ms = torch.empty(n, 3), torch.empty(n, 3, 3), torch.empty(n, 3, 3), torch.empty(n, 3, 3)
-        _launch(_skin_forward, n, [_vec(w, wp.float32), _vec(xyz, wp.vec3), _vec(quats, wp.vec4),
-                                   _vec(log_scales, wp.vec3), _vec(A, wp.mat33), _vec(At, wp.vec3),
-                                   wp.vec3(*trans.tolist()), _vec(means, wp.vec3), _vec(covs, wp.mat33),
-                                   _vec(covc, wp.mat33), _vec(Ms, wp.mat33)])
-        ctx.save_for_backward(w, xyz, quats, log_scales, A, At, Ms)
-        return means, covs, Ms, covc
-
-    @staticmethod
-    def backward(ctx, g_means, g_covs, g_Ms, g_covc):
-        w, xyz, quats, log_scales, A, At, Ms = ctx.saved_tensors
-        n = xyz.shape[0]
-        zero = (lambda g, *shape: torch.zeros(n, *shape) if g is None else g.contiguous())
-        g_w, g_xyz, g_q, g_s = (torch.empty_like(x) for x in (w, xyz, quats, log_scales))
-        _launch(_skin_backward, n, [_vec(w, wp.float32), _vec(xyz, wp.vec3), _vec(quats, wp.vec4),
-                                    _vec(log_scales, wp.vec3), _vec(A, wp.mat33), _vec(At, wp.vec3), _vec(Ms, wp.mat33),
-                                    _vec(zero(g_means, 3), wp.vec3), _vec(zero(g_covs, 3, 3), wp.mat33),
-                                    _vec(zero(g_covc, 3, 3), wp.mat33), _vec(zero(g_Ms, 3, 3), wp.mat33),
-                                    _vec(g_w, wp.float32), _vec(g_xyz, wp.vec3), _vec(g_q, wp.vec4),
-                                    _vec(g_s, wp.vec3)])
-        return g_w, g_xyz, g_q, g_s, None, None
+_AUTOGRAD = None
 
 
-class _ViewColors(torch.autograd.Function):
-    @staticmethod
-    def forward(ctx, sh, means, Ms, centres):
-        n, C = means.shape[0], centres.shape[0]
-        colors = torch.empty(C, n, 3)
-        sh = sh.contiguous()
-        _launch(_colors_forward, n, [_vec(sh, wp.float32), _vec(means, wp.vec3), _vec(Ms, wp.mat33),
-                                     _vec(centres.float(), wp.vec3), sh.shape[1], _vec(colors, wp.vec3)])
-        ctx.save_for_backward(sh, means, Ms, centres, colors)
-        return colors
+def _autograd():
+    """The fitting's two autograd functions, defined on first use: rendering with
+    `GaussianPoser` never imports torch."""
+    global _AUTOGRAD
+    if _AUTOGRAD is not None:
+        return _AUTOGRAD
+    import torch
 
-    @staticmethod
-    def backward(ctx, g_colors):
-        sh, means, Ms, centres, colors = ctx.saved_tensors
-        n = means.shape[0]
-        g_sh, g_means, g_Ms = torch.zeros_like(sh), torch.empty_like(means), torch.empty_like(Ms)
-        _launch(_colors_backward, n, [_vec(sh, wp.float32), _vec(means, wp.vec3), _vec(Ms, wp.mat33),
-                                      _vec(centres.float(), wp.vec3), sh.shape[1], _vec(colors, wp.vec3),
-                                      _vec(g_colors.contiguous(), wp.vec3), _vec(g_sh, wp.float32),
-                                      _vec(g_means, wp.vec3), _vec(g_Ms, wp.mat33)])
-        return g_sh, g_means, g_Ms, None
+    def _vec(t, dtype):
+        return wp.from_torch(t.detach().contiguous(), dtype=dtype)
+
+
+    class SkinGaussians(torch.autograd.Function):
+        @staticmethod
+        def forward(ctx, w, xyz, quats, log_scales, transforms, trans):
+            n = xyz.shape[0]
+            A = transforms[:, :3, :3].contiguous()
+            At = transforms[:, :3, 3].contiguous()
+            means, covs, covc, Ms = torch.empty(n, 3), torch.empty(n, 3, 3), torch.empty(n, 3, 3), torch.empty(n, 3, 3)
+            _launch(_skin_forward, n, [_vec(w, wp.float32), _vec(xyz, wp.vec3), _vec(quats, wp.vec4),
+                                       _vec(log_scales, wp.vec3), _vec(A, wp.mat33), _vec(At, wp.vec3),
+                                       wp.vec3(*trans.tolist()), _vec(means, wp.vec3), _vec(covs, wp.mat33),
+                                       _vec(covc, wp.mat33), _vec(Ms, wp.mat33)])
+            ctx.save_for_backward(w, xyz, quats, log_scales, A, At, Ms)
+            return means, covs, Ms, covc
+
+        @staticmethod
+        def backward(ctx, g_means, g_covs, g_Ms, g_covc):
+            w, xyz, quats, log_scales, A, At, Ms = ctx.saved_tensors
+            n = xyz.shape[0]
+            zero = (lambda g, *shape: torch.zeros(n, *shape) if g is None else g.contiguous())
+            g_w, g_xyz, g_q, g_s = (torch.empty_like(x) for x in (w, xyz, quats, log_scales))
+            _launch(_skin_backward, n, [_vec(w, wp.float32), _vec(xyz, wp.vec3), _vec(quats, wp.vec4),
+                                        _vec(log_scales, wp.vec3), _vec(A, wp.mat33), _vec(At, wp.vec3), _vec(Ms, wp.mat33),
+                                        _vec(zero(g_means, 3), wp.vec3), _vec(zero(g_covs, 3, 3), wp.mat33),
+                                        _vec(zero(g_covc, 3, 3), wp.mat33), _vec(zero(g_Ms, 3, 3), wp.mat33),
+                                        _vec(g_w, wp.float32), _vec(g_xyz, wp.vec3), _vec(g_q, wp.vec4),
+                                        _vec(g_s, wp.vec3)])
+            return g_w, g_xyz, g_q, g_s, None, None
+
+
+    class ViewColors(torch.autograd.Function):
+        @staticmethod
+        def forward(ctx, sh, means, Ms, centres):
+            n, C = means.shape[0], centres.shape[0]
+            colors = torch.empty(C, n, 3)
+            sh = sh.contiguous()
+            _launch(_colors_forward, n, [_vec(sh, wp.float32), _vec(means, wp.vec3), _vec(Ms, wp.mat33),
+                                         _vec(centres.float(), wp.vec3), sh.shape[1], _vec(colors, wp.vec3)])
+            ctx.save_for_backward(sh, means, Ms, centres, colors)
+            return colors
+
+        @staticmethod
+        def backward(ctx, g_colors):
+            sh, means, Ms, centres, colors = ctx.saved_tensors
+            n = means.shape[0]
+            g_sh, g_means, g_Ms = torch.zeros_like(sh), torch.empty_like(means), torch.empty_like(Ms)
+            _launch(_colors_backward, n, [_vec(sh, wp.float32), _vec(means, wp.vec3), _vec(Ms, wp.mat33),
+                                          _vec(centres.float(), wp.vec3), sh.shape[1], _vec(colors, wp.vec3),
+                                          _vec(g_colors.contiguous(), wp.vec3), _vec(g_sh, wp.float32),
+                                          _vec(g_means, wp.vec3), _vec(g_Ms, wp.mat33)])
+            return g_sh, g_means, g_Ms, None
+
+    _AUTOGRAD = (SkinGaussians, ViewColors)
+    return _AUTOGRAD
 
 
 def skin_gaussians(weights, xyz, quats, log_scales, transforms, trans):
@@ -350,7 +371,7 @@ def skin_gaussians(weights, xyz, quats, log_scales, transforms, trans):
     from splat_cpu import init_warp
 
     init_warp()
-    return _SkinGaussians.apply(weights, xyz, quats, log_scales, transforms.detach().float(), trans.detach().float())
+    return _autograd()[0].apply(weights, xyz, quats, log_scales, transforms.detach().float(), trans.detach().float())
 
 
 def view_colors(sh, means, Ms, centres):
@@ -361,4 +382,4 @@ def view_colors(sh, means, Ms, centres):
     from splat_cpu import init_warp
 
     init_warp()
-    return _ViewColors.apply(sh, means, Ms, centres.detach())
+    return _autograd()[1].apply(sh, means, Ms, centres.detach())

@@ -15,7 +15,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from bridge.errors import UsageError
 from bridge.motion import Motion, MotionFormatError
@@ -49,16 +48,16 @@ def parse_background(text: str):
 
 
 def motion_joints(motion: Motion, avatar, trans: np.ndarray) -> np.ndarray:
-    R = axis_angle_to_matrix(torch.as_tensor(motion.poses, dtype=torch.float32))
-    return forward_kinematics(R, avatar.body.rest_joints, torch.as_tensor(trans, dtype=torch.float32))[1].numpy()
+    R = axis_angle_to_matrix(np.asarray(motion.poses, dtype=np.float32))
+    return forward_kinematics(R, avatar.body.arrays["rest_joints"], np.asarray(trans, dtype=np.float32))[1]
 
 
 @dataclass
 class Scene:
     """One motion made ready to draw: its poses, joints, camera path and backdrop."""
 
-    poses: torch.Tensor  # (T, 24, 3)
-    trans: torch.Tensor  # (T, 3) SMPL transl for the avatar's body
+    poses: np.ndarray  # (T, 24, 3) float32
+    trans: np.ndarray  # (T, 3) SMPL transl for the avatar's body
     joints: np.ndarray  # (T, 24, 3)
     path: CameraPath
     backdrop: Backdrop
@@ -70,7 +69,7 @@ class Scene:
     def num_frames(self) -> int:
         return len(self.joints)
 
-    def transforms(self, avatar, t: int) -> torch.Tensor:
+    def transforms(self, avatar, t: int):
         """The avatar's skinning transforms (24, 4, 4) at frame t, computed for BLOCK frames at a
         time: one batched pass costs about what a single frame's does (the kinematic chain is
         24 small steps either way)."""
@@ -95,8 +94,9 @@ def prepare(motion: Motion, avatar, *, size: int, fps: float, camera: str = "aut
     level = None
     if floor == "checker":
         body = avatar.body
-        level = floor_level(joints, float(body.v_template[:, 1].min() - body.rest_joints[[7, 8, 10, 11], 1].min()))
-    return Scene(torch.as_tensor(motion.poses, dtype=torch.float32), torch.as_tensor(trans, dtype=torch.float32),
+        a = body.arrays
+        level = floor_level(joints, float(a["v_template"][:, 1].min() - a["rest_joints"][[7, 8, 10, 11], 1].min()))
+    return Scene(np.asarray(motion.poses, dtype=np.float32), np.asarray(trans, dtype=np.float32),
                  joints, path, Backdrop(background, level), size, size)
 
 
@@ -111,16 +111,28 @@ def draw(scene: Scene, avatar, t: int, transparent: bool = False, depth: bool = 
 def rasterize(scene: Scene, avatar, t: int, depth: bool = False):
     """The figure alone at frame t: premultiplied rgb (H, W, 3), alpha (H, W, 1), and with
     `depth` its expected depth (H, W) (else None), numpy float32 arrays of their own."""
+    V, K = scene.path.views[t], scene.path.K[t]
+    gaussians = avatar.frame(scene.poses[t], scene.trans[t], -(V[:3, :3].T @ V[:3, 3]), scene.transforms(avatar, t))
+    img, alpha = splat_frame(gaussians, V, K, scene.width, scene.height, "RGB+ED" if depth else "RGB")
+    return img[..., :3], alpha, img[..., 3] if depth else None
+
+
+def splat_frame(gaussians, V: np.ndarray, K: np.ndarray, width: int, height: int, render_mode: str = "RGB"):
+    """Rasterize an avatar's `frame` (means, covariances, colours, opacities) from one camera
+    (V (4, 4), K (3, 3) numpy): (image (H, W, 3 or 4), alpha (H, W, 1)) numpy float32. The
+    avatar's arrays set the kind the rasterizer works in: the default avatar's numpy (no
+    torch), a fitted one's torch tensors."""
     import splat_cpu
 
-    V = torch.from_numpy(scene.path.views[t]).float()
-    K = torch.from_numpy(scene.path.K[t]).float()
-    means, covs, colors, opacities = avatar.frame(scene.poses[t], scene.trans[t], -(V[:3, :3].T @ V[:3, 3]),
-                                                  scene.transforms(avatar, t))
-    img, alpha, _ = splat_cpu.rasterization(means, None, None, opacities, colors, V[None], K[None],
-                                            scene.width, scene.height, render_mode="RGB+ED" if depth else "RGB",
-                                            covars=covs)
-    return img[0, ..., :3].numpy(), alpha[0].numpy(), img[0, ..., 3].numpy() if depth else None
+    means, covs, colors, opacities = gaussians
+    V, K = V.astype(np.float32)[None], K.astype(np.float32)[None]
+    if not isinstance(means, np.ndarray):
+        import torch
+
+        V, K = torch.from_numpy(V), torch.from_numpy(K)
+    img, alpha, _ = splat_cpu.rasterization(means, None, None, opacities, colors, V, K, width, height,
+                                            render_mode=render_mode, covars=covs)
+    return np.asarray(img[0]), np.asarray(alpha[0])
 
 
 def finish(scene: Scene, t: int, premul: np.ndarray, alpha: np.ndarray, z: np.ndarray | None,
@@ -173,18 +185,17 @@ def render_motion(motion: Motion, avatar, out, *, size: int = 512, fps: float = 
                                            quality=quality))
     clock = {"draw": 0.0, "encode": 0.0} if timings is None else timings
     try:
-        with torch.no_grad():
-            frames = writer.keeps or range(scene.num_frames)  # a contact sheet draws its 8 frames only
-            for t in tqdm(frames, desc="render", unit="frame", disable=not progress):
-                t0 = time.perf_counter()
-                figure = rasterize(scene, avatar, t, exr)
-                t1 = time.perf_counter()
-                writer.submit(finish, scene, t, *figure, transparent)
-                t2 = time.perf_counter()
-                for key, dt in (("draw", t1 - t0), ("encode", t2 - t1)):
-                    clock[key] = clock.get(key, 0.0) + dt
-                if on_frame is not None:
-                    on_frame(writer.count, len(frames))
+        frames = writer.keeps or range(scene.num_frames)  # a contact sheet draws its 8 frames only
+        for t in tqdm(frames, desc="render", unit="frame", disable=not progress):
+            t0 = time.perf_counter()
+            figure = rasterize(scene, avatar, t, exr)
+            t1 = time.perf_counter()
+            writer.submit(finish, scene, t, *figure, transparent)
+            t2 = time.perf_counter()
+            for key, dt in (("draw", t1 - t0), ("encode", t2 - t1)):
+                clock[key] = clock.get(key, 0.0) + dt
+            if on_frame is not None:
+                on_frame(writer.count, len(frames))
         writer.close()
     except BaseException:
         writer.abort()
@@ -275,19 +286,18 @@ def render_grid(tiles: list, avatar, out, *, columns: int, size: int = 256, fps:
     ink = np.float32(0.1 if sum(bg) > 1.5 else 0.95)
     ink = np.array([ink] * 3 + ([1.0] if transparent else []), dtype=np.float32)
     try:
-        with torch.no_grad():
-            shown = [-1] * len(scenes)  # the frame each tile shows
-            for t in tqdm(getattr(writer, "keeps", None) or range(T), desc="render grid", unit="frame",
-                          disable=not progress):
-                for i, (scene, mask) in enumerate(zip(scenes, masks)):
-                    k = min(t, scene.num_frames - 1)  # shorter motions hold their last frame
-                    if k == shown[i]:
-                        continue
-                    shown[i] = k
-                    frame = draw(scene, avatar, k, transparent)[0]
-                    y, x = (i // columns) * size, (i % columns) * size
-                    canvas[y:y + size, x:x + size] = frame + mask * (ink - frame)
-                writer.write(canvas)
+        shown = [-1] * len(scenes)  # the frame each tile shows
+        for t in tqdm(getattr(writer, "keeps", None) or range(T), desc="render grid", unit="frame",
+                      disable=not progress):
+            for i, (scene, mask) in enumerate(zip(scenes, masks)):
+                k = min(t, scene.num_frames - 1)  # shorter motions hold their last frame
+                if k == shown[i]:
+                    continue
+                shown[i] = k
+                frame = draw(scene, avatar, k, transparent)[0]
+                y, x = (i // columns) * size, (i % columns) * size
+                canvas[y:y + size, x:x + size] = frame + mask * (ink - frame)
+            writer.write(canvas)
         writer.close()
     except BaseException:
         writer.abort()

@@ -15,7 +15,7 @@ def test_the_even_samples_are_kept_between_runs_and_read_back_unchanged(tmp_path
     monkeypatch.setattr(default.blue_noise, "sample_surface_evenly", thin_again)
     second = default.build_default_avatar(num_gaussians=2000)
     for name in ("means", "rotations", "scales", "colors", "weights"):
-        np.testing.assert_array_equal(getattr(first, name).numpy(), getattr(second, name).numpy())
+        np.testing.assert_array_equal(getattr(first, name), getattr(second, name))
     # another count or seed is another result
     with pytest.raises(AssertionError, match="sampled again"):
         default.build_default_avatar(num_gaussians=2000, seed=1)
@@ -24,7 +24,7 @@ def test_the_even_samples_are_kept_between_runs_and_read_back_unchanged(tmp_path
     monkeypatch.setenv("MOTION2AVATAR_CACHE", str(tmp_path))
     kept.write_bytes(b"not an npz")
     third = default.build_default_avatar(num_gaussians=2000)
-    np.testing.assert_array_equal(first.means.numpy(), third.means.numpy())
+    np.testing.assert_array_equal(first.means, third.means)
     assert np.load(kept)["faces"].shape == (2000,)
 
 

@@ -64,8 +64,9 @@ def test_default_avatar_frame_matches_pose(body):
     poses, trans = random_poses(4)[0], torch.tensor([1.0, 0.0, -2.0])
     means, covs, colors, _ = avatar.frame(poses, trans, torch.zeros(3))
     ref_means, ref_covs = avatar.pose(poses[None], trans[None])
-    assert torch.allclose(means, ref_means[0], atol=1e-5)
-    assert torch.allclose(covs, ref_covs[0], rtol=1e-4, atol=1e-9)
+    assert isinstance(means, np.ndarray) and isinstance(covs, np.ndarray)
+    np.testing.assert_allclose(means, ref_means[0], atol=1e-5)
+    np.testing.assert_allclose(covs, ref_covs[0], rtol=1e-4, atol=1e-9)
     assert colors is avatar.colors
 
 
@@ -197,4 +198,6 @@ def test_scene_transforms_by_blocks_are_each_frames_own(body):
         scene = prepare(motion, avatar, size=16, fps=30.0, floor="none")
         for t in (0, BLOCK - 1, BLOCK, scene.num_frames - 1):
             want = avatar.body_transforms(scene.poses[t:t + 1])[0]
-            assert torch.allclose(scene.transforms(avatar, t), want, atol=1e-6), t
+            got = scene.transforms(avatar, t)
+            assert type(got) is type(want)  # numpy for the default avatar, torch for a fitted one
+            np.testing.assert_allclose(np.asarray(got), np.asarray(want), atol=1e-6, err_msg=str(t))

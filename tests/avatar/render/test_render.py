@@ -32,14 +32,15 @@ def test_default_avatar_skins_like_the_body(avatar):
     poses[0, 18] = torch.tensor([0.0, -1.2, 0.0])
     poses[0, 0] = torch.tensor([0.0, 0.7, 0.0])
     means, covs = avatar.pose(poses, torch.tensor([[0.1, 0.0, 0.5]]))
+    assert isinstance(means, np.ndarray) and means.dtype == np.float32  # the default avatar is numpy
     # one vertex-coincident Gaussian per segment check: rebuild with the body's own vertices
     out = body.forward(poses, torch.tensor([[0.1, 0.0, 0.5]]))
-    d = torch.cdist(avatar.means, body.v_template)
+    d = torch.cdist(torch.from_numpy(avatar.means), body.v_template)
     i = d.min(1).values.argmin()
     j = d[i].argmin()
     assert d[i, j] < 2e-3
-    assert (means[0, i] - out.vertices[0, j]).norm() < 0.01
-    assert torch.isfinite(covs).all() and (torch.linalg.eigvalsh(covs[0]) > -1e-9).all()
+    assert np.linalg.norm(means[0, i] - out.vertices[0, j].numpy()) < 0.01
+    assert np.isfinite(covs).all() and (np.linalg.eigvalsh(covs[0].astype(np.float64)) > -1e-9).all()
 
 
 @pytest.mark.parametrize("ext", [".mp4", ".webm"])
