@@ -293,7 +293,9 @@ def _autograd():
         @staticmethod
         def backward(ctx, v_means2d, v_conics, v_depths, _v_radii):
             _, conics, _, radii = ctx.outs
-            grads = [np.zeros(o.shape, np.float32) if v is None else _np(v)
+            # strided views are fine (the composite's gradients come as columns of one buffer),
+            # as long as each row's components are adjacent
+            grads = [np.zeros(o.shape, np.float32) if v is None else v.numpy() if v.stride(-1) == 1 else _np(v)
                      for v, o in zip((v_means2d, v_conics, v_depths), (conics[..., :2], conics, conics[..., 0]))]
             vjp = [tensor(g) for g in _project.project_vjp(*ctx.geo, *ctx.cams, *ctx.args, conics, radii, *grads)]
             if ctx.geo[3] is None:
