@@ -51,7 +51,6 @@ def timed(motion, make_avatar, out, **kw):
 def framing(avatar, size=256):
     """Figure height / frame height over every frame, for auto and front."""
     import numpy as np
-    import torch
 
     from avatar.demo import walk_about
     from avatar.render.motion import draw, prepare
@@ -63,11 +62,10 @@ def framing(avatar, size=256):
     for camera in ("auto", "front"):
         scene = prepare(motion, avatar, size=size, fps=30.0, camera=camera, floor="none")
         heights = []
-        with torch.no_grad():
-            for t in range(scene.num_frames):
-                a = draw(scene, avatar, t, transparent=True)[0][..., 3]
-                rows = np.nonzero((a > 0.5).any(1))[0]
-                heights.append((rows[-1] - rows[0] + 1) / size if len(rows) else 0.0)
+        for t in range(scene.num_frames):
+            a = draw(scene, avatar, t, transparent=True)[0][..., 3]
+            rows = np.nonzero((a > 0.5).any(1))[0]
+            heights.append((rows[-1] - rows[0] + 1) / size if len(rows) else 0.0)
         out[camera] = {"kind": scene.path.kind, "min": round(min(heights), 3), "max": round(max(heights), 3)}
     return out
 
