@@ -34,7 +34,6 @@ then `gap` lines, easy minus hard for each split of the `even` layout.
 
 Run: python benchmarks/fit.py --data DIR [--protocol easy hard] [--layout even half] [--model lean]
          [--iters N] [--train-cams 1] [--tag NAME] [--model-option key=value ...] [--loss-weight name=value]
-         [--absgrad]
 """
 
 from __future__ import annotations
@@ -129,7 +128,6 @@ def main():
     ap.add_argument("--model-option", action="append", default=[], metavar="KEY=VALUE",
                     help="passed to the model (ablations), e.g. shading=0")
     ap.add_argument("--loss-weight", action="append", default=[], metavar="NAME=VALUE")
-    ap.add_argument("--absgrad", action="store_true", help="densify by AbsGS's absolute screen gradients")
     ap.add_argument("--tag", default="", help="a name for this variant in the output and the avatar files")
     ap.add_argument("--reuse", action="store_true",
                     help="evaluate the avatar files already in --data instead of fitting them again")
@@ -175,11 +173,9 @@ def main():
                     if not out.exists():
                         model = fit(train, body, out, iterations=args.iters, num_gaussians=args.gaussians,
                                     progress=False, timings=timings, model=kind, body_source=source,
-                                    model_options=options, loss_weights=weights or None, lr=args.lr,
-                                    absgrad=args.absgrad)
+                                    model_options=options, loss_weights=weights or None, lr=args.lr)
                         wall = time.perf_counter() - t0
                         print(json.dumps({"bench": "fit", **common, "iterations": args.iters, "lr": args.lr,
-                                          "absgrad": args.absgrad,
                                           "options": options, "loss_weights": weights,
                                           "gaussians_end": model.num_gaussians, "wall_s": round(wall, 1),
                                           "it_per_s": round(args.iters / wall, 2),

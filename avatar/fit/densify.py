@@ -7,12 +7,8 @@ cloned when small (largest scale ≤ 1 % of the scene extent) or split in two wh
 pruned; opacities are periodically reset to at most 0.01. The schedule is the fraction of the
 iteration budget 3DGS-Avatar uses (grow between 10 % and 50 %, every 1/30 of it; reset every
 1/5) so short CPU fits densify too. The gradient is measured in NDC units like 3DGS's (pixel
-gradients × width / 2), threshold 0.0002.
-
-With `absgrad`, the statistic is AbsGS's (Ye et al. 2024, gsplat's `absgrad`): each pixel's
-gradient counted by its absolute value, so that Gaussians over fine texture, whose pixels pull
-them in opposite directions and cancel in the plain sum, still grow; threshold 0.0008 as gsplat
-uses with it.
+gradients × width / 2), threshold 0.0002. (AbsGS's statistic, each pixel's gradient counted
+by its absolute value, did not beat it on the hard protocol: benchmarks/RESULTS.md, session 11.)
 """
 
 from __future__ import annotations
@@ -24,17 +20,14 @@ import torch
 from bridge.rotations import quat_to_matrix
 
 GRAD_THRESHOLD = 0.0002
-ABSGRAD_THRESHOLD = 0.0008
 PRUNE_OPACITY = 0.005
 RESET_OPACITY = 0.01
 PERCENT_DENSE = 0.01
 
 
 class DensityControl:
-    def __init__(self, model, iterations: int, max_gaussians: int | None = None, absgrad: bool = False):
+    def __init__(self, model, iterations: int, max_gaussians: int | None = None):
         self.model = model
-        self.absgrad = absgrad
-        self.threshold = ABSGRAD_THRESHOLD if absgrad else GRAD_THRESHOLD
         self.start = iterations // 10
         self.stop = iterations // 2
         self.every = max(iterations // 30, 10)
@@ -51,12 +44,10 @@ class DensityControl:
 
     def observe(self, means2d: torch.Tensor, radii: torch.Tensor, width: int) -> None:
         """After backward: accumulate the NDC-scaled position gradient of visible Gaussians.
-        means2d [C, N, 2] with .grad retained (or .absgrad, rasterized with absgrad=True),
-        radii [C, N, 2]."""
-        grad = getattr(means2d, "absgrad", None) if self.absgrad else means2d.grad
-        if grad is None:
+        means2d [C, N, 2] with .grad retained, radii [C, N, 2]."""
+        if means2d.grad is None:
             return
-        g = (grad * (width / 2.0)).norm(dim=-1)  # [C, N]
+        g = (means2d.grad * (width / 2.0)).norm(dim=-1)  # [C, N]
         visible = (radii > 0).all(-1)
         self.grad_sum += (g * visible).sum(0)
         self.count += visible.sum(0)
@@ -82,7 +73,7 @@ class DensityControl:
         m = self.model
         with torch.no_grad():
             avg = self.grad_sum / self.count.clamp(min=1)
-            big_grad = avg > self.threshold
+            big_grad = avg > GRAD_THRESHOLD
             scales = torch.exp(m.log_scales)
             small = scales.max(-1).values <= PERCENT_DENSE * self.extent
             room = self.max_gaussians - m.num_gaussians

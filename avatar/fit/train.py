@@ -7,14 +7,11 @@ margin, at the image's own resolution) through a shifted principal point. Adam s
 
     L = rgb·L1 + dssim·(1 − SSIM) + mask·|alpha − mask| + isopos·AIAP(xyz) + isocov·AIAP(cov)
         [+ skinning·MSE(w, body weights) for the 3DGS-Avatar-style model]
-        [+ augment·(isopos·AIAP(xyz) + isocov·AIAP(cov)) at a random pose no image shows]
 
 over those crops, with 3DGS-Avatar's weights (rgb 1, mask 0.1, isopos 1, isocov 100; skinning
 10, then 0.1 after the first tenth of the budget) and 3DGS's D-SSIM weight 0.2 (on one of the
 iteration's views, at random: its image-sized autograd on every view cost as much as the rest
-of the iteration). The augmentation term (weight 0 by default: it did not win on the hard
-protocol) poses the avatar at one of AUGMENT_POSES random poses within joint limits
-(`avatar.capture.poses.random_pose`) and asks its neighbourhoods to keep their shape there. The centres'
+of the iteration). The centres'
 learning rate decays exponentially to a hundredth, as in 3DGS. The 3DGS-Avatar-style model's
 non-rigid deformer is switched on after the first third. Neighbours for the isometry losses
 are recomputed from the canonical centres every KNN_EVERY iterations.
@@ -55,8 +52,7 @@ from avatar.body.surface import face_areas
 MODELS = {LeanAvatarModel.KIND: LeanAvatarModel, GaussianAvatarModel.KIND: GaussianAvatarModel}
 KNN_EVERY = 100
 VIEWS_PER_ITERATION = 4
-WEIGHTS = {"rgb": 1.0, "mask": 0.1, "isopos": 1.0, "isocov": 100.0, "augment": 0.0}
-AUGMENT_POSES = 256
+WEIGHTS = {"rgb": 1.0, "mask": 0.1, "isopos": 1.0, "isocov": 100.0}
 CROP_MARGIN = 0.08  # of the subject box's larger side, on each side
 
 
@@ -77,7 +73,7 @@ def camera_centre(viewmat: torch.Tensor) -> torch.Tensor:
 
 
 def rasterize(model, posed: dict, viewmats: torch.Tensor, Ks: torch.Tensor, width: int, height: int,
-              background, render_mode: str = "RGB", absgrad: bool = False):
+              background, render_mode: str = "RGB"):
     """Posed Gaussians at C cameras (viewmats (C, 4, 4), Ks (C, 3, 3)) in one rasterizer call:
     (images (C, H, W, 3 or 4), alpha (C, H, W), meta)."""
     import splat_cpu
@@ -86,7 +82,7 @@ def rasterize(model, posed: dict, viewmats: torch.Tensor, Ks: torch.Tensor, widt
     bg = None if background is None else torch.tensor(background, dtype=torch.float32).expand(len(viewmats), 3)
     img, alpha, meta = splat_cpu.rasterization(posed["means"], None, None, posed["opacities"], colors, viewmats,
                                                Ks, width, height, backgrounds=bg, covars=posed["covars"],
-                                               render_mode=render_mode, absgrad=absgrad)
+                                               render_mode=render_mode)
     return img, alpha[..., 0], meta
 
 
@@ -107,27 +103,6 @@ def render(model, dataset: MultiViewDataset, cam: int, frame: int, non_rigid: bo
     if with_meta:
         return img[0], alpha[0], posed, meta
     return img[0], alpha[0], posed
-
-
-def pixel_footprints(model, dataset: MultiViewDataset, frames: int = 8) -> torch.Tensor:
-    """(N,) each Gaussian's finest pixel footprint in metres (depth / focal length) over the
-    training cameras and up to `frames` training frames that see its centre (within the image
-    grown by 15 %, as Mip-Splatting counts); Gaussians no view saw get the coarsest found."""
-    best = torch.full((model.num_gaussians,), math.inf)
-    for frame in np.linspace(0, len(dataset.frames) - 1, min(frames, len(dataset.frames))).round().astype(int):
-        with torch.no_grad():
-            means = _pose(model, dataset, int(frame), -1)["means"]
-        for cam in dataset.cameras:
-            V, K = torch.from_numpy(cam.viewmat).float(), torch.from_numpy(cam.K).float()
-            p = means @ V[:3, :3].T + V[:3, 3]
-            z = p[:, 2]
-            u = K[0, 0] * p[:, 0] / z.clamp(min=1e-6) + K[0, 2]
-            v = K[1, 1] * p[:, 1] / z.clamp(min=1e-6) + K[1, 2]
-            w, h = cam.size
-            seen = (z > 0.01) & (u > -0.15 * w) & (u < 1.15 * w) & (v > -0.15 * h) & (v < 1.15 * h)
-            best = torch.where(seen, torch.minimum(best, z / max(float(K[0, 0]), float(K[1, 1]))), best)
-    found = torch.isfinite(best)
-    return torch.where(found, best, best[found].max() if found.any() else torch.tensor(0.0))
 
 
 class TrainingViews:
@@ -202,7 +177,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         body_source: str = "default", densify: bool = True, model: str = "lean",
         timings: dict | None = None, encoding: str = "frequency", dssim: float = 0.2,
         views_per_iteration: int = VIEWS_PER_ITERATION, loss_weights: dict | None = None,
-        model_options: dict | None = None, absgrad: bool = False):
+        model_options: dict | None = None):
     """Fit and save to `out` (a .pt file holding the model's kind, state and configuration, the
     body it was fitted on (`body_source`: "default" or an SMPL file's path), the training poses
     and the training curve). Returns the model. `timings`, if given, accumulates seconds spent
@@ -210,8 +185,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     optimiser step, neighbours and densification. `log`, if given, is called after every
     iteration as log(iteration, {loss name: value}, masked PSNR of the crops, model).
     `loss_weights` overrides entries of WEIGHTS and `model_options` are passed to the model's
-    constructor (for ablations, e.g. {"pose_dropout": 0.0}); `absgrad` densifies by AbsGS's
-    statistic (`avatar.fit.densify`)."""
+    constructor (for ablations, e.g. {"pose_dropout": 0.0})."""
     from tqdm import tqdm
 
     if model not in MODELS:
@@ -230,9 +204,6 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         net.load_state_dict(state["model"])
     elif model == "lean":
         net.set_base_colors(initial_colors(net, dataset, views))
-    smoothing = getattr(net, "smoothing_var", None) is not None
-    if smoothing:
-        net.set_smoothing(pixel_footprints(net, dataset))
     # fused: one kernel per parameter for the whole update, 4-5x faster a step than the
     # default per-tensor loop on CPU (same maths)
     opt = torch.optim.Adam(net.param_groups(lr), eps=1e-15, fused=True)
@@ -246,18 +217,13 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         if start >= iterations:
             raise UserError(f"{out}: the checkpoint has done {start} iterations already; pass --iters above "
                             f"{start} to continue it")
-    density = DensityControl(net, iterations, max_gaussians=3 * num_gaussians, absgrad=absgrad) if densify else None
+    density = DensityControl(net, iterations, max_gaussians=3 * num_gaussians) if densify else None
     skin_prior = model == GaussianAvatarModel.KIND
     if skin_prior:
         v = net.body.shape(None if net.betas is None else net.betas[None])[0][0].double().numpy()
         faces, body_weights = net.body.arrays["faces"], net.body.arrays["weights"]
         areas = face_areas(v, faces)  # the skinning loss samples this surface every iteration
     warmup = iterations // 3
-    if {**WEIGHTS, **(loss_weights or {})}["augment"] > 0:
-        from avatar.capture.poses import random_pose
-
-        pose_rng = np.random.default_rng(seed + 1)
-        augment_poses = torch.from_numpy(np.stack([random_pose(pose_rng) for _ in range(AUGMENT_POSES)])).float()
     skin_switch = max(iterations // 10, 1)
     neighbours = knn(net.xyz, 5)
     n_cams, n_frames = len(dataset.cameras), len(dataset.frames)
@@ -292,11 +258,9 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         t = tick("neighbours", t)
         posed = _pose(net, dataset, frame, -1, non_rigid=it >= warmup)
         t = tick("pose", t)
-        img, alpha, meta = rasterize(net, posed, Vs, Ks, W, H, dataset.background,
-                                     absgrad=density is not None and density.absgrad)
+        img, alpha, meta = rasterize(net, posed, Vs, Ks, W, H, dataset.background)
         meta["means2d"].retain_grad()
         t = tick("raster", t)
-        weights = {**WEIGHTS, "skinning": 10.0 if it < skin_switch else 0.1, "dssim": dssim, **(loss_weights or {})}
         losses = {
             "rgb": rgb_l1(img, target),
             "mask": mask_l1(alpha, mask),
@@ -304,18 +268,13 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
             "isocov": as_isometric_as_possible(cov6(posed["cov_canonical"]), cov6(posed["cov_deformed"]),
                                                neighbours),
         }
-        if weights["augment"] > 0:  # a pose no image shows: the skinning must keep the surface's neighbourhoods
-            extra = net.pose(augment_poses[int(rng.integers(len(augment_poses)))], torch.zeros(3), None, it >= warmup)
-            losses["augment"] = (
-                weights["isopos"] * as_isometric_as_possible(extra["xyz_canonical"], extra["xyz_deformed"], neighbours)
-                + weights["isocov"] * as_isometric_as_possible(cov6(extra["cov_canonical"]), cov6(extra["cov_deformed"]),
-                                                               neighbours))
         if skin_prior:
             pts, w_target = surface_samples(v, faces, body_weights, 1024, rng, areas)
             losses["skinning"] = skinning_mse(net.skinning(pts), w_target)
         if dssim > 0:  # on one of the views: SSIM's image-sized autograd on all would lead the cost
             k = int(rng.integers(len(cams)))
             losses["dssim"] = 1.0 - ssim(img[k], target[k])
+        weights = {**WEIGHTS, "skinning": 10.0 if it < skin_switch else 0.1, "dssim": dssim, **(loss_weights or {})}
         loss = sum(weights[k] * v_ for k, v_ in losses.items())
         t = tick("losses", t)
         opt.zero_grad()
@@ -330,9 +289,6 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         t = tick("step", t)
         if density is not None and density.step(it, opt):
             neighbours = knn(net.xyz, 5)
-            if smoothing:  # densification changed the set: the old variances no longer fit it
-                net.set_smoothing(torch.zeros(net.num_gaussians))
-                net.set_smoothing(pixel_footprints(net, dataset))
         t = tick("densify", t)
         with torch.no_grad():
             p = psnr(img, target, mask[..., None].expand_as(target))
@@ -403,8 +359,7 @@ class FittedAvatar:
         self.body = model.body
         self._poser = model.poser() if hasattr(model, "poser") else None
         if self._poser is not None:
-            with torch.no_grad():
-                self._opacities = model.smoothed()[1]
+            self._opacities = torch.sigmoid(model.opacity_logits.detach())
 
     def body_transforms(self, poses):
         """(T, 24, 4, 4) skinning transforms of the avatar's body for poses (T, 24, 3), torch."""

@@ -18,13 +18,6 @@ on a GPU by dropping 3DGS-Avatar's per-Gaussian MLPs. Each canonical Gaussian on
   that turns to it brightens, as it does in the images, instead of keeping the shading it had
   in training baked into its colour.
 
-- smoothing (`smoothing=True`; off by default, it did not win on the hard protocol): Mip-Splatting's
-  3D smoothing filter (Yu et al., CVPR 2024). Each Gaussian's covariance gets an isotropic
-  variance of 0.2 (d/f)², d/f the finest pixel footprint any training view had at it, and its
-  opacity the factor that keeps its integral, √(Π s²/(s² + v)); `fit` sets the variances
-  (`set_smoothing`) at the start and after each densification. Nothing then gets thinner than
-  a training pixel could resolve, which keeps zoomed or distant renders from aliasing.
-
 Posing a frame is a softmax and a blend of 24 transforms per Gaussian: there is no pose- or
 frame-dependent term beyond the shading, so unseen motions get the appearance the training
 frames gave, lit as the world lights them. The blend and the colours run in
@@ -52,7 +45,7 @@ class LeanAvatarModel(nn.Module):
     PER_GAUSSIAN = ("xyz", "log_scales", "quats", "opacity_logits", "sh_dc", "sh_rest", "skin_logits")
 
     def __init__(self, body: BodyModel, num_gaussians: int = 20_000, num_frames: int = 1, seed: int = 0,
-                 betas=None, shading: bool = True, smoothing: bool = False, **_):
+                 betas=None, shading: bool = True, **_):
         super().__init__()
         self.body = body
         self.betas = None if betas is None else torch.as_tensor(betas, dtype=torch.float32)
@@ -75,10 +68,6 @@ class LeanAvatarModel(nn.Module):
             self.light_sh = nn.Parameter(light)
         else:
             self.light_sh = None
-        if smoothing:
-            self.register_buffer("smoothing_var", torch.zeros(num_gaussians))
-        else:
-            self.smoothing_var = None
 
     @property
     def num_gaussians(self) -> int:
@@ -105,29 +94,11 @@ class LeanAvatarModel(nn.Module):
         canonical / deformed centres and covariances the isometry losses compare. `frame` and
         `non_rigid` are accepted for the interface's sake: nothing here depends on them."""
         w = self.skinning_weights()
-        log_scales, opacities = self.smoothed()
-        means, cov, M, cov_can = skin_gaussians(w, self.xyz, self.quats, log_scales, self.body_transforms(poses),
+        means, cov, M, cov_can = skin_gaussians(w, self.xyz, self.quats, self.log_scales, self.body_transforms(poses),
                                                 trans)
-        return {"means": means, "covars": cov, "opacities": opacities, "M": M,
+        return {"means": means, "covars": cov, "opacities": torch.sigmoid(self.opacity_logits), "M": M,
                 "xyz_canonical": self.xyz, "xyz_deformed": means, "cov_canonical": cov_can, "cov_deformed": cov,
                 "weights": w}
-
-    def smoothed(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """(log-scales (N, 3), opacities (N,)) as rendered: with the 3D smoothing filter's
-        variance added and its opacity factor when `smoothing`, else the parameters' own."""
-        opacities = torch.sigmoid(self.opacity_logits)
-        if self.smoothing_var is None:
-            return self.log_scales, opacities
-        s2 = torch.exp(2.0 * self.log_scales)
-        v = self.smoothing_var[:, None]
-        return 0.5 * torch.log(s2 + v), opacities * torch.sqrt(torch.prod(s2 / (s2 + v), dim=-1))
-
-    def set_smoothing(self, footprint: torch.Tensor) -> None:
-        """The smoothing filter's variances from each Gaussian's finest pixel footprint (N,),
-        metres per pixel (depth / focal) at the nearest training view that saw it. No-op when
-        the model has no filter."""
-        if self.smoothing_var is not None:
-            self.smoothing_var = 0.2 * footprint.detach().float() ** 2
 
     def colors(self, posed: dict, centres: torch.Tensor) -> torch.Tensor:
         """(C, N, 3) colours seen from camera centres (C, 3): gsplat's SH rule, Σ basis·coeffs
@@ -161,7 +132,7 @@ class LeanAvatarModel(nn.Module):
 
         with torch.no_grad():
             R = quat_to_matrix(self.quats / self.quats.norm(dim=-1, keepdim=True))
-            return GaussianPoser(self.skinning_weights(), self.xyz, R * torch.exp(self.smoothed()[0])[:, None, :],
+            return GaussianPoser(self.skinning_weights(), self.xyz, R * torch.exp(self.log_scales)[:, None, :],
                                  torch.cat([self.sh_dc, self.sh_rest], 1), light=self.light_sh)
 
     def body_transforms(self, poses: torch.Tensor) -> torch.Tensor:
