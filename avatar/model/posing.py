@@ -307,7 +307,6 @@ def _autograd():
     def _vec(t, dtype):
         return wp.from_torch(t.detach().contiguous(), dtype=dtype)
 
-
     class SkinGaussians(torch.autograd.Function):
         @staticmethod
         def forward(ctx, w, xyz, quats, log_scales, transforms, trans):
