@@ -638,7 +638,7 @@ def main(argv: list[str] | None = None) -> int:
         argv_ = sys.argv[1:] if argv is None else argv
         verb = next((a for a in argv_ if not a.startswith("-")), None)
         configure_threads(**THREADS.get(verb, {}))
-    from bridge.errors import Interrupted, UserError  # bridge imports torch
+    from bridge.errors import Interrupted, UserError
 
     parser = build_parser()
     args = parser.parse_args(argv)
