@@ -137,11 +137,15 @@ def test_a_signal_inside_a_finaliser_is_taken_again_after_it(monkeypatch):
         interrupt(15, sys._getframe())
 
     class Finalised:
+        armed = True
+
         def __del__(self):
-            nested()
+            if self.armed:
+                nested()
 
     kept = Finalised()
     kept.__del__()
+    kept.armed = False  # its real finalisation, later, must not signal the test process
     assert sent == [(os.getpid(), 15)]
     with pytest.raises(Interrupted) as e:
         nested()
