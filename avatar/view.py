@@ -135,7 +135,11 @@ class Viewer:
     def __init__(self, entries: list[Entry], body: BodyModel, avatar, server):
         self.entries, self.body, self._avatar, self.server = entries, body, avatar, server
         self.frame, self.playing, self.lock = 0, True, threading.Lock()
-        self.figures = []  # (clip, [mesh handles], offset)
+        self.figures = []  # (clip, [mesh handles, then the path's and caption's], offset)
+        # skinned meshes by (figure number, segmented?), hidden when not on stage and reused:
+        # viser's client (1.1.1) throws while removing a skinned mesh ("Cannot read properties of
+        # null (reading 'remove')"), and the WebGL context it then loses leaves the page blank
+        self._pool = {}
         self.avatar_frames = 0  # avatar images sent (benchmarks/view.py counts them)
         self.played = 0  # frames of playback time that passed, and the updates sent for them
         self.updates = 0
@@ -187,20 +191,28 @@ class Viewer:
     def _show(self) -> None:
         sc = self.server.scene
         for _, handles, _ in self.figures:
-            for h in handles:
+            for h in handles[:self._skinned]:
+                h.visible = False
+            for h in handles[self._skinned:]:
                 h.remove()
         self.figures = []
         clips = self.selection()
         rest = self.body.arrays["rest_joints"]
         # every mesh costs 48 bone messages a frame: with many figures on stage, one mesh each
-        meshes = self._meshes if len(clips) <= SEGMENTED_UP_TO else [self._whole]
+        segmented = len(clips) <= SEGMENTED_UP_TO
+        meshes = self._meshes if segmented else [self._whole]
         self._skinned = len(meshes)
         for k, (clip, dx) in enumerate(clips):
-            handles = []
-            for name, v, f, w, colour in meshes:
-                handles.append(sc.add_mesh_skinned(
-                    f"/figure{k}/{name}", v, f, bone_wxyzs=np.tile([1.0, 0, 0, 0], (24, 1)), bone_positions=rest,
-                    skin_weights=w, color=colour, position=(dx, 0.0, 0.0)))
+            handles = self._pool.get((k, segmented))
+            if handles is None:
+                handles = self._pool[(k, segmented)] = [sc.add_mesh_skinned(
+                    f"/figure{k}/{'segments' if segmented else 'whole'}/{name}", v, f,
+                    bone_wxyzs=np.tile([1.0, 0, 0, 0], (24, 1)), bone_positions=rest, skin_weights=w, color=colour)
+                    for name, v, f, w, colour in meshes]
+            for h in handles:
+                h.position = (dx, 0.0, 0.0)
+                h.visible = True
+            handles = list(handles)
             path = clip.positions[:, 0].copy()
             path[:, 1] = self.floor_y + 0.01
             if len(path) > 1:

@@ -100,6 +100,7 @@ def browser_session(tmp_path):
               "--enable-unsafe-swiftshader", "--window-size=1100,700"):
         options.add_argument(a)
     options.binary_location = CHROMIUM
+    options.set_capability("goog:loggingPrefs", {"browser": "ALL"})
     driver = webdriver.Chrome(service=Service(DRIVER), options=options)
     try:
         driver.get(f"http://127.0.0.1:{port}")
@@ -163,6 +164,9 @@ def test_the_viewer_in_a_real_browser(browser_session, tmp_path):
         if (_colourful(c) >= 400 and np.abs(c - b).mean() > 0.05) or time.time() > deadline:
             break
     assert _colourful(c) >= 400 and np.abs(c - b).mean() > 0.05
+    # the client threw nothing (removing a skinned mesh made viser's throw and lose its WebGL context)
+    errors = [e["message"] for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+    assert not errors, errors
     # playing: two screenshots a second apart differ
     _click(driver, "Play")
     time.sleep(1.0)
