@@ -322,8 +322,7 @@ def _autograd():
             width, height = ctx.dims
             C, N, D = ctx.cols.shape
             if ctx.saved[1].size == 0:
-                grads = [np.zeros((C, N, k), np.float32) for k in (2, 3, 1, D)]
-                grads[2] = grads[2][..., 0]
+                grads = [np.zeros(shape, np.float32) for shape in ((C, N, 2), (C, N, 3), (C, N), (C, N, D))]
                 absgrad = np.zeros((C, N, 2), np.float32)
             else:
                 v_render = np.zeros((C, height, width, D), np.float32) if v_render is None else _np(v_render)

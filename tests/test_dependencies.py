@@ -134,34 +134,35 @@ def test_packages_stay_small_and_layered():
             assert "avatar" not in top, (m, deps)
 
 
+def _run_loading(argv: list[str]) -> tuple[int, list[str]]:
+    """`motion2avatar ARGV` in a fresh interpreter: (exit status, which of torch and warp it loaded)."""
+    import subprocess
+
+    code = ("import sys; from avatar.cli import main; "
+            f"rc = main({argv!r}); print(rc, [m for m in ('torch', 'warp') if m in sys.modules])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    rc, loaded = out.strip().splitlines()[-1].split(" ", 1)
+    return int(rc), ast.literal_eval(loaded)
+
+
 def test_converting_a_motion_to_glb_loads_neither_torch_nor_warp(tmp_path):
     """`import torch` alone takes 2-3 s on these machines, 4x the rest of `convert`: reading a
     motion, the default body and the glTF writer stay numpy-only (torch loads for IK, HumanML3D
     features and fitted avatars, when they run)."""
-    import subprocess
-
     from avatar.demo import procedural_walk
 
     procedural_walk(seconds=1.0, fps=30.0).save(tmp_path / "walk.npz")
-    code = ("import sys; from avatar.cli import main; "
-            f"rc = main(['convert', {str(tmp_path / 'walk.npz')!r}, {str(tmp_path / 'walk.glb')!r}]); "
-            "print(rc, sorted(m for m in ('torch', 'warp') if m in sys.modules))")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip().splitlines()[-1] == "0 []"
+    assert _run_loading(["convert", str(tmp_path / "walk.npz"), str(tmp_path / "walk.glb")]) == (0, [])
     assert (tmp_path / "walk.glb").stat().st_size > 0
 
 
 def test_rendering_the_default_avatar_does_not_load_torch(tmp_path):
     """The default avatar poses and rasterizes in numpy arrays, so `render` with it (video,
     contact sheet, frames) never pays for `import torch`."""
-    import subprocess
-
     from avatar.demo import procedural_walk
 
     procedural_walk(seconds=0.5, fps=30.0).save(tmp_path / "walk.npz")
-    code = ("import sys; from avatar.cli import main; "
-            f"rc = main(['render', {str(tmp_path / 'walk.npz')!r}, '--out', {str(tmp_path / 'sheet.png')!r}, "
-            "'--size', '64']); print(rc, 'torch' in sys.modules)")
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip().splitlines()[-1] == "0 False"
+    rc, loaded = _run_loading(["render", str(tmp_path / "walk.npz"), "--out", str(tmp_path / "sheet.png"),
+                               "--size", "64"])
+    assert rc == 0 and "torch" not in loaded
     assert (tmp_path / "sheet.png").stat().st_size > 0

@@ -145,12 +145,11 @@ class GaussianPoser:
         means = np.empty((self.n, 3), np.float32)
         covs = np.empty((self.n, 3, 3), np.float32)
         colors = np.empty((self.n if self.n_sh else 1, 3), np.float32)
-        trans, eye = (np.asarray(x.tolist() if hasattr(x, "tolist") else x, dtype=np.float64) for x in (trans, eye))
         wp.launch(_pose, dim=(self.n + CHUNK - 1) // CHUNK, device="cpu",
                   inputs=[self._offsets, self._joints, self._weights, self._xyz, self._RS,
                           wp.array(np.ascontiguousarray(A[:, :, :3]), dtype=wp.mat33, device="cpu"),
                           wp.array(np.ascontiguousarray(A[:, :, 3]), dtype=wp.vec3, device="cpu"),
-                          wp.vec3(*trans), wp.vec3(*eye), self._sh, self.n_sh, self._light, self.n_light,
+                          wp.vec3(*map(float, trans)), wp.vec3(*map(float, eye)), self._sh, self.n_sh, self._light, self.n_light,
                           wp.array(means, dtype=wp.vec3, copy=False), wp.array(covs, dtype=wp.mat33, copy=False),
                           wp.array(colors, dtype=wp.vec3, copy=False)])
         if tensor:
