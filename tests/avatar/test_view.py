@@ -25,9 +25,17 @@ DRIVER = shutil.which("chromedriver")
 
 
 def _results(tmp_path: Path) -> Path:
-    """An MDM results file of two different motions (a walk on the spot, a wander)."""
-    a = procedural_walk(seconds=3.0, fps=20.0).joints()[:, :22]
-    b = walk_about(seconds=3.0, fps=20.0).joints()[:, :22]
+    """An MDM results file of two different motions, both on the spot so that they stay in the
+    first framing whatever the frame (the screenshots look at the left of the page only): a
+    walk facing the camera, and a wander turned to face the side."""
+
+    def on_the_spot(joints):
+        joints = joints[:, :22].copy()
+        joints[..., [0, 2]] -= joints[:, :1, [0, 2]]
+        return joints
+
+    a = on_the_spot(procedural_walk(seconds=3.0, fps=20.0).joints())
+    b = on_the_spot(walk_about(seconds=3.0, fps=20.0).joints())[..., [2, 1, 0]] * [1, 1, -1]  # 90° about y
     motion = np.stack([a.transpose(1, 2, 0), b.transpose(1, 2, 0)]).astype(np.float32)
     path = tmp_path / "results.npy"
     np.save(path, {"motion": motion, "text": ["a person walks", "a person wanders"], "lengths": np.array([60, 60]),
@@ -135,8 +143,7 @@ def test_the_viewer_in_a_real_browser(browser_session, tmp_path):
         time.sleep(0.5)
     first = _figure(_shot(driver))
     assert _colourful(first) >= 400, "no figure on the page"
-    # paused at once, near the start: nothing changes (later the wander may stand 2.3 m aside,
-    # outside the first framing)
+    # paused: nothing changes
     _click(driver, "Pause")
     time.sleep(1.0)
     a = _figure(_shot(driver))
