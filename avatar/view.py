@@ -150,6 +150,11 @@ class Viewer:
         self._hidden = False
         sc = server.scene
         sc.set_up_direction("+y")
+        # No environment map: viser's client prefilters its default one in the browser, and with
+        # software WebGL that alone held the first figure back by 12 s (benchmarks/view.py). A
+        # hemisphere light stands in for its ambient part, beside viser's two default lights.
+        sc.configure_environment_map(None)
+        sc.add_light_hemisphere("/ambient", sky_color=(255, 255, 255), ground_color=(120, 110, 100), intensity=2.5)
         # the floor under the feet: the lowest ankle of the first figure's first frame, less the
         # body's ankle height at rest
         first = entries[0].clips[next(iter(entries[0].clips))]

@@ -6,6 +6,8 @@
   own start, is not part of it;
 - all_mode: the 30 motions of ../shared's MDM results: load (read + IK + pose) seconds, and
   playback rate in "All samples" against the motions' fps;
+- page_draws_per_s_playing: animation frames the page draws per second while a figure plays
+  (software WebGL in a 1100×700 window: the browser's side of playback);
 - avatar_view_fps: server images (512², default avatar) reaching the page per second, playing;
 - paused_cpu: the server's CPU (share of one core) over 10 s, paused, page open;
 - memory: the server's peak RSS with the 30 motions on stage.
@@ -52,11 +54,26 @@ def browser(url: str):
 
 
 def colourful(driver) -> int:
+    """Figure-coloured pixels of a screenshot; 0 when the page is too busy drawing to take one
+    within chromedriver's 10 s."""
     import cv2
+    from selenium.common.exceptions import TimeoutException
 
-    img = cv2.imdecode(np.frombuffer(driver.get_screenshot_as_png(), np.uint8), cv2.IMREAD_COLOR)
-    img = img[:, : int(img.shape[1] * 0.62)].astype(int)
+    try:
+        png = driver.get_screenshot_as_png()
+    except TimeoutException:
+        return 0
+    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    # the middle of the scene: the client's software-WebGL notice (top left) and its axes
+    # (bottom left) are colourful too, and were counted as the figure before session 12
+    img = img[:, int(img.shape[1] * 0.3): int(img.shape[1] * 0.68)].astype(int)
     return int(((img.max(-1) - img.min(-1)) > 60).sum())
+
+
+# animation frames the page gets in 3 s, per second: how often software WebGL draws the scene
+DRAWS = """return await new Promise(done => { let n = 0; const t0 = performance.now();
+  function tick() { n++; if (performance.now() - t0 < 3000) requestAnimationFrame(tick); else done(n / 3); }
+  requestAnimationFrame(tick); });"""
 
 
 def start_to_first_frame(motion: Path) -> dict:
@@ -82,8 +99,9 @@ def start_to_first_frame(motion: Path) -> dict:
             "page_to_figure_s": round(t2 - t1, 2), "browser_launch_s": round(launch, 2)}
 
 
-def in_process(paths, all_samples: bool):
-    """Serve in this process; returns (viewer, driver, load seconds)."""
+def in_process(paths, all_samples: bool, wait_s: float = 120.0):
+    """Serve in this process; returns (viewer, driver, load seconds, seconds from the page's
+    load to the figures drawn, None when they were not within `wait_s`)."""
     from avatar.model.default import build_default_avatar
     from avatar.view import serve
 
@@ -100,10 +118,13 @@ def in_process(paths, all_samples: bool):
     if all_samples:
         viewer.all.value = True
         viewer._reselect()
+    t1 = time.perf_counter()
     d = browser(f"http://127.0.0.1:{p}")
     while colourful(d) < 400:
+        if time.perf_counter() - t1 > wait_s:
+            return viewer, d, load, None
         time.sleep(0.1)
-    return viewer, d, load
+    return viewer, d, load, round(time.perf_counter() - t1, 1)
 
 
 def main():
@@ -111,22 +132,26 @@ def main():
 
     tmp = Path("/tmp/m2a-view-bench")
     tmp.mkdir(exist_ok=True)
-    np.save(tmp / "walk.npy", procedural_walk(seconds=10, fps=30).joints()[:, :22].astype(np.float32))
+    walk = procedural_walk(seconds=10, fps=30).joints()[:, :22]
+    walk[..., [0, 2]] -= walk[:, :1, [0, 2]]  # on the spot: in the middle of the page at every frame
+    np.save(tmp / "walk.npy", walk.astype(np.float32))
     for _ in range(3):
         print(json.dumps({"bench": "view", **start_to_first_frame(tmp / "walk.npy")}), flush=True)
     if SHARED.exists():
-        viewer, d, load = in_process([SHARED], all_samples=True)
+        viewer, d, load, shown = in_process([SHARED], all_samples=True)
         p0, u0, t0 = viewer.played, viewer.updates, time.perf_counter()
         time.sleep(5)
         dt = time.perf_counter() - t0
-        print(json.dumps({"bench": "view", "all_mode_figures": len(viewer.figures), "load_s": round(load, 2),
+        print(json.dumps({"bench": "view", "all_mode_figures": len(viewer.figures), "load_s": round(load, 2), "page_to_figures_s": shown,
                           "playback_frames_per_s": round((viewer.played - p0) / dt, 1),
                           "poses_sent_per_s": round((viewer.updates - u0) / dt, 1), "motion_fps": viewer.fps,
                           "peak_rss_gb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2)}),
               flush=True)
         d.quit()
         viewer.stop.set()
-    viewer, d, _ = in_process([tmp / "walk.npy"], all_samples=False)
+    viewer, d, _, _ = in_process([tmp / "walk.npy"], all_samples=False)
+    time.sleep(3)
+    print(json.dumps({"bench": "view", "page_draws_per_s_playing": round(d.execute_script(DRAWS), 1)}), flush=True)
     viewer.avatar_view.value = True
     time.sleep(2)
     n0, t0 = viewer.avatar_frames, time.perf_counter()

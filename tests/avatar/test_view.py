@@ -68,8 +68,10 @@ def test_a_port_in_use_is_named(tmp_path, capsys):
 
 
 def _figure(png: np.ndarray) -> np.ndarray:
-    """The scene's part of a screenshot, without the GUI panel on the right."""
-    return png[:, : int(png.shape[1] * 0.62)].astype(float)
+    """The middle of the scene, where the figure stands: not the GUI panel on the right, nor
+    the client's software-WebGL notice (top left) or axes (bottom left), which are colourful too."""
+    w = png.shape[1]
+    return png[:, int(w * 0.3): int(w * 0.68)].astype(float)
 
 
 def _colourful(img: np.ndarray) -> int:
