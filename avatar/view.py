@@ -297,8 +297,14 @@ class Viewer:
         self.follow = False
 
     def _reselect(self) -> None:
+        """Show the new selection; a stage with more or fewer figures is framed anew on every
+        page (the user's own orbit is kept while the count stays, as between samples)."""
         with self.lock:
+            before = len(self.figures)
             self._show()
+            if len(self.figures) != before:
+                for client in self.server.get_clients().values():
+                    self._frame_camera(client, "follow" if self.follow else "front")
 
     def _connect(self, client) -> None:
         client.camera.up_direction = (0.0, 1.0, 0.0)

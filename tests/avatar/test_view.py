@@ -242,3 +242,46 @@ def test_avatar_view_and_render_video_from_a_camera(tmp_path):
         viewer.stop.set()
     finally:
         server.stop()
+
+
+def test_a_new_stage_is_framed_and_a_new_sample_keeps_the_users_camera(tmp_path):
+    """"All samples" puts more figures on stage: every page's camera is framed on them; picking
+    another sample leaves the camera where the user orbited it."""
+    import contextlib
+
+    import viser
+
+    from avatar.body import BodyModel
+    from avatar.view import Viewer, load_entries
+
+    class Camera:
+        def __init__(self):
+            self.positions = []
+
+        def __setattr__(self, name, value):
+            if name == "position":
+                self.positions.append(value)
+            object.__setattr__(self, name, value)
+
+    class Client:
+        camera = Camera()
+
+        def atomic(self):
+            return contextlib.nullcontext()
+
+    body = BodyModel.default()
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    try:
+        viewer = Viewer(load_entries([_results(tmp_path)], body), body, None, server)
+        viewer.playing = False
+        client = Client()
+        server.get_clients = lambda: {1: client}
+        viewer.sample.value = "1"
+        viewer._reselect()
+        assert client.camera.positions == []
+        viewer.all.value = True
+        viewer._reselect()
+        assert len(viewer.figures) == 2 and client.camera.positions[-1] == viewer._framing("front")[1]
+        viewer.stop.set()
+    finally:
+        server.stop()
