@@ -142,7 +142,8 @@ def main():
         p0, u0, t0 = viewer.played, viewer.updates, time.perf_counter()
         time.sleep(5)
         dt = time.perf_counter() - t0
-        print(json.dumps({"bench": "view", "all_mode_figures": len(viewer.figures), "load_s": round(load, 2), "page_to_figures_s": shown,
+        print(json.dumps({"bench": "view", "all_mode_figures": len(viewer.figures), "load_s": round(load, 2),
+                          "page_to_figures_s": shown,
                           "playback_frames_per_s": round((viewer.played - p0) / dt, 1),
                           "poses_sent_per_s": round((viewer.updates - u0) / dt, 1), "motion_fps": viewer.fps,
                           "peak_rss_gb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2)}),

@@ -26,8 +26,8 @@ DRIVER = shutil.which("chromedriver")
 
 def _results(tmp_path: Path) -> Path:
     """An MDM results file of two different motions, both on the spot so that they stay in the
-    first framing whatever the frame (the screenshots look at the left of the page only): a
-    walk facing the camera, and a wander turned to face the side."""
+    first framing whatever the frame (the screenshots look at the middle of the page only): a
+    walk, and a wander turned a quarter about the vertical."""
 
     def on_the_spot(joints):
         joints = joints[:, :22].copy()
