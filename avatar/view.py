@@ -5,7 +5,8 @@ of the package: it is small (pure Python plus a prebuilt client) and the viewer 
 else. What the page shows:
 
 - each motion as the body's skinned mesh, one mesh per segment coloured like the default
-  avatar, posed in the browser: every frame sends 24 bone transforms per figure, not vertices;
+  avatar, posed in the browser: every frame sends 24 bone transforms per figure, not vertices
+  (more than three figures on stage are drawn as one decimated mesh each);
 - with "Avatar view" on, the avatar as our renderer draws it: splat_cpu renders the current
   frame from the browser's camera on the server and the page shows it as a JPEG background
   image (the meshes hide meanwhile);
@@ -39,6 +40,7 @@ from avatar.body.motion import body_trans
 
 SPACING = 1.2  # metres between figures side by side
 SEGMENTED_UP_TO = 3  # figures drawn as one mesh per coloured segment; more on stage get one mesh each
+CROWD_FACES = 3000  # faces of that one mesh (the body has 13,776-27,420)
 AVATAR_SIZE = 512  # the avatar view's longer side, pixels
 
 
@@ -113,6 +115,21 @@ def _segment_meshes(body: BodyModel):
     return out
 
 
+def _crowd_mesh(body: BodyModel):
+    """The body as one mesh of CROWD_FACES faces, for stages of many figures: (name, vertices,
+    faces, skin weights, colour 0-255). Quadric edge collapses (fast-simplification); each new
+    vertex takes the skin weights of the body's vertex nearest to it. With software WebGL 30
+    full bodies drew 0.33 times a second, 30 of these about once (benchmarks/view.py)."""
+    import fast_simplification
+    from scipy.spatial import cKDTree
+
+    v, f, w = body.arrays["v_template"], body.arrays["faces"], body.arrays["weights"]
+    v2, f2 = fast_simplification.simplify(v.astype(np.float64), f.astype(np.int64), target_count=CROWD_FACES)
+    nearest = cKDTree(v).query(v2)[1]
+    colour = tuple(int(round(255 * c)) for c in SEGMENT_COLOURS["upper_clothing"])
+    return "body", v2.astype(np.float32), f2.astype(np.int64), w[nearest], colour
+
+
 def camera_matrices(position, wxyz, fov: float, width: int, height: int):
     """viser's camera (camera-to-world pose in OpenCV axes, vertical fov in radians) as our
     world-to-camera 4×4 and pinhole K at width × height."""
@@ -145,8 +162,7 @@ class Viewer:
         self.updates = 0
         self.stop = threading.Event()
         self._meshes = _segment_meshes(body)
-        self._whole = ("body", body.arrays["v_template"], body.arrays["faces"], body.arrays["weights"],
-                       tuple(int(round(255 * c)) for c in SEGMENT_COLOURS["upper_clothing"]))
+        self._crowd = None  # made when a crowd is first on stage
         self._hidden = False
         sc = server.scene
         sc.set_up_direction("+y")
@@ -164,10 +180,8 @@ class Viewer:
                     position=(0.0, self.floor_y, 0.0))
         self._gui()
         self._show()
-        # every new page starts framed from the front (the client applies this on connecting)
-        cam = server.initial_camera
-        cam.up = (0.0, 1.0, 0.0)
-        cam.look_at, cam.position = self._framing("front")
+        server.initial_camera.up = (0.0, 1.0, 0.0)
+        self._frame_new_pages()
         server.on_client_connect(self._connect)
         self._threads = [threading.Thread(target=self._play, daemon=True),
                          threading.Thread(target=self._avatar_loop, daemon=True)]
@@ -203,9 +217,12 @@ class Viewer:
         self.figures = []
         clips = self.selection()
         rest = self.body.arrays["rest_joints"]
-        # every mesh costs 48 bone messages a frame: with many figures on stage, one mesh each
+        # every mesh costs 48 bone messages a frame, every triangle a software WebGL's time: with
+        # many figures on stage, one lighter mesh each
         segmented = len(clips) <= SEGMENTED_UP_TO
-        meshes = self._meshes if segmented else [self._whole]
+        if not segmented and self._crowd is None:
+            self._crowd = _crowd_mesh(self.body)
+        meshes = self._meshes if segmented else [self._crowd]
         self._skinned = len(meshes)
         for k, (clip, dx) in enumerate(clips):
             handles = self._pool.get((k, segmented))
@@ -303,8 +320,15 @@ class Viewer:
             before = len(self.figures)
             self._show()
             if len(self.figures) != before:
+                self._frame_new_pages()
                 for client in self.server.get_clients().values():
                     self._frame_camera(client, "follow" if self.follow else "front")
+
+    def _frame_new_pages(self) -> None:
+        """Every page that opens from now on starts framed on the stage from the front (the
+        client applies viser's initial camera on connecting)."""
+        cam = self.server.initial_camera
+        cam.look_at, cam.position = self._framing("front")
 
     def _connect(self, client) -> None:
         client.camera.up_direction = (0.0, 1.0, 0.0)

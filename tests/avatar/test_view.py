@@ -244,9 +244,9 @@ def test_avatar_view_and_render_video_from_a_camera(tmp_path):
         server.stop()
 
 
-def test_a_new_stage_is_framed_and_a_new_sample_keeps_the_users_camera(tmp_path):
-    """"All samples" puts more figures on stage: every page's camera is framed on them; picking
-    another sample leaves the camera where the user orbited it."""
+def test_a_new_stage_is_framed_and_a_new_sample_keeps_the_users_camera(tmp_path, monkeypatch):
+    """"All samples" puts more figures on stage: every page's camera, and those of pages opened
+    later, are framed on them; picking another sample leaves the camera where the user orbited it."""
     import contextlib
 
     import viser
@@ -269,11 +269,13 @@ def test_a_new_stage_is_framed_and_a_new_sample_keeps_the_users_camera(tmp_path)
         def atomic(self):
             return contextlib.nullcontext()
 
+    monkeypatch.setattr("avatar.view.SPACING", 5.0)  # two figures then need a wider framing than one
     body = BodyModel.default()
     server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
     try:
         viewer = Viewer(load_entries([_results(tmp_path)], body), body, None, server)
         viewer.playing = False
+        one = np.array(server.initial_camera.position)
         client = Client()
         server.get_clients = lambda: {1: client}
         viewer.sample.value = "1"
@@ -282,6 +284,29 @@ def test_a_new_stage_is_framed_and_a_new_sample_keeps_the_users_camera(tmp_path)
         viewer.all.value = True
         viewer._reselect()
         assert len(viewer.figures) == 2 and client.camera.positions[-1] == viewer._framing("front")[1]
+        two = np.array(server.initial_camera.position)  # for pages opened later
+        assert np.allclose(two, viewer._framing("front")[1]) and np.linalg.norm(two - one) > 1.0
         viewer.stop.set()
     finally:
         server.stop()
+
+
+def test_the_crowd_mesh_poses_like_the_body():
+    """Figures of a crowd ("All samples") are a decimated body: posed, it stays on the body's
+    posed surface."""
+    from scipy.spatial import cKDTree
+
+    from avatar.body import BodyModel
+    from avatar.view import CROWD_FACES, _crowd_mesh
+
+    body = BodyModel.default()
+    _, v, f, w, _ = _crowd_mesh(body)
+    assert len(f) <= CROWD_FACES and f.max() < len(v) and np.allclose(w.sum(1), 1, atol=1e-5)
+    A = body.transforms(np.random.default_rng(0).normal(0, 0.5, (1, 24, 3)))[0]
+
+    def posed(vertices, weights):
+        T = np.einsum("vj,jab->vab", weights, A)
+        return np.einsum("vab,vb->va", T[:, :3, :3], vertices) + T[:, :3, 3]
+
+    d = cKDTree(posed(body.arrays["v_template"], body.arrays["weights"])).query(posed(v, w))[0]
+    assert np.percentile(d, 95) < 0.015 and d.max() < 0.03
