@@ -99,6 +99,11 @@ def load_entries(paths, body: BodyModel, **options) -> list[Entry]:
     return entries
 
 
+def _rgb255(segment: str) -> tuple:
+    """A segment's colour as viser takes it, 0-255 integers."""
+    return tuple(int(round(255 * c)) for c in SEGMENT_COLOURS[segment])
+
+
 def _segment_meshes(body: BodyModel):
     """Per segment (name, vertices, faces, skin weights, colour 0-255): the body split so each
     mesh has one colour, vertices re-indexed to those its faces use."""
@@ -110,8 +115,7 @@ def _segment_meshes(body: BodyModel):
         if not len(faces):
             continue
         used, inverse = np.unique(faces, return_inverse=True)
-        colour = tuple(int(round(255 * c)) for c in SEGMENT_COLOURS[name])
-        out.append((name, v[used], inverse.reshape(-1, 3), w[used], colour))
+        out.append((name, v[used], inverse.reshape(-1, 3), w[used], _rgb255(name)))
     return out
 
 
@@ -126,8 +130,7 @@ def _crowd_mesh(body: BodyModel):
     v, f, w = body.arrays["v_template"], body.arrays["faces"], body.arrays["weights"]
     v2, f2 = fast_simplification.simplify(v.astype(np.float64), f.astype(np.int64), target_count=CROWD_FACES)
     nearest = cKDTree(v).query(v2)[1]
-    colour = tuple(int(round(255 * c)) for c in SEGMENT_COLOURS["upper_clothing"])
-    return "body", v2.astype(np.float32), f2.astype(np.int64), w[nearest], colour
+    return "body", v2.astype(np.float32), f2, w[nearest], _rgb255("upper_clothing")
 
 
 def camera_matrices(position, wxyz, fov: float, width: int, height: int):

@@ -149,7 +149,8 @@ class GaussianPoser:
                   inputs=[self._offsets, self._joints, self._weights, self._xyz, self._RS,
                           wp.array(np.ascontiguousarray(A[:, :, :3]), dtype=wp.mat33, device="cpu"),
                           wp.array(np.ascontiguousarray(A[:, :, 3]), dtype=wp.vec3, device="cpu"),
-                          wp.vec3(*map(float, trans)), wp.vec3(*map(float, eye)), self._sh, self.n_sh, self._light, self.n_light,
+                          wp.vec3(*map(float, trans)), wp.vec3(*map(float, eye)),
+                          self._sh, self.n_sh, self._light, self.n_light,
                           wp.array(means, dtype=wp.vec3, copy=False), wp.array(covs, dtype=wp.mat33, copy=False),
                           wp.array(colors, dtype=wp.vec3, copy=False)])
         if tensor:
