@@ -455,10 +455,15 @@ class Viewer:
 
 
 def check_port(host: str, port: int) -> None:
-    """UsageError naming --port when the port cannot be bound (viser would pick another)."""
+    """UsageError naming --port when the port cannot be bound (viser would pick another). The
+    probe binds as the server will (asyncio sets SO_REUSEADDR on POSIX): connections of the
+    last `view` on this port, closed but in TIME_WAIT, do not hold it; a listener does."""
+    import os
     import socket
 
     with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+        if os.name == "posix":
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind((host, port))
         except OSError as e:

@@ -67,6 +67,25 @@ def test_a_port_in_use_is_named(tmp_path, capsys):
     assert len(err) == 1 and f"--port {port}" in err[0]
 
 
+def test_the_port_of_a_view_just_stopped_can_be_used_again():
+    # a server that closed its connections first leaves them in TIME_WAIT on its port for a
+    # minute: running `view` again at once, on the same (default) port, must work. The listener
+    # is made as asyncio makes viser's (SO_REUSEADDR, which its connections inherit).
+    from avatar.view import check_port
+
+    with socket.socket() as listener:
+        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        listener.bind(("127.0.0.1", 0))
+        listener.listen()
+        port = listener.getsockname()[1]
+        client = socket.create_connection(("127.0.0.1", port))
+        served, _ = listener.accept()
+        served.close()
+        time.sleep(0.05)
+        client.close()
+    check_port("127.0.0.1", port)
+
+
 def _figure(png: np.ndarray) -> np.ndarray:
     """The middle of the scene, where the figure stands: not the GUI panel on the right, nor
     the client's software-WebGL notice (top left) or axes (bottom left), which are colourful too."""
