@@ -1,9 +1,11 @@
 """The viewer's figures in a real headless Chromium (software WebGL), one JSON line each.
 
-- start_to_first_frame_s: `motion2avatar view` launched (kernels compiled) -> the figure on the
-  page of a browser that was already running, as a user's is (split into the command's start
-  to its URL, and the page's load to the figure drawn); browser_launch_s, headless Chromium's
-  own start, is not part of it;
+- start_to_first_frame_s: `motion2avatar view` launched (kernels compiled) -> the first frame
+  the browser composites with the figure in it, by the browser's own frame times (CDP
+  screencast), split into the command's start to its URL and the page's navigation to that
+  frame. "first_visit": the first page of the viewer in a browser that was already running (its
+  launch, browser_launch_s, is not counted); "repeat_visit": `view` run again on the same port
+  and the page opened again in that browser, as when the day's next samples are looked at;
 - all_mode: the 30 motions of ../shared's MDM results: load (read + IK + pose) seconds, and
   playback rate in "All samples" against the motions' fps;
 - page_draws_per_s_playing: animation frames the page draws per second while a figure plays
@@ -53,21 +55,56 @@ def browser(url: str):
     return d
 
 
-def colourful(driver) -> int:
-    """Figure-coloured pixels of a screenshot; 0 when the page is too busy drawing to take one
-    within chromedriver's 10 s."""
-    import cv2
-    from selenium.common.exceptions import TimeoutException
-
-    try:
-        png = driver.get_screenshot_as_png()
-    except TimeoutException:
-        return 0
-    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
-    # the middle of the scene: the client's software-WebGL notice (top left) and its axes
-    # (bottom left) are colourful too, and were counted as the figure before session 12
+def figure_pixels(img: np.ndarray) -> int:
+    """Figure-coloured pixels of a BGR page image: saturated ones in the middle of the scene
+    (the client's software-WebGL notice, top left, and its axes, bottom left, are colourful too,
+    and were counted as the figure before session 12)."""
     img = img[:, int(img.shape[1] * 0.3): int(img.shape[1] * 0.68)].astype(int)
     return int(((img.max(-1) - img.min(-1)) > 60).sum())
+
+
+def first_figure_frame(driver, url: str, timeout: float = 60.0, pixels: int = 400) -> tuple[float, float] | None:
+    """Navigate `driver`'s tab to `url`; (wall time of the navigation, seconds from it to the
+    first frame the browser composited with the figure: `pixels` figure_pixels), None when
+    none within `timeout`.
+
+    The frames come from a screencast on a DevTools connection of our own beside chromedriver's,
+    each with its swap time. A screenshot cannot time this: it asks the page for a new frame,
+    and a page busy compiling shaders took 3-6 s to give one (the figures before session 13
+    include that wait)."""
+    import base64
+    import urllib.request
+
+    import cv2
+    from websockets.sync.client import connect
+
+    devtools = driver.capabilities["goog:chromeOptions"]["debuggerAddress"]
+    with urllib.request.urlopen(f"http://{devtools}/json") as r:
+        page = next(t for t in json.load(r) if t["type"] == "page")
+    with connect(page["webSocketDebuggerUrl"], max_size=None) as ws:
+        ids = iter(range(1, 1 << 30))
+
+        def send(method, **params):
+            ws.send(json.dumps({"id": next(ids), "method": method, "params": params}))
+
+        send("Page.enable")
+        send("Page.startScreencast", format="jpeg", quality=80)
+        t_nav = time.time()
+        send("Page.navigate", url=url)
+        while (left := timeout - (time.time() - t_nav)) > 0:
+            try:
+                m = json.loads(ws.recv(timeout=left))
+            except TimeoutError:
+                break
+            if m.get("method") != "Page.screencastFrame":
+                continue
+            frame = m["params"]
+            send("Page.screencastFrameAck", sessionId=frame["sessionId"])
+            img = cv2.imdecode(np.frombuffer(base64.b64decode(frame["data"]), np.uint8), cv2.IMREAD_COLOR)
+            if frame["metadata"]["timestamp"] > t_nav and figure_pixels(img) >= pixels:
+                send("Page.stopScreencast")
+                return t_nav, frame["metadata"]["timestamp"] - t_nav
+    return None
 
 
 # animation frames the page gets in 3 s, per second: how often software WebGL draws the scene
@@ -76,32 +113,47 @@ DRAWS = """return await new Promise(done => { let n = 0; const t0 = performance.
   requestAnimationFrame(tick); });"""
 
 
-def start_to_first_frame(motion: Path) -> dict:
+def start_to_first_frame(motion: Path, visits: int = 3) -> list[dict]:
+    """One browser, launched and left to settle as a user's is; `visits` times: `view` started
+    on the same port, the page opened, its first figure frame timed, the server stopped with
+    Ctrl-C and the tab left (about:blank), as a user moves on to the next motion."""
+    import signal
+
     p = port()
     t = time.perf_counter()
     d = browser("about:blank")
     launch = time.perf_counter() - t
     time.sleep(3.0)  # a user's browser is not starting up beside the command
-    t0 = time.perf_counter()
-    proc = subprocess.Popen([sys.executable, "-m", "avatar.cli", "view", str(motion), "--port", str(p)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    while "motion2avatar view: http" not in proc.stdout.readline():
-        pass
-    t1 = time.perf_counter()
-    d.get(f"http://127.0.0.1:{p}")
-    while colourful(d) < 400:
-        time.sleep(0.05)
-    t2 = time.perf_counter()
+    out = []
+    for visit in range(visits):
+        t0 = time.time()
+        proc = subprocess.Popen([sys.executable, "-m", "avatar.cli", "view", str(motion), "--port", str(p)],
+                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        while "motion2avatar view: http" not in proc.stdout.readline():
+            if proc.poll() is not None:
+                raise RuntimeError(f"view exited with {proc.returncode}: {proc.stdout.read()}")
+        t1 = time.time()
+        shown = first_figure_frame(d, f"http://127.0.0.1:{p}")
+        row = {"visit": "first_visit" if visit == 0 else "repeat_visit", "start_to_url_s": round(t1 - t0, 2),
+               "browser_launch_s": round(launch, 2)}
+        if shown is None:
+            row["start_to_first_frame_s"] = None
+        else:
+            t_nav, seconds = shown
+            row.update(start_to_first_frame_s=round(t_nav + seconds - t0, 2), page_to_figure_s=round(seconds, 2))
+        out.append(row)
+        time.sleep(2.0)
+        proc.send_signal(signal.SIGINT)
+        proc.wait()
+        d.get("about:blank")
+        time.sleep(1.0)
     d.quit()
-    proc.terminate()
-    proc.wait()
-    return {"start_to_first_frame_s": round(t2 - t0, 2), "start_to_url_s": round(t1 - t0, 2),
-            "page_to_figure_s": round(t2 - t1, 2), "browser_launch_s": round(launch, 2)}
+    return out
 
 
 def in_process(paths, all_samples: bool, wait_s: float = 120.0):
     """Serve in this process; returns (viewer, driver, load seconds, seconds from the page's
-    load to the figures drawn, None when they were not within `wait_s`)."""
+    navigation to the first frame with the figures, None when there was none within `wait_s`)."""
     from avatar.model.default import build_default_avatar
     from avatar.view import serve
 
@@ -118,13 +170,10 @@ def in_process(paths, all_samples: bool, wait_s: float = 120.0):
     if all_samples:
         viewer.all.value = True
         viewer._reselect()
-    t1 = time.perf_counter()
-    d = browser(f"http://127.0.0.1:{p}")
-    while colourful(d) < 400:
-        if time.perf_counter() - t1 > wait_s:
-            return viewer, d, load, None
-        time.sleep(0.1)
-    return viewer, d, load, round(time.perf_counter() - t1, 1)
+    d = browser("about:blank")
+    # framed to hold 30 figures 1.2 m apart, each is a few pixels wide: 30 of them make about 400
+    shown = first_figure_frame(d, f"http://127.0.0.1:{p}", timeout=wait_s, pixels=200 if all_samples else 400)
+    return viewer, d, load, None if shown is None else round(shown[1], 1)
 
 
 def main():
@@ -136,7 +185,8 @@ def main():
     walk[..., [0, 2]] -= walk[:, :1, [0, 2]]  # on the spot: in the middle of the page at every frame
     np.save(tmp / "walk.npy", walk.astype(np.float32))
     for _ in range(3):
-        print(json.dumps({"bench": "view", **start_to_first_frame(tmp / "walk.npy")}), flush=True)
+        for row in start_to_first_frame(tmp / "walk.npy"):
+            print(json.dumps({"bench": "view", **row}), flush=True)
     if SHARED.exists():
         viewer, d, load, shown = in_process([SHARED], all_samples=True)
         p0, u0, t0 = viewer.played, viewer.updates, time.perf_counter()
@@ -154,7 +204,7 @@ def main():
     time.sleep(3)
     print(json.dumps({"bench": "view", "page_draws_per_s_playing": round(d.execute_script(DRAWS), 1)}), flush=True)
     viewer.avatar_view.value = True
-    time.sleep(2)
+    time.sleep(5)  # the first seconds come slower (14.3 images/s, then 15.6-15.8 in a run alone)
     n0, t0 = viewer.avatar_frames, time.perf_counter()
     time.sleep(10)
     fps = (viewer.avatar_frames - n0) / (time.perf_counter() - t0)
