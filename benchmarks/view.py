@@ -41,7 +41,8 @@ def port() -> int:
         return s.getsockname()[1]
 
 
-def browser(url: str):
+def browser():
+    """Headless Chromium with software WebGL, on an empty tab (first_figure_frame navigates it)."""
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
 
@@ -51,7 +52,7 @@ def browser(url: str):
         o.add_argument(a)
     o.binary_location = shutil.which("chromium")
     d = webdriver.Chrome(service=Service(shutil.which("chromedriver")), options=o)
-    d.get(url)
+    d.get("about:blank")
     return d
 
 
@@ -121,7 +122,7 @@ def start_to_first_frame(motion: Path, visits: int = 3) -> list[dict]:
 
     p = port()
     t = time.perf_counter()
-    d = browser("about:blank")
+    d = browser()
     launch = time.perf_counter() - t
     time.sleep(3.0)  # a user's browser is not starting up beside the command
     out = []
@@ -170,7 +171,7 @@ def in_process(paths, all_samples: bool, wait_s: float = 120.0):
     if all_samples:
         viewer.all.value = True
         viewer._reselect()
-    d = browser("about:blank")
+    d = browser()
     # framed to hold 30 figures 1.2 m apart, each is a few pixels wide: 30 of them make about 400
     shown = first_figure_frame(d, f"http://127.0.0.1:{p}", timeout=wait_s, pixels=200 if all_samples else 400)
     return viewer, d, load, None if shown is None else round(shown[1], 1)
