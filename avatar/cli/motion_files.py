@@ -1,0 +1,131 @@
+"""Verbs on motion files: ``info``, ``convert`` and ``mesh``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from avatar.cli import options as opt
+
+
+def add_verbs(verbs) -> None:
+    info = verbs.add_parser("info", help="describe a motion file (format, frames, fps, samples, prompt)",
+                            description="Describe a motion file: format, frames, fps, samples x repetitions, prompt.")
+    info.add_argument("input", metavar="IN", help="motion file (.npy, .npz, .pkl, .bvh)")
+    info.set_defaults(run=cmd_info)
+
+    conv = verbs.add_parser(
+        "convert", help="convert a motion to AMASS .npz, AIST++ .pkl, .bvh, or an animated .glb / .fbx",
+        description="Read any supported motion (MDM results.npy, HumanML3D features, joint arrays, "
+                    "6D rotations, AMASS, AIST++, BVH), solve SMPL poses where it holds only joint "
+                    "positions, and write it by OUT's extension: .npz (AMASS), .pkl (AIST++), .bvh, or "
+                    "an animated, skinned body: .glb (glTF 2.0, for Blender, Unity, Unreal, three.js) "
+                    "or .fbx (through Blender: pip install 'motion2avatar[fbx]').")
+    conv.add_argument("input", metavar="IN", help="motion file")
+    conv.add_argument("output", metavar="OUT", help="output file: .npz, .pkl, .bvh, .glb or .fbx")
+    opt.motion_options(conv)
+    conv.add_argument("--fps", type=opt.fps, help="resample the output to this frame rate (default: keep the input's)")
+    opt.body_option(conv)
+    conv.add_argument("--betas", metavar="B0,B1,...", help=".glb/.fbx: shape coefficients of an SMPL --body "
+                                                          "(default: the motion's own, else the mean shape)")
+    conv.add_argument("--all", action="store_true", help=".glb/.fbx of an MDM results file: one animation per "
+                                                         "(sample, repetition), named by its prompt, in one file")
+    conv.set_defaults(run=cmd_convert)
+
+    mesh = verbs.add_parser(
+        "mesh", help="write posed body meshes of a motion (.obj, .ply, .glb, or a folder)",
+        description="Pose a body with a motion and write meshes with trimesh: OUT with a mesh "
+                    "extension (.obj, .ply, .glb) gets one frame (--frame, default 0); any other "
+                    "OUT is a folder that gets every frame as %%06d.ply.")
+    mesh.add_argument("input", metavar="MOTION", help="motion file")
+    mesh.add_argument("--out", required=True, metavar="OUT", help="mesh file or folder")
+    mesh.add_argument("--frame", type=int, help="frame index (default: 0 for a file, all for a folder)")
+    opt.body_option(mesh)
+    opt.motion_options(mesh)
+    mesh.set_defaults(run=cmd_mesh)
+
+
+def cmd_info(args) -> int:
+    from bridge.formats import describe
+
+    print(json.dumps(describe(args.input), indent=2))
+    return 0
+
+
+def cmd_convert(args) -> int:
+    from bridge.errors import UsageError
+    from bridge.formats import save_motion
+
+    from bridge.motion import WRITERS
+
+    suffix = Path(args.output).suffix.lower()
+    animated = suffix in (".glb", ".fbx")
+    if not animated and suffix not in WRITERS:  # before reading and solving the input
+        raise UsageError(f"{args.output}: cannot write extension {Path(args.output).suffix!r}; expected .npz (AMASS), "
+                         ".pkl (AIST++), .bvh, .glb or .fbx")
+    if not animated and (args.all or args.betas or args.body != "default"):
+        raise UsageError("--all, --betas and --body go with an animated output (.glb or .fbx)")
+    if animated:
+        return _convert_animated(args)
+    motion = opt.load(args)
+    if args.fps:
+        motion = motion.resample(args.fps)
+    save_motion(motion, args.output, inputs=[args.input])
+    print(f"wrote {args.output}: {motion.num_frames} frames at {motion.fps:g} fps"
+          + (f" ('{motion.text}')" if motion.text else ""))
+    return 0
+
+
+def _convert_animated(args) -> int:
+    """MOTION -> .glb / .fbx: the motion (or with --all every MDM sample) on the body."""
+    from avatar.export.gltf import save_animation
+    from bridge.errors import UsageError
+    from bridge.formats import mdm_layout
+    from bridge.outputs import check_file_target
+
+    inputs = [args.input, None if args.body == "default" else args.body]
+    check_file_target(args.output, inputs)  # before reading and solving
+    if Path(args.output).exists():
+        raise UsageError(f"{args.output}: exists; remove it or name another output")
+    body = opt.body(args)
+    rest = body.arrays["rest_joints"]
+    layout = mdm_layout(args.input) if args.all else None
+    if args.all and layout is None:
+        raise UsageError(f"--all: {args.input} is not an MDM results file")
+    picks = [(args.sample, args.repetition)] if layout is None else [
+        (s, r) for r in range(layout[1]) for s in range(layout[0])]
+    motions = []
+    for s, r in picks:
+        args.sample, args.repetition = s, r
+        m = opt.load(args, rest)
+        if args.fps:
+            m = m.resample(args.fps)
+        name = m.text or Path(args.input).stem
+        motions.append((f"{name} (sample {s}, repetition {r})" if layout is not None else name, m))
+    betas = None
+    if args.betas:
+        try:
+            betas = [float(b) for b in args.betas.split(",")]
+        except ValueError:
+            raise UsageError(f"--betas: expected comma-separated numbers, got {args.betas!r}") from None
+    elif motions[0][1].betas is not None and body.num_betas:
+        betas = motions[0][1].betas[:body.num_betas]
+    if betas is not None and not body.num_betas:
+        raise UsageError(f"--betas: {body.name} has no shape space (an SMPL --body has)")
+    out = save_animation(motions, body, args.output, betas, inputs)
+    frames = sum(m.num_frames for _, m in motions)
+    print(f"wrote {out}: {len(motions)} animation{'s' if len(motions) > 1 else ''}, {frames} frames at "
+          f"{motions[0][1].fps:g} fps on {body.name}")
+    return 0
+
+
+def cmd_mesh(args) -> int:
+    from avatar.export import save_meshes
+    from bridge.outputs import check_not_input
+
+    check_not_input(args.out, [args.input, None if args.body == "default" else args.body])
+    motion = opt.load(args)
+    written = save_meshes(motion, opt.body(args), args.out, args.frame)
+    where = written[0] if len(written) == 1 else f"{args.out} ({len(written)} frames)"
+    print(f"wrote {where}")
+    return 0
