@@ -55,8 +55,8 @@ from bridge.motion import Z_UP_TO_Y_UP, Motion, change_frame, check_array, save_
 from bridge.rotations import rot6d_to_axis_angle
 from bridge.humanml3d import KIT_FPS, KIT_JOINTS, kit_to_smpl_joints
 from bridge.safe_pickle import load_npy, load_npz, load_pickle
-from bridge.skeleton import (NUM_JOINTS, UNITS, UP_TO_Y, body_height, bone_lengths, degenerate_bones, infer_units,
-                             infer_up)
+from bridge.skeleton import (NEUTRAL_REST_JOINTS, NUM_JOINTS, PARENTS, UNITS, UP_TO_Y, body_height, bone_lengths,
+                             degenerate_bones, infer_units, infer_up)
 
 __all__ = ["load_motion", "save_motion", "describe", "mdm_layout", "FORMATS", "LAYOUTS", "change_frame"]
 
@@ -381,12 +381,29 @@ def _read_finedance(path, raw, sample, repetition, input_fps=None):
     return Motion(poses=full, trans=trans, fps=float(input_fps or 30.0), source_format="finedance")
 
 
-def _read_bvh(path, raw, sample, repetition, input_fps=None, units="auto", up="auto"):
-    """BVH as written (Y up); its units inferred from the rest skeleton unless given."""
-    from bridge.bvh import read_bvh
+def _read_bvh(path, raw, sample, repetition, input_fps=None, units="auto", up="auto", refine=False,
+              rest_joints=None, bone_map=None):
+    """BVH of any humanoid skeleton. This tool's own SMPL skeleton, or SMPL's official names on
+    SMPL's bones in its T-pose (smpl2bvh), are read rotation by rotation: Y up as written, the
+    units inferred from the rest skeleton unless given. Any other skeleton is mapped onto SMPL's
+    joints (:mod:`bridge.skeleton_map`; `bone_map`: a --map JSON file) and its SMPL poses are
+    solved from those joints' positions, as for joint arrays (units and up axis inferred)."""
+    from bridge.bvh import is_smpl_bvh, parse_bvh, smpl_joint_positions, smpl_rotations
+    from bridge.skeleton_map import load_map, match
 
     _check_conventions(path, units, up)
-    m = Motion(**read_bvh(path), source_format="bvh")
+    bvh = parse_bvh(path)
+    if is_smpl_bvh(bvh) and bone_map is None:
+        m = Motion(**smpl_rotations(bvh, path), source_format="bvh")
+    else:
+        smap = match(bvh.names, bvh.parents, overrides=load_map(bone_map) if bone_map else None, source=str(path))
+        order = _smpl_order(bvh, smap)
+        how = "rotations read as SMPL's" if order else "SMPL poses solved from its joints' positions"
+        log.warning(f"{path}: {smap.describe(bvh.names)}; {how} (--map MAP.json overrides)")
+        if not order:
+            joints = smpl_joint_positions(bvh, smap)
+            return _solve(path, joints, input_fps or bvh.fps, refine, "bvh", rest_joints, units, up, infer=True)
+        m = Motion(**smpl_rotations(bvh, path, order), source_format="bvh")
     if input_fps:
         m.fps = float(input_fps)
     rest = m.rest_joints[None]
@@ -407,6 +424,28 @@ def _read_bvh(path, raw, sample, repetition, input_fps=None, units="auto", up="a
     m.conventions = {"units": units, "up": "y" if up == "auto" else up,
                      "body_height_m": round(body_height(m.rest_joints[None]), 3)}
     return m
+
+
+def _smpl_order(bvh, smap) -> dict | None:
+    """{SMPL joint: file joint} when the file's rotations are SMPL's own: SMPL's names for its
+    first 22 (or all 24) joints, on SMPL's bones (each the child of its SMPL parent), in a
+    T-pose (every rest bone within 20 degrees of SMPL's); else None."""
+    from bridge.skeleton import bone_offsets
+
+    b = smap.bones
+    J = NUM_JOINTS if 22 in b and 23 in b else 22
+    if smap.convention not in ("smpl", "map") or smap.spine or not all(j in b for j in range(J)):
+        return None
+    parents = bvh.parents
+    if any(parents[b[j]] != b[PARENTS[j]] for j in range(1, J)):
+        return None
+    ref = bone_offsets(NEUTRAL_REST_JOINTS)
+    for j in range(1, J):
+        o = bvh.offsets[b[j]]
+        cos = o @ ref[j] / max(np.linalg.norm(o) * np.linalg.norm(ref[j]), 1e-300)
+        if cos < np.cos(np.radians(20.0)):
+            return None
+    return {j: b[j] for j in range(J)}
 
 
 _READERS = {"mdm_results": _read_mdm_results, "mdm_smpl": _read_mdm_smpl, "rot6d": _read_rot6d,

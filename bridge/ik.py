@@ -48,6 +48,7 @@ __all__ = ["joints_to_smpl", "estimate_rest_skeleton"]
 # Joints with several children, which get the rotation that best fits all of them.
 _MULTI = ((0, (1, 2, 3)), (9, (12, 13, 14)))
 _ALTERNATIONS = 4
+_REST_FRAMES = 2000  # frames, evenly spread, that estimate a long clip's rest skeleton
 # Hinge limbs: (upper joint, middle joint, end joint, rest hinge axis in the T-pose).
 # Knee flexion turns the shin backwards about +X; elbow flexion turns the forearm forwards
 # (towards +Z), about -Y for the left arm (along +X) and +Y for the right arm (along -X).
@@ -88,18 +89,29 @@ def _choose_roots(roots, backwards, rho, w, penalty=2.0, twist_prior=0.1):
     wins up to ~170 degrees of twist, at 10 degrees only up to ~35).
     """
     T = len(roots)
-    unary = penalty * rho[:, None] ** 2 * backwards + twist_prior * roots**2
-    cost = unary[0].copy()
-    back = np.zeros((T, 2), dtype=np.int64)
+    unary = (penalty * rho[:, None] ** 2 * backwards + twist_prior * roots**2).tolist()
+    # Two states: the recursion in Python floats, which for 2x2 steps is several times faster
+    # than numpy's per-call overhead.
+    weight = (w[1:] * w[:-1]).tolist()
+    r = roots.tolist()
+    c0, c1 = unary[0]
+    back = [(0, 0)] * T
+    tau = 2 * np.pi
     for t in range(1, T):
-        jump = w[t] * w[t - 1] * _wrap(roots[t][:, None] - roots[t - 1][None, :]) ** 2  # (now, before)
-        total = cost[None, :] + jump
-        back[t] = total.argmin(1)
-        cost = total.min(1) + unary[t]
+        (n0, n1), (p0, p1), wt = r[t], r[t - 1], weight[t - 1]
+        j00 = wt * ((n0 - p0 + np.pi) % tau - np.pi) ** 2
+        j01 = wt * ((n0 - p1 + np.pi) % tau - np.pi) ** 2
+        j10 = wt * ((n1 - p0 + np.pi) % tau - np.pi) ** 2
+        j11 = wt * ((n1 - p1 + np.pi) % tau - np.pi) ** 2
+        a0, a1 = c0 + j00, c1 + j01  # into state 0 from 0, from 1
+        b0, b1 = c0 + j10, c1 + j11
+        u0, u1 = unary[t]
+        back[t] = (0 if a0 <= a1 else 1, 0 if b0 <= b1 else 1)
+        c0, c1 = min(a0, a1) + u0, min(b0, b1) + u1
     states = np.empty(T, dtype=np.int64)
-    states[-1] = cost.argmin()
+    states[-1] = 0 if c0 <= c1 else 1
     for t in range(T - 1, 0, -1):
-        states[t - 1] = back[t, states[t]]
+        states[t - 1] = back[t][states[t]]
     return states
 
 
@@ -165,6 +177,8 @@ def _best_rotation(P, off, parent, children):
 def estimate_rest_skeleton(joints) -> np.ndarray:
     """(24, 3) rest skeleton for joint positions (T, 22 or 24, 3); see the module docstring."""
     P = np.asarray(joints, dtype=np.float64)
+    if len(P) > _REST_FRAMES:  # medians and means settle long before: spare long clips the SVDs
+        P = P[np.linspace(0, len(P) - 1, _REST_FRAMES).round().astype(int)]
     J = P.shape[1]
     tmpl = bone_offsets(NEUTRAL_REST_JOINTS)
     off = tmpl.copy()
