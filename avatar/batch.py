@@ -27,7 +27,7 @@ from bridge.errors import UsageError
 
 from avatar.jobs import Job, Options, run_job
 
-MOTION_SUFFIXES = (".npy", ".npz", ".pkl", ".bvh")
+MOTION_SUFFIXES = (".npy", ".npz", ".pkl", ".bvh", ".csv")  # .txt only named: folders hold other texts
 EXTS = (".mp4", ".webm", ".png", "folder", ".glb", ".fbx")
 MANIFEST = "manifest.jsonl"
 

@@ -11,7 +11,8 @@ from avatar.cli import options as opt
 def add_verbs(verbs) -> None:
     info = verbs.add_parser("info", help="describe a motion file (format, frames, fps, samples, prompt)",
                             description="Describe a motion file: format, frames, fps, samples x repetitions, prompt.")
-    info.add_argument("input", metavar="IN", help="motion file (.npy, .npz, .pkl, .bvh)")
+    info.add_argument("input", metavar="IN", help="motion file (.npy, .npz, .pkl, .bvh, .csv, .txt)")
+    opt.motion_options(info)
     info.set_defaults(run=cmd_info)
 
     conv = verbs.add_parser(
@@ -48,7 +49,7 @@ def add_verbs(verbs) -> None:
 def cmd_info(args) -> int:
     from bridge.formats import describe
 
-    print(json.dumps(describe(args.input), indent=2))
+    print(json.dumps(describe(args.input, **opt.load_options(args)), indent=2))
     return 0
 
 

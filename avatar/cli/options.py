@@ -75,7 +75,10 @@ def fps(text: str) -> float:
 def motion_options(p: argparse.ArgumentParser) -> None:
     from bridge.formats import FORMATS
 
-    p.add_argument("--sample", type=int, default=0, help="sample index in an MDM results file (default 0)")
+    from bridge.formats.layouts import SMPL_LAYOUTS
+
+    p.add_argument("--sample", type=int, default=0,
+                   help="sample index in an MDM results file, or in any file with a leading batch axis (default 0)")
     p.add_argument("--repetition", type=int, default=0, help="repetition index in an MDM results file (default 0)")
     p.add_argument("--input-fps", type=fps, help="frame rate of the input when the format does not fix it")
     p.add_argument("--format", choices=FORMATS, help="input format (default: detected from the content)")
@@ -86,16 +89,33 @@ def motion_options(p: argparse.ArgumentParser) -> None:
                    help="up axis of joint positions (default auto: inferred from the pelvis-to-head direction and "
                         "the feet, said on stderr when not Y); formats that fix their axes (HumanML3D, AMASS, BVH) "
                         "keep them unless given")
+    p.add_argument("--layout", choices=tuple(SMPL_LAYOUTS),
+                   help="columns of a bare SMPL parameter array, where its width allows several: "
+                        + "; ".join(f"{k}: {v}" for k, v in SMPL_LAYOUTS.items()) + " (default: from the content)")
+    p.add_argument("--map", metavar="MAP.json",
+                   help="BVH of another skeleton: which bone is which SMPL joint, as {\"left_hip\": \"BoneName\", ...} "
+                        "(default: found from the bone names)")
+    p.add_argument("--mean", metavar="Mean.npy", help="z-normalised HumanML3D features: the data set's mean, to "
+                                                      "de-normalise them (with --std)")
+    p.add_argument("--std", metavar="Std.npy", help="z-normalised HumanML3D features: the data set's standard "
+                                                    "deviation (with --mean)")
+
+
+def load_options(args) -> dict:
+    """The reading options of motion_options' flags, as bridge.formats.load_motion takes them
+    (flags not given are left out)."""
+    options = dict(format=args.format, sample=args.sample, repetition=args.repetition, units=args.units, up=args.up,
+                   input_fps=args.input_fps, layout=args.layout, bone_map=args.map, mean=args.mean, std=args.std)
+    return {k: v for k, v in options.items() if v is not None}
 
 
 def load(args, rest_joints=None):
     from bridge.formats import load_motion
 
-    options = {"input_fps": args.input_fps} if args.input_fps else {}
-    options.update(units=args.units, up=args.up)
+    options = load_options(args)
     if rest_joints is not None:  # position-only inputs are solved on this skeleton
         options["rest_joints"] = rest_joints
-    return load_motion(args.input, format=args.format, sample=args.sample, repetition=args.repetition, **options)
+    return load_motion(args.input, **options)
 
 
 def body(args):

@@ -158,3 +158,20 @@ def test_the_parsers_floors_are_the_renderers():
     import avatar.render
 
     assert avatar.cli.FLOORS == avatar.render.FLOORS
+
+
+def test_each_verb_is_found_by_its_name():
+    """A verb's handler is cmd_VERB in the module of its family, and no CLI module outgrows a
+    reader's view (300 lines)."""
+    import argparse
+    from pathlib import Path
+
+    import avatar.cli
+    from avatar.cli import build_parser
+
+    verbs = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    for verb, parser in verbs.choices.items():
+        run = parser.get_default("run")
+        assert run.__name__ == "cmd_" + verb.replace("-", "_") and run.__module__.startswith("avatar.cli.")
+    for module in Path(avatar.cli.__file__).parent.glob("*.py"):
+        assert len(module.read_text().splitlines()) <= 300, module

@@ -6,7 +6,7 @@ import logging
 import numpy as np
 import pytest
 
-from bridge.bvh import parse_bvh
+from bridge.formats.bvh import parse_bvh
 from bridge.formats import load_motion
 from bridge.motion import MotionFormatError
 from bridge.skeleton_map import match

@@ -149,7 +149,7 @@ def test_humanml3d_feature_file(tmp_path):
 
 def test_unknown_option_is_an_error(tmp_path, motion):
     motion.save(tmp_path / "m.npz")
-    with pytest.raises(MotionFormatError, match="format amass takes no option refine"):
+    with pytest.raises(MotionFormatError, match="refine does not apply to format amass"):
         load_motion(tmp_path / "m.npz", refine=True)
 
 
@@ -202,9 +202,12 @@ def test_bad_files(tmp_path):
     np.save(tmp_path / "odd.npy", np.zeros((5, 7)))
     with pytest.raises(MotionFormatError, match=r"odd.npy: an array of shape \(5, 7\)"):
         load_motion(tmp_path / "odd.npy")
-    np.save(tmp_path / "r.npy", {"motion": np.zeros((2, 22, 3))})
-    with pytest.raises(MotionFormatError, match=r"r.npy: motion: expected shape \[N, J, 3, T\]"):
+    np.save(tmp_path / "r.npy", {"motion": np.zeros((2, 22, 5))})  # a wrapped array of no known layout
+    with pytest.raises(MotionFormatError, match=r"r.npy: an array of shape \(2, 22, 5\)"):
         load_motion(tmp_path / "r.npy")
+    np.save(tmp_path / "k.npy", {"scores": np.zeros((2, 22, 3))})
+    with pytest.raises(MotionFormatError, match=r"k.npy: a dict with keys \['scores'\] is no known motion format"):
+        load_motion(tmp_path / "k.npy")
     np.savez(tmp_path / "a.npz", poses=np.full((3, 72), np.nan))
     with pytest.raises(MotionFormatError, match="a.npz: poses: expected finite"):
         load_motion(tmp_path / "a.npz")
@@ -321,7 +324,9 @@ def test_dance_layouts_are_told_apart_and_timed(tmp_path, motion):
     at 60 fps, np.save of a dict) and FineDance (52 SMPL-H joints at 30 fps, 6D or
     axis-angle) each read as their own layout, not as AIST++ at 60 fps."""
     T = motion.num_frames
-    zup = formats.change_frame(motion, formats.Z_UP_TO_Y_UP.T)
+    from bridge.motion import Z_UP_TO_Y_UP
+
+    zup = formats.change_frame(motion, Z_UP_TO_Y_UP.T)
     with open(tmp_path / "edge.pkl", "wb") as f:
         pickle.dump({"smpl_poses": zup.poses.reshape(T, 72).astype(np.float32),
                      "smpl_trans": zup.trans.astype(np.float32), "full_pose": zup.joints().astype(np.float32)}, f)

@@ -1,133 +1,32 @@
-"""Reading the motions text-to-motion models write, and writing what animation tools read.
-
-:func:`load_motion` detects the format from the file's content (``format=`` overrides):
-
-=================  ===================================================================
-format             content
-=================  ===================================================================
-``mdm_results``    MDM/PriorMDM ``results.npy``: pickled dict, ``motion`` [N, J, 3, T] xyz
-``mdm_smpl``       MDM ``*_smpl_params.npy`` (``visualize/render_mesh.py``): ``thetas``
-                   [24, 6, T] 6D "rows", ``root_translation`` [3, T]. PriorMDM's copy of
-                   that script adds the root translation to the mesh twice; the file's
-                   ``root_translation`` itself is the SMPL translation either way.
-``rot6d``          raw MDM output [B, 25, 6, T] or [25, 6, T]: 24 6D rotations + [x, y, z, 0, 0, 0]
-``humanml3d``      HumanML3D features [T, 263], or KIT-ML's [T, 251] (see :mod:`bridge.humanml3d`)
-``joints``         joint positions [T, 22 or 24, 3] (MLD, MotionDiffuse, HumanML3D ``new_joints``),
-                   or KIT-ML's [T, 21, 3] in millimetres
-``amass``          AMASS ``.npz``: ``poses`` (T, 156 / 165 / 72 / 66), ``trans``, Z up
-``aistpp``         AIST++ ``.pkl``: ``smpl_poses`` (T, 72), ``smpl_trans``, ``smpl_scaling``; 60 fps
-``edge``           EDGE ``.pkl``: ``smpl_poses`` (T, 72), ``smpl_trans`` in metres, ``full_pose``
-                   (T, 24, 3) joints; Z up (EDGE turns AIST++ by +90° about x); 30 fps
-``bailando``       Bailando's ``np.save`` of ``{"pred_position": (T, 72)}`` (24 SMPL joints,
-                   metres, Y up), often named ``*.pkl.npy``; 60 fps
-``finedance``      FineDance: ``.npy`` (T, 315) translation + 52 SMPL-H joints as 6D rows,
-                   or (T, 319) with 4 foot contacts first; ``.pkl`` ``smpl_poses`` (T, 156),
-                   ``smpl_trans``; Y up, 30 fps; hands reduced to SMPL's two hand joints
-``bvh``            BVH with SMPL joint names (as :func:`save_motion` writes)
-=================  ===================================================================
-
-Joint positions go through :func:`bridge.ik.joints_to_smpl`; KIT-ML's 21 joints (in
-``mdm_results``, ``humanml3d`` and ``joints``) are first mapped onto SMPL's by :mod:`bridge.humanml3d`.
-Before solving, a skeleton with zero-length bones or unlike a person's is refused (naming the
-frames and joints), and the motion is centred, so precision does not depend on where the
-capture was (the placement is restored in ``trans``).
-
-Units and up axis (options ``units`` = "m" | "cm" | "mm" | "auto" and ``up`` = "y" | "z" |
-"auto"). Where the format does not fix them — ``joints`` arrays (units and up axis) and BVH
-(units) — "auto" infers them from the skeleton (:func:`bridge.skeleton.infer_units`, the body
-height from its bones; :func:`~bridge.skeleton.infer_up`, the pelvis-to-head direction and the
-feet) and says on stderr what it changed. Formats that fix them keep theirs (HumanML3D and MDM
-metres Y up, AMASS and EDGE Z up, BVH Y up as written) unless the option is given.
-Pickled inputs are read with :mod:`bridge.safe_pickle`. Every error names the file and key, the expected and found shape.
-"""
+"""The readers of :mod:`bridge.formats`, one per format: (path, raw content, sample, repetition,
+options) -> :class:`~bridge.motion.Motion`, and what several of them share (MDM's samples x
+repetitions, units and axes of joint positions, the IK solve)."""
 
 from __future__ import annotations
 
-import inspect
 import logging
-import pickle
 from pathlib import Path
 
 import numpy as np
 
 from bridge.errors import MotionFormatError, UserError
-from bridge.motion import Z_UP_TO_Y_UP, Motion, change_frame, check_array, save_motion
-from bridge.rotations import rot6d_to_axis_angle
+from bridge.formats.layouts import pick_sample
 from bridge.humanml3d import KIT_FPS, KIT_JOINTS, kit_to_smpl_joints
-from bridge.safe_pickle import load_npy, load_npz, load_pickle
+from bridge.motion import Z_UP_TO_Y_UP, Motion, change_frame, check_array
+from bridge.rotations import rot6d_to_axis_angle
+from bridge.safe_pickle import load_npy
 from bridge.skeleton import (NEUTRAL_REST_JOINTS, NUM_JOINTS, PARENTS, UNITS, UP_TO_Y, body_height, bone_lengths,
                              degenerate_bones, infer_units, infer_up)
 
-__all__ = ["load_motion", "save_motion", "describe", "mdm_layout", "FORMATS", "LAYOUTS", "change_frame"]
-
-FORMATS = ("mdm_results", "mdm_smpl", "rot6d", "humanml3d", "joints", "amass", "aistpp", "edge", "bailando",
-           "finedance", "bvh")
-LAYOUTS = {
-    "mdm_results": "MDM/PriorMDM results.npy: motion [N, J, 3, T] joint positions, 20 fps",
-    "mdm_smpl": "MDM *_smpl_params.npy: thetas [24, 6, T] 6D rotations, root_translation [3, T]",
-    "rot6d": "raw MDM output [B, 25, 6, T]: 24 6D rotations + root translation",
-    "humanml3d": "HumanML3D [T, 263] (or KIT-ML [T, 251]) features",
-    "joints": "joint positions [T, J, 3]",
-    "amass": "AMASS npz: poses, trans (Z up), mocap_framerate",
-    "aistpp": "AIST++ pkl: smpl_poses (T, 72), smpl_trans, smpl_scaling; 60 fps",
-    "edge": "EDGE pkl: smpl_poses (T, 72), smpl_trans in metres, full_pose; Z up, 30 fps",
-    "bailando": "Bailando npy: pred_position (T, 72) joint positions; 60 fps",
-    "finedance": "FineDance: translation + 52 SMPL-H joints (6D npy or axis-angle pkl); 30 fps",
-    "bvh": "BVH with SMPL joint names",
-}
 FINEDANCE_HANDS = (22, 37)  # SMPL-H's first left- and right-hand joints stand for SMPL's hands
 _JOINT_COUNTS = (KIT_JOINTS, 22, NUM_JOINTS)  # position formats: KIT-ML, HumanML3D, SMPL
-
-# --------------------------------------------------------------------------------------------
-# Detection
+_FEATURE_WIDTHS = (263, 251)
 
 
-def _read_raw(path: Path):
-    suffix = path.suffix.lower()
-    if suffix == ".bvh":
-        return None
-    if suffix == ".pkl":
-        return load_pickle(path)
-    if suffix == ".npz":
-        return load_npz(path)
-    if suffix == ".npy":
-        return load_npy(path)
-    raise MotionFormatError(f"{path}: unknown motion file extension {suffix!r}; expected .npy, .npz, .pkl or .bvh")
+def _shape(value) -> tuple:
+    return tuple(np.shape(value)) if hasattr(value, "shape") else ()
 
 
-def _detect(path: Path, raw) -> str:
-    if raw is None:
-        return "bvh"
-    if isinstance(raw, dict):
-        if "smpl_poses" in raw:
-            if "full_pose" in raw:
-                return "edge"
-            return "finedance" if np.shape(raw["smpl_poses"])[-1:] == (156,) else "aistpp"
-        if "pred_position" in raw:
-            return "bailando"
-        if "poses" in raw:
-            return "amass"
-        if "thetas" in raw or "root_translation" in raw:
-            return "mdm_smpl"
-        if "motion" in raw:
-            return "mdm_results"
-        raise MotionFormatError(f"{path}: a dict with keys {sorted(raw)} is no known motion format "
-                                "(expected 'motion', 'thetas', 'poses' or 'smpl_poses')")
-    shape = tuple(np.shape(raw))
-    if len(shape) == 2 and shape[1] in (263, 251):
-        return "humanml3d"
-    if len(shape) == 2 and shape[1] in (315, 319):
-        return "finedance"
-    if len(shape) in (3, 4) and shape[-3:-1] == (25, 6):
-        return "rot6d"
-    if len(shape) == 3 and shape[2] == 3:
-        return "joints"
-    raise MotionFormatError(f"{path}: an array of shape {shape} is no known motion format (expected [T, 263|251] "
-                            "features, [T, 21|22|24, 3] joints or [B, 25, 6, T] 6D rotations)")
-
-
-# --------------------------------------------------------------------------------------------
-# Readers: (path, raw, options) -> Motion
 
 
 def _count(path, raw, key, default, n):
@@ -288,27 +187,148 @@ def _read_rot6d(path, raw, sample, repetition, input_fps=None):
     return Motion(poses=poses, trans=arr[NUM_JOINTS, :3].T, fps=float(input_fps or 20.0), source_format="rot6d")
 
 
+class NormalisedFeatures(MotionFormatError):
+    """HumanML3D features still z-normalised, with no statistics given to undo it."""
+
+
+def _statistics(path, value, flag: str, width: int):
+    """--mean / --std: an array, or a .npy file of one, of the features' width."""
+    if value is None:
+        return None
+    if not hasattr(value, "shape"):
+        try:
+            value = load_npy(Path(value))
+        except (OSError, ValueError) as e:
+            raise MotionFormatError(f"{flag} {value}: cannot be read as .npy ({e})") from None
+    arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    if arr.shape != (width,) or not np.isfinite(arr).all():
+        raise MotionFormatError(f"{flag}: expected {width} finite numbers (HumanML3D's {'Mean' if flag == '--mean' else 'Std'}"
+                                f".npy for these features), found shape {np.shape(value)}")
+    return arr
+
+
+def _feature_array(path, raw, sample, repetition):
+    """(features (T, D), prompt) of a HumanML3D feature file: [T, D], a batch [B, T, D], MDM's
+    sampling layout [B, D, 1, T] (bare, or as a dict's ``motion`` with MDM's samples x
+    repetitions, ``lengths`` and ``text``)."""
+    text = ""
+    if isinstance(raw, dict):
+        motion = raw["motion"]
+        if len(_shape(motion)) == 4:
+            index = _pick(path, raw, sample, repetition)
+            text = _layout(path, raw)[3][index]
+            arr = check_array(motion, "motion", (None, None, 1, None), source=str(path))[index, :, 0].T
+            if "lengths" in raw:
+                length = int(check_array(raw["lengths"], "lengths", (motion.shape[0],), source=str(path))[index])
+                if not 0 < length <= arr.shape[0]:
+                    raise MotionFormatError(f"{path}: lengths[{index}]: expected 1..{arr.shape[0]}, found {length}")
+                arr = arr[:length]
+        else:
+            arr = check_array(motion, "motion", (None, 1, None), source=str(path))[:, 0].T
+            texts = raw.get("text", "")
+            text = str(texts[0] if isinstance(texts, (list, tuple)) and texts else texts)
+        return np.asarray(arr), text
+    arr = np.asarray(raw.detach().cpu().numpy() if hasattr(raw, "detach") else raw)
+    if arr.shape[-2:-1] == (1,) and arr.ndim >= 3 and arr.shape[-3] in _FEATURE_WIDTHS:
+        return pick_sample(path, arr, sample, 3)[:, 0].T, text
+    return pick_sample(path, arr, sample, 2), text
+
+
 def _read_humanml3d(path, raw, sample, repetition, input_fps=None, mean=None, std=None, refine=False,
                     rest_joints=None, units="auto", up="auto"):
+    """HumanML3D features, de-normalised by ``mean`` / ``std`` when given. Features that still
+    look z-normalised (:func:`bridge.formats.layouts.normalised_reason`) are refused rather than read as
+    metres."""
     from bridge.humanml3d import features_to_joints
+    from bridge.formats.layouts import normalised_reason
 
-    feats = check_array(raw, "array", (None, None), source=str(path))
-    if mean is not None and not hasattr(mean, "shape"):
-        mean = np.load(mean)
-    if std is not None and not hasattr(std, "shape"):
-        std = np.load(std)
-    return _solve(path, features_to_joints(feats, mean=mean, std=std), input_fps, refine, "humanml3d",
-                  rest_joints, units, up)
+    arr, text = _feature_array(path, raw, sample, repetition)
+    feats = check_array(arr, "features", (None, None), source=str(path)).astype(np.float64)
+    width = feats.shape[1]
+    mean, std = _statistics(path, mean, "--mean", width), _statistics(path, std, "--std", width)
+    if (mean is None) != (std is None):
+        raise MotionFormatError(f"{path}: --mean and --std go together (HumanML3D's Mean.npy and Std.npy)")
+    joints = features_to_joints(feats, mean=mean, std=std)
+    plain = feats if mean is None else feats * std + mean
+    reason = normalised_reason(joints, plain)
+    if reason and mean is None:
+        raise NormalisedFeatures(f"{path}: HumanML3D features still z-normalised ({reason}); give the data set's "
+                                 "statistics, --mean Mean.npy --std Std.npy, to de-normalise them")
+    if reason:
+        raise MotionFormatError(f"{path}: the features de-normalised by --mean and --std still do not describe a "
+                                f"person in metres ({reason}): are they the statistics of this model's data set?")
+    m = _solve(path, joints, input_fps, refine, "humanml3d", rest_joints, units, up)
+    m.text = text
+    return m
 
 
 def _read_joints(path, raw, sample, repetition, input_fps=None, refine=False, rest_joints=None, units="auto",
                  up="auto"):
-    joints = check_array(raw, "array", (None, None, 3), source=str(path), axes=("frame", "joint", "coordinate"))
+    arr = np.asarray(raw.detach().cpu().numpy() if hasattr(raw, "detach") else raw)
+    if arr.ndim == 4 and arr.shape[2] == 3 and arr.shape[1] in _JOINT_COUNTS and arr.shape[-1] != 3:
+        arr = pick_sample(path, arr, sample, 3).transpose(2, 0, 1)  # MDM's [N, J, 3, T], saved bare
+    else:
+        arr = pick_sample(path, arr, sample, 3)  # [T, J, 3], or a batch [B, T, J, 3]
+    joints = check_array(arr, "array", (None, None, 3), source=str(path), axes=("frame", "joint", "coordinate"))
     if joints.shape[1] not in _JOINT_COUNTS:
         raise MotionFormatError(f"{path}: array: expected [T, 21|22|24, 3] joints, found {joints.shape}")
     if len(joints) == 0:
         raise MotionFormatError(f"{path}: array: expected at least one frame, found 0")
     return _solve(path, joints, input_fps, refine, "joints", rest_joints, units, up, infer=True)
+
+
+def _read_smpl_params(path, raw, sample, repetition, input_fps=None, layout=None, refine=False, rest_joints=None,
+                      units="auto", up="auto"):
+    """SMPL parameters as bare columns (:func:`bridge.formats.layouts.smpl_layout`): axis-angle poses,
+    then translation in metres, then betas; or joint positions flattened. The up axis of poses
+    is inferred from the posed skeleton (SMPL fits come Y or Z up) unless given."""
+    from bridge.formats.layouts import smpl_layout
+    from bridge.skeleton import pose_joints
+
+    arr = pick_sample(path, np.asarray(raw.detach().cpu().numpy() if hasattr(raw, "detach") else raw), sample, 2)
+    arr = check_array(arr, "array", (None, None), source=str(path)).astype(np.float64)
+    if len(arr) == 0:
+        raise MotionFormatError(f"{path}: array: expected at least one frame, found 0")
+    layout, reason = smpl_layout(path, arr, layout)
+    T, C = arr.shape
+    if layout == "joints":
+        m = _solve(path, arr.reshape(T, C // 3, 3), input_fps, refine, "smpl_params", rest_joints, units, up,
+                   infer=True)
+        m.conventions.update(read_as=layout, because=reason)
+        return m
+    _check_conventions(path, units, up)
+    poses = np.zeros((T, NUM_JOINTS, 3))
+    n = 22 if C == 66 else NUM_JOINTS
+    poses[:, :n] = arr[:, :3 * n].reshape(T, n, 3)
+    trans = arr[:, 72:75] * UNITS[units if units != "auto" else "m"] if C >= 75 else np.zeros((T, 3))
+    m = Motion(poses=poses, trans=trans, fps=float(input_fps or 20.0), betas=arr[0, 75:85] if C == 85 else None,
+               source_format="smpl_params")
+    if up == "auto":
+        try:
+            up = infer_up(pose_joints(poses, NEUTRAL_REST_JOINTS, trans))
+        except ValueError as e:
+            raise MotionFormatError(f"{path}: {e}") from None
+        if up != "y":
+            log.warning(f"{path}: read as {up.upper()} up, inferred from the posed skeleton (--up overrides)")
+    m = change_frame(m, UP_TO_Y[up])
+    m.conventions = {"units": "m" if units == "auto" else units, "up": up, "read_as": layout, "because": reason}
+    return m
+
+
+def _read_table(path, raw, sample, repetition, input_fps=None, refine=False, rest_joints=None, units="auto",
+                up="auto"):
+    """Joint positions as a text table (:mod:`bridge.formats.tables`): T rows of J x 3 numbers."""
+    C = raw.values.shape[1]
+    if C % 3 or C // 3 not in _JOINT_COUNTS:
+        raise MotionFormatError(f"{path}: expected rows of 21, 22 or 24 joints x 3 coordinates (63, 66 or 72 numbers, "
+                                f"after any frame or time column), found {C} numbers per row ({raw.note})")
+    fps = input_fps or raw.fps
+    if fps is None:
+        log.warning(f"{path}: no time column: read at 20 fps (HumanML3D's); --input-fps gives the file's rate")
+    m = _solve(path, raw.values.reshape(len(raw.values), C // 3, 3), fps, refine, "table", rest_joints, units, up,
+               infer=True)
+    m.conventions["because"] = raw.note
+    return m
 
 
 def _rotation_conventions(path, m: Motion, units, up, fixed_up: str) -> Motion:
@@ -388,7 +408,7 @@ def _read_bvh(path, raw, sample, repetition, input_fps=None, units="auto", up="a
     units inferred from the rest skeleton unless given. Any other skeleton is mapped onto SMPL's
     joints (:mod:`bridge.skeleton_map`; `bone_map`: a --map JSON file) and its SMPL poses are
     solved from those joints' positions, as for joint arrays (units and up axis inferred)."""
-    from bridge.bvh import is_smpl_bvh, parse_bvh, smpl_joint_positions, smpl_rotations
+    from bridge.formats.bvh import is_smpl_bvh, parse_bvh, smpl_joint_positions, smpl_rotations
     from bridge.skeleton_map import load_map, match
 
     _check_conventions(path, units, up)
@@ -402,7 +422,9 @@ def _read_bvh(path, raw, sample, repetition, input_fps=None, units="auto", up="a
         log.warning(f"{path}: {smap.describe(bvh.names)}; {how} (--map MAP.json overrides)")
         if not order:
             joints = smpl_joint_positions(bvh, smap)
-            return _solve(path, joints, input_fps or bvh.fps, refine, "bvh", rest_joints, units, up, infer=True)
+            m = _solve(path, joints, input_fps or bvh.fps, refine, "bvh", rest_joints, units, up, infer=True)
+            m.conventions["skeleton"] = f"{smap.describe(bvh.names)}; {how}"
+            return m
         m = Motion(**smpl_rotations(bvh, path, order), source_format="bvh")
     if input_fps:
         m.fps = float(input_fps)
@@ -423,6 +445,8 @@ def _read_bvh(path, raw, sample, repetition, input_fps=None, units="auto", up="a
         m = change_frame(m, UP_TO_Y[up])
     m.conventions = {"units": units, "up": "y" if up == "auto" else up,
                      "body_height_m": round(body_height(m.rest_joints[None]), 3)}
+    if not is_smpl_bvh(bvh) or bone_map is not None:
+        m.conventions["skeleton"] = f"{smap.describe(bvh.names)}; {how}"
     return m
 
 
@@ -448,107 +472,9 @@ def _smpl_order(bvh, smap) -> dict | None:
     return {j: b[j] for j in range(J)}
 
 
-_READERS = {"mdm_results": _read_mdm_results, "mdm_smpl": _read_mdm_smpl, "rot6d": _read_rot6d,
+READERS = {"mdm_results": _read_mdm_results, "mdm_smpl": _read_mdm_smpl, "rot6d": _read_rot6d,
             "humanml3d": _read_humanml3d, "joints": _read_joints, "amass": _read_amass,
             "aistpp": _read_aistpp, "edge": _read_edge, "bailando": _read_bailando,
-            "finedance": _read_finedance, "bvh": _read_bvh}
+            "finedance": _read_finedance, "bvh": _read_bvh, "smpl_params": _read_smpl_params,
+            "table": _read_table}
 
-
-def _read(path, format: str | None):
-    """(raw content, format) of a motion file, with every read failure as a MotionFormatError."""
-    path = Path(path)
-    if not path.is_file():
-        raise MotionFormatError(f"{path}: no such file")
-    if format is not None and format not in FORMATS:
-        raise MotionFormatError(f"format: expected one of {', '.join(FORMATS)}, got {format!r}")
-    try:
-        raw = _read_raw(path)
-    except (pickle.UnpicklingError, EOFError, OSError, ValueError) as e:
-        if isinstance(e, UserError):
-            raise
-        msg = str(e)
-        raise MotionFormatError(msg if msg.startswith(str(path)) else f"{path}: could not be read: {msg}") from None
-    return raw, format or _detect(path, raw)
-
-
-def load_motion(path, *, format: str | None = None, sample: int = 0, repetition: int = 0, **options) -> Motion:
-    """Read any supported motion file as SMPL poses (see the module docstring for formats).
-
-    Options: ``input_fps`` (override the format's frame rate), ``person`` (1 = PriorMDM's
-    ``other_motion``), ``mean`` / ``std`` (HumanML3D de-normalisation, arrays or .npy paths),
-    ``refine`` (IK refinement for position inputs), ``rest_joints`` ((24, 3) skeleton to solve
-    position inputs on, e.g. the avatar's; formats that carry rotations ignore it), ``units``
-    and ``up`` (see the module docstring).
-    """
-    raw, fmt = _read(path, format)
-    reader = _READERS[fmt]
-    accepted = set(inspect.signature(reader).parameters)
-    if "rest_joints" not in accepted:
-        options.pop("rest_joints", None)
-    for key in ("units", "up"):  # "auto" everywhere; a given value only where the format can take it
-        if key not in accepted and options.get(key, "auto") == "auto":
-            options.pop(key, None)
-        elif key not in accepted:
-            raise MotionFormatError(f"{path}: format {fmt} fixes its {'units' if key == 'units' else 'axes'}: "
-                                    f"--{key} does not apply")
-    unknown = sorted(set(options) - accepted)
-    if unknown:
-        raise MotionFormatError(f"{path}: format {fmt} takes no option {', '.join(unknown)}")
-    return _run(reader, path, fmt, raw, sample, repetition, **options)
-
-
-def _run(reader, path, fmt, raw, sample, repetition, **options) -> Motion:
-    """A reader's result, with what its content can make go wrong reported as the file's fault:
-    a missing key, or values of the wrong kind or shape (from a damaged file, or one forced
-    through `format=` that holds something else)."""
-    try:
-        return reader(Path(path), raw, sample, repetition, **options)
-    except KeyError as e:
-        raise MotionFormatError(f"{path}: {e.args[0]}: key missing for format {fmt}") from None
-    except MotionFormatError:
-        raise
-    except ValueError as e:  # e.g. the IK on an empty motion: still the file's fault
-        raise MotionFormatError(f"{path}: {e}") from None
-    except (IndexError, TypeError, AttributeError) as e:  # values of another layout than the format's
-        raise MotionFormatError(f"{path}: not readable as {fmt} ({type(e).__name__}: {e})") from None
-
-
-def mdm_layout(path):
-    """(samples, repetitions, prompt of each motion) of an MDM results file, from one read and
-    without solving IK; None for a file of any other format (MDM writes .npy: other files are
-    not read)."""
-    if Path(path).suffix.lower() != ".npy":
-        return None
-    raw, fmt = _read(path, None)
-    if fmt != "mdm_results":
-        return None
-    _, samples, repetitions, prompts = _layout(path, raw)
-    return samples, repetitions, prompts
-
-
-def describe(path) -> dict:
-    """Format, frames, fps and prompt of a motion file; for MDM results, samples x repetitions,
-    lengths and prompts without solving IK for every sample."""
-    raw, fmt = _read(path, None)
-    info = {"file": str(path), "format": fmt, "layout": LAYOUTS[fmt]}
-    if fmt == "mdm_results":
-        motion = raw["motion"]
-        n, samples, repetitions, prompts = _layout(path, raw)
-        info.update(samples=samples, repetitions=repetitions, joints=int(motion.shape[1]),
-                    max_frames=int(motion.shape[3]), fps=KIT_FPS if motion.shape[1] == KIT_JOINTS else 20.0)
-        if "text" in raw:
-            info["prompts"] = prompts[:samples]
-        if "lengths" in raw:
-            info["lengths"] = [int(v) for v in np.asarray(raw["lengths"])]
-        first = np.asarray(motion[0], dtype=np.float64).transpose(2, 0, 1)
-        if first.shape[1] == KIT_JOINTS:
-            first = kit_to_smpl_joints(first)
-        info.update(units="m", up="y", body_height_m=round(body_height(first), 3))  # as the format fixes them
-        return info
-    m = _run(_READERS[fmt], path, fmt, raw, 0, 0)
-    info.update(frames=m.num_frames, fps=m.fps, seconds=round(m.num_frames / m.fps, 3))
-    if m.conventions:
-        info.update(m.conventions)
-    if m.text:
-        info["prompt"] = m.text
-    return info
