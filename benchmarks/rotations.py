@@ -75,6 +75,7 @@ def main() -> None:
     R = hard_set(25_000)
     converters = {
         "motion2avatar": lambda m: rt.matrix_to_axis_angle(torch.from_numpy(m)).numpy(),
+        "motion2avatar-numpy": lambda m: rt.matrix_to_axis_angle(m),
         "roma": lambda m: roma.rotmat_to_rotvec(torch.from_numpy(m)).numpy(),
         "scipy": lambda m: Rotation.from_matrix(m).as_rotvec(),
         "arccos_trace": lambda m: arccos_trace(torch.from_numpy(m)).numpy(),

@@ -54,8 +54,13 @@ _SERIES_ANGLE2 = 1e-6
 # orthogonal to the first is shorter than _PARALLEL times its length is treated as parallel.
 _ZERO_NORM = 1e-12
 _PARALLEL = 1e-9
-# Rotations converted per chunk (see _apply).
-_CHUNK = 1 << 17
+# Rotations converted per chunk (see _apply): the many float64 temporaries of a chunk stay in
+# cache. Measured on 1M rotations (benchmarks/rotations.py): torch's threads do best with 2^16,
+# numpy alone with 2^15 (2^17 costs each a fifth to a third of its speed).
+_CHUNK = 1 << 16
+_NUMPY_CHUNK = 1 << 15
+# Numpy batches of at least this many numbers go through torch when it is loaded.
+_TORCH_ROUTE = 1 << 17
 
 
 class _NumpyOps:
@@ -154,7 +159,7 @@ def _apply(fn, x, name: str, in_shape: tuple[int, ...]):
     components the same way. Element-wise kernels run several times faster on contiguous
     components than on interleaved (N, 9) views.
     """
-    if not is_tensor(x) and "torch" in sys.modules and np.size(x) >= _CHUNK:
+    if not is_tensor(x) and "torch" in sys.modules and np.size(x) >= _TORCH_ROUTE:
         # torch, once loaded, runs the element-wise kernels on every core: 1.7-2x numpy's speed
         # on a million rotations (benchmarks/rotations.py); never imported for this alone
         torch = sys.modules["torch"]
@@ -194,8 +199,9 @@ def _apply(fn, x, name: str, in_shape: tuple[int, ...]):
     # Chunks keep the many float64 temporaries in cache and let the allocator recycle them;
     # on 1M rotations this is ~2x faster than one pass over the whole batch.
     parts = []
-    for s in range(0, max(n, 1), _CHUNK):
-        block = flat[s : s + _CHUNK]
+    chunk = _NUMPY_CHUNK if xp is _NUMPY else _CHUNK
+    for s in range(0, max(n, 1), chunk):
+        block = flat[s : s + chunk]
         with np.errstate(all="ignore"):  # NaN in, NaN out; unused branches may divide by zero
             out_comps, out_shape = fn([column(block, i) for i in range(flat.shape[1])], xp)
         parts.append(join(out_comps))
@@ -297,7 +303,23 @@ def _gram_departure(m, xp):
     return off
 
 
-def _matrix_to_quat(m, xp, tol: float = 1e-12):
+def _polar_tangent(m, xp):
+    """Matrices with the values of `m` (9 components) and, at an orthonormal matrix, the
+    derivative of the polar projection onto SO(3): R + (M - R M^T R) / 2 with R = M held
+    constant. The fast path (steps 1-2 of _matrix_to_quat) computes the quaternion of an
+    orthonormal matrix, but its own derivative off SO(3) is not that of the projection the
+    function applies to every other matrix; through this, autograd's gradient is the derivative
+    of what the function computes, in every direction (dM - R dM^T R) / 2 = R skew(R^T dM)."""
+    R = [xp.detach(c) for c in m]
+    A = [sum(R[3 * i + k] * m[3 * j + k] for k in range(3)) for i in range(3) for j in range(3)]  # R M^T
+    B = [sum(A[3 * i + k] * R[3 * k + j] for k in range(3)) for i in range(3) for j in range(3)]  # R M^T R
+    return [r + 0.5 * (c - b) for r, c, b in zip(R, m, B)]
+
+
+def _matrix_to_quat(m, xp, tol: float = 1e-12, check: bool = True):
+    given = m
+    if check and xp is not _NUMPY and xp.torch.is_grad_enabled() and any(c.requires_grad for c in m):
+        m = _polar_tangent(m, xp)  # the same values; see there
     m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
     # 1. The symmetric matrix 4 q q^T written with entries of R (Shepperd 1978; Markley 2008,
     #    "Unit Quaternion from Rotation Matrix"). Its diagonal is 4 w^2, 4 x^2, 4 y^2, 4 z^2.
@@ -321,9 +343,9 @@ def _matrix_to_quat(m, xp, tol: float = 1e-12):
     # 3. A matrix that is not orthonormal to its precision (a network's output, a rounded file)
     #    is not a rotation, and step 2 would give one O(|RᵀR − I|) away from the nearest: take
     #    the nearest rotation's quaternion instead, for those matrices only.
-    bad = _gram_departure(m, xp) > tol
-    if bool(bad.any()):
-        near = _nearest_rotation_quat([c[bad] for c in m], xp)
+    bad = _gram_departure(given, xp) > tol if check else None
+    if check and bool(bad.any()):
+        near = _nearest_rotation_quat([c[bad] for c in given], xp)
         q = [xp.put(qi, bad, near[:, i]) for i, qi in enumerate(q)]
     # 4. Normalise with the canonical sign folded in: w > 0, or at w = 0 (half turns) the first
     #    non-zero of x, y, z positive, as scipy does.
@@ -507,8 +529,9 @@ def axis_angle_to_matrix(aa):
 def rot6d_to_axis_angle(d6, convention: str = "rows"):
     """6D rotation (..., 6) -> axis-angle (..., 3); see :func:`rot6d_to_matrix` for fallbacks."""
     rows = _check_convention(convention)
+    # Gram-Schmidt's output is orthonormal to rounding: the projection would change nothing
     return _apply(
-        _then(partial(_gram_schmidt, rows=rows), _matrix_to_quat, _quat_to_axis_angle),
+        _then(partial(_gram_schmidt, rows=rows), partial(_matrix_to_quat, check=False), _quat_to_axis_angle),
         d6, "rot6d_to_axis_angle: d6", (6,),
     )
 

@@ -48,6 +48,9 @@ def test_float64_matches_scipy_on_hard_set():
     R = hard_set(np.random.default_rng(0), 2000)
     aa = rt.matrix_to_axis_angle(R)
     assert geodesic(R, Rotation.from_rotvec(aa).as_matrix()).max() < 4e-15
+    for grad in (False, True):  # torch tensors, with and without autograd, as exact as numpy
+        aa_t = rt.matrix_to_axis_angle(torch.from_numpy(R).requires_grad_(grad)).detach().numpy()
+        assert geodesic(R, Rotation.from_rotvec(aa_t).as_matrix()).max() < 4e-15
     q = rt.matrix_to_quat(R)
     assert geodesic(R, Rotation.from_quat(q[:, [1, 2, 3, 0]]).as_matrix()).max() < 4e-15
     # quaternion and rotation vector agree with scipy's up to the q ~ -q sign
@@ -326,32 +329,50 @@ def test_read_only_and_list_inputs():
 # --- gradients ------------------------------------------------------------------------------
 
 
+def _grad_inputs(shape, where: str, rng):
+    """float64 inputs of a conversion: "random" ones, or "near" its singular and branch points
+    (angles of 1e-4 rad and pi - 1e-3, matrices off SO(3), nearly parallel or short 6D
+    vectors, quaternions of small norm)."""
+    n = 6
+    if shape == (3, 3):
+        if where == "random":
+            aa = unit_axes(rng, n) * rng.uniform(0.1, 2.5, (n, 1))
+            return Rotation.from_rotvec(aa).as_matrix()
+        angles = np.array([1e-4, 1e-4, math.pi - 1e-3, math.pi - 1e-3, 1.0, 2.0])[:, None]
+        R = Rotation.from_rotvec(unit_axes(rng, n) * angles).as_matrix()
+        R[4:] += 0.05 * rng.normal(size=(2, 3, 3))  # off SO(3): a network's output
+        return R
+    if shape == (3,):
+        norms = rng.uniform(0.1, 2.5, (n, 1)) if where == "random" else np.array(
+            [1e-4, 1e-3, math.pi - 1e-3, math.pi - 1e-2, 1e-4, 2.0])[:, None]
+        return unit_axes(rng, n) * norms
+    if shape == (4,):
+        q = rng.normal(size=(n, 4))
+        q[:, 0] = np.abs(q[:, 0]) + 0.5  # away from w = 0, where the sign convention flips
+        return q if where == "random" else q * np.array([1e-3, 1e-2, 1.0, 1.0, 10.0, 1e-3])[:, None]
+    d6 = rng.normal(size=(n, 6))
+    if where == "near":
+        d6[:3, 3:] = d6[:3, :3] + 1e-3 * rng.normal(size=(3, 3))  # nearly parallel
+        d6[3:, :3] *= 1e-3  # a short first vector
+    return d6
+
+
+@pytest.mark.parametrize("where", ["random", "near"])
 @pytest.mark.parametrize("fn,shape", FUNCS, ids=lambda v: getattr(v, "__name__", ""))
-def test_gradcheck_float64(fn, shape):
-    rng = np.random.default_rng(11)
-    if shape == (3, 3):
-        # generic rotations, away from the pi cut where axis-angle is discontinuous
-        aa = unit_axes(rng, 6) * rng.uniform(0.1, 2.5, (6, 1))
-        x = torch.from_numpy(Rotation.from_rotvec(aa).as_matrix())
-    elif shape == (3,):
-        x = torch.from_numpy(unit_axes(rng, 6) * rng.uniform(0.1, 2.5, (6, 1)))
-    else:
-        x = torch.from_numpy(rng.normal(size=(6, *shape)))
-        if shape == (4,):
-            x[:, 0] = x[:, 0].abs() + 0.5  # away from w = 0
-    if shape == (3, 3):
-        # Finite differences step off SO(3), where a matrix is projected onto the nearest rotation
-        # first; check the gradient along the rotations themselves, through R(aa) exp(skew(v)).
-        base = x
+def test_gradcheck_float64(fn, shape, where):
+    """Autograd's gradient is the derivative of what the function computes, in every direction:
+    finite differences of matrices step off SO(3), where the nearest rotation is taken, and
+    the gradient at a rotation must be that projection's derivative too (kornia's gradcheck of
+    its rotation_matrix_to_axis_angle at 4 random rotations, pointed at ours, failed on that)."""
+    x = torch.from_numpy(_grad_inputs(shape, where, np.random.default_rng(11))).requires_grad_(True)
+    assert torch.autograd.gradcheck(fn, (x,), eps=1e-7, atol=1e-6, rtol=1e-5)
 
-        def fn_on_so3(v, fn=fn):
-            return fn(base @ rt.axis_angle_to_matrix(v))
 
-        v = torch.zeros(6, 3, dtype=torch.float64, requires_grad=True)
-        assert torch.autograd.gradcheck(fn_on_so3, (v,), eps=1e-6, atol=1e-7)
-        return
-    x.requires_grad_(True)
-    assert torch.autograd.gradcheck(fn, (x,), eps=1e-6, atol=1e-7)
+def test_kornia_style_gradcheck_at_rotations():
+    """kornia's test: 4 random rotation matrices, float64, default tolerances."""
+    R = torch.from_numpy(Rotation.random(4, random_state=2).as_matrix()).requires_grad_(True)
+    assert torch.autograd.gradcheck(rt.matrix_to_axis_angle, (R,))
+    assert torch.autograd.gradcheck(rt.matrix_to_quat, (R,))
 
 
 @pytest.mark.parametrize("scale", [0.0, 1e-12, 1e-6, 1e-4])
