@@ -36,7 +36,7 @@ VARIANTS = {  # fit() keyword arguments of each retrained variant
     "aiap-x4": {"loss_weights": {"isopos": 4.0, "isocov": 400.0}},
     "aiap-x0.25": {"loss_weights": {"isopos": 0.25, "isocov": 25.0}},
     "frozen-skinning": {"lr": 0.0},
-    "3dgs-default": {"model": "3dgs-avatar"},  # with pose-code dropout (0.5) since session 7
+    "3dgs-default": {"model": "3dgs-avatar"},  # with pose-code dropout (0.5), its default
     "3dgs-no-pose-dropout": {"model": "3dgs-avatar", "model_options": {"pose_dropout": 0.0}},
     "pseudo-gt": None,  # see pseudo_gt()
 }

@@ -6,12 +6,12 @@ cameras on a ring at 3 m, fit the avatar on 4 of them and 30 frames, and evaluat
 (masked PSNR / SSIM, full image, subject box) on
 
 - held-out views: the training frames (every third) from the other 4 ring cameras;
-- held-out frames: 10 more frames of the training session, from those cameras;
+- held-out frames: 10 more frames of the training capture, from those cameras;
 - unseen motion: real-motion-like data the avatar never saw, MDM's "A person throws a ball"
   (`../shared/fixtures`, through our IK), 10 frames spread over each motion (skipped without
   ../shared).
 
-easy (the protocol of sessions 5-8; it mirrors our own model):
+easy (the first protocol; it mirrors our own model):
   the subject is the fitting template (the default body), it walks on the spot, the light is
   above and in front, the unseen motion (sample 0) is seen from the held-out ring cameras.
 hard (issue #17):

@@ -59,7 +59,7 @@ def browser():
 def figure_pixels(img: np.ndarray) -> int:
     """Figure-coloured pixels of a BGR page image: saturated ones in the middle of the scene
     (the client's software-WebGL notice, top left, and its axes, bottom left, are colourful too,
-    and were counted as the figure before session 12)."""
+    and were counted as the figure before commit d1ac8fa)."""
     img = img[:, int(img.shape[1] * 0.3): int(img.shape[1] * 0.68)].astype(int)
     return int(((img.max(-1) - img.min(-1)) > 60).sum())
 
@@ -71,8 +71,8 @@ def first_figure_frame(driver, url: str, timeout: float = 60.0, pixels: int = 40
 
     The frames come from a screencast on a DevTools connection of our own beside chromedriver's,
     each with its swap time. A screenshot cannot time this: it asks the page for a new frame,
-    and a page busy compiling shaders took 3-6 s to give one (the figures before session 13
-    include that wait)."""
+    and a page busy compiling shaders took 3-6 s to give one (the figures measured before commit
+    653ccda include that wait)."""
     import base64
     import urllib.request
 

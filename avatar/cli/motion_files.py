@@ -125,8 +125,9 @@ def cmd_mesh(args) -> int:
     from bridge.outputs import check_not_input
 
     check_not_input(args.out, [args.input, None if args.body == "default" else args.body])
-    motion = opt.load(args)
-    written = save_meshes(motion, opt.body(args), args.out, args.frame)
+    body = opt.body(args)
+    motion = opt.load(args, body.arrays["rest_joints"])  # solved on the body, as render and .glb are
+    written = save_meshes(motion, body, args.out, args.frame)
     where = written[0] if len(written) == 1 else f"{args.out} ({len(written)} frames)"
     print(f"wrote {where}")
     return 0

@@ -8,7 +8,7 @@ pruned; opacities are periodically reset to at most 0.01. The schedule is the fr
 iteration budget 3DGS-Avatar uses (grow between 10 % and 50 %, every 1/30 of it; reset every
 1/5) so short CPU fits densify too. The gradient is measured in NDC units like 3DGS's (pixel
 gradients × width / 2), threshold 0.0002. (AbsGS's statistic, each pixel's gradient counted
-by its absolute value, did not beat it on the hard protocol: benchmarks/RESULTS.md, session 11.)
+by its absolute value, did not beat it on the hard protocol: benchmarks/RESULTS.md, 2026-12-17.)
 """
 
 from __future__ import annotations

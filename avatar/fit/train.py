@@ -415,7 +415,7 @@ def load_avatar(path, body: BodyModel | None = None):
         body = BodyModel.default() if cfg.get("body", "default") == "default" else BodyModel.from_smpl(cfg["body"])
     options = dict(cfg.get("model_options") or {})
     if kind == LeanAvatarModel.KIND:
-        options["shading"] = "light_sh" in state["model"]  # lean avatars of sessions 5-8 have no light
+        options["shading"] = "light_sh" in state["model"]  # lean avatars before commit 8e624f5 have no light
     try:
         model = MODELS[kind](body, state["model"]["xyz"].shape[0], cfg["num_frames"], cfg["seed"],
                              betas=cfg["betas"], encoding=cfg.get("encoding", "frequency"), **options)

@@ -136,7 +136,7 @@ def _frames(normals: np.ndarray) -> np.ndarray:
 def default_gaussians(size: int) -> int:
     """As many Gaussians as a size² frame resolves: 30,000 at 512² and above, fewer by area
     below, at least 7,500. Spread evenly, 30,000 close the surface better than 40,000 uniform
-    samples did (benchmarks/RESULTS.md, session 8)."""
+    samples did (benchmarks/RESULTS.md, rendering, 2026-12-15)."""
     return int(min(max(30_000 * (size / 512) ** 2, 7_500), 30_000))
 
 

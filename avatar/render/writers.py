@@ -27,7 +27,7 @@ FRAME_NAME = re.compile(r"^\d{6}\.(png|exr)$")  # what a folder of frames holds 
 # ultrafast motion search with CABAC, the deblocking filter, B-frames and 4x4 intra partitions
 # turned back on: 5 ms of CPU a frame against veryfast's 11 (superfast: 7), and at CRF 23 a
 # closer match to the frames than veryfast at 20 (44.0 against 42.6 dB PSNR), in files 1.8
-# times larger (benchmarks/RESULTS.md, session 8).
+# times larger (benchmarks/RESULTS.md, rendering, 2026-12-15).
 VIDEO = {
     ".mp4": ("libx264", "yuv420p", {"crf": "23", "preset": "ultrafast", "threads": "1",
                                      "x264-params": "cabac=1:deblock=1:bframes=3:partitions=i4x4"}),

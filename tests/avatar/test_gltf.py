@@ -125,6 +125,27 @@ def test_skinning_from_the_file_matches_our_lbs(glb, body, walk):
         np.testing.assert_allclose(heads, out.joints[0].numpy(), atol=1e-4)
 
 
+def test_mesh_render_and_glb_pose_one_body(tmp_path, body):
+    """A joint-position motion is solved on the body's own skeleton by every verb that outputs
+    the body: `mesh --frame k`, the motion `render` draws, and frame k of the .glb agree."""
+    import trimesh
+
+    from bridge.formats import load_motion
+
+    path = _mdm(tmp_path)
+    k = 7
+    assert main(["mesh", str(path), "--out", str(tmp_path / "f.ply"), "--frame", str(k)]) == 0
+    mesh = trimesh.load(tmp_path / "f.ply", process=False).vertices
+    m = load_motion(path, rest_joints=body.arrays["rest_joints"])  # what render and view pose
+    with torch.no_grad():
+        rendered = body.forward(torch.as_tensor(m.poses[k:k + 1]), torch.as_tensor(m.trans[k:k + 1])).vertices[0]
+    np.testing.assert_allclose(mesh, rendered.numpy(), atol=1e-5)
+    assert main(["convert", str(path), str(tmp_path / "a.glb")]) == 0
+    verts, _ = _evaluate(*read_glb(tmp_path / "a.glb")[:2], 0, k)
+    d = np.linalg.norm(verts - mesh, axis=1)
+    assert np.median(d) <= 1e-5 and np.percentile(d, 99) <= 2e-3  # the file's 4 weights a vertex
+
+
 def test_trimesh_reads_the_static_mesh(glb, body):
     import trimesh
 

@@ -106,3 +106,29 @@ def test_blender_reimports_our_fbx_as_our_lbs(case, monkeypatch):
     monkeypatch.setenv("MOTION2AVATAR_BLENDER_PYTHON", exe)
     path = save_animation([("walk", m)], body, root / "walk.fbx")
     _check(exe, body, m, path, root)
+
+
+def test_blender_frame_of_the_glb_is_mesh_of_that_frame(case, tmp_path):
+    """A joint-position motion (an MDM results file): Blender's frame k of `convert OUT.glb` is
+    `mesh --frame k`, to 0.01 mm at the median (both solve it on the body's own skeleton)."""
+    import trimesh
+
+    from avatar.cli import main
+
+    exe, _, _, _ = case
+    J = procedural_walk(seconds=1.5, fps=20.0).joints()[:, :22].astype(np.float32)
+    np.save(tmp_path / "results.npy", {"motion": J.transpose(1, 2, 0)[None], "text": ["walk"],
+                                       "lengths": np.array([len(J)]), "num_samples": 1, "num_repetitions": 1},
+            allow_pickle=True)
+    assert main(["convert", str(tmp_path / "results.npy"), str(tmp_path / "w.glb")]) == 0
+    keys = [3, len(J) - 2]
+    out = tmp_path / "w.npz"
+    r = subprocess.run([exe, "-c", DUMP, str(tmp_path / "w.glb"), str(out), "20.0", json.dumps(keys),
+                        json.dumps(JOINT_NAMES)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = np.load(out)
+    for i, k in enumerate(keys):
+        assert main(["mesh", str(tmp_path / "results.npy"), "--out", str(tmp_path / f"{k}.ply"), "--frame", str(k)]) == 0
+        mesh = trimesh.load(tmp_path / f"{k}.ply", process=False).vertices
+        d = np.linalg.norm(got["verts"][i] - mesh, axis=1)
+        assert np.median(d) <= 1e-5 and np.percentile(d, 99) <= 2e-3, (k, np.median(d), np.percentile(d, 99))
