@@ -10,7 +10,9 @@ else. What the page shows:
 - with "Avatar view" on, the avatar as our renderer draws it: splat_cpu renders the current
   frame from the browser's camera on the server and the page shows it as a JPEG background
   image (the meshes hide meanwhile);
-- a floor grid, the root's path as a line, the prompt of an MDM sample as a label;
+- a floor grid, the root's path as a line, the prompt of an MDM sample as a label (on a stage
+  of several figures, each figure's number, and the prompts by number in the panel);
+- with no page open, the server idles: the timeline waits where it was;
 - play / pause, a frame slider, speed (0.25-2x), loop; for MDM results a sample and repetition
   picker and "All samples", which lays every sample side by side in sync; several files side by
   side; camera presets (front, side, follow the root) besides the user's own orbit; "Render
@@ -42,6 +44,7 @@ SPACING = 1.2  # metres between figures side by side
 SEGMENTED_UP_TO = 3  # figures drawn as one mesh per coloured segment; more on stage get one mesh each
 CROWD_FACES = 3000  # faces of that one mesh (the body has 13,776-27,420)
 AVATAR_SIZE = 512  # the avatar view's longer side, pixels
+CAPTION_HEIGHT = 0.7  # metres at most: a figure's number on a stage of several; "30" stays within SPACING
 
 
 @dataclass
@@ -133,6 +136,12 @@ def _crowd_mesh(body: BodyModel):
     return "body", v2.astype(np.float32), f2, w[nearest], _rgb255("upper_clothing")
 
 
+def _distance(figures: int) -> float:
+    """How far the front camera stands from a stage of this many figures side by side: the row
+    fills about two thirds of a landscape page at viser's 75-degree field of view."""
+    return max(3.5, 0.65 * SPACING * figures)
+
+
 def camera_matrices(position, wxyz, fov: float, width: int, height: int):
     """viser's camera (camera-to-world pose in OpenCV axes, vertical fov in radians) as our
     world-to-camera 4×4 and pinhole K at width × height."""
@@ -179,7 +188,8 @@ class Viewer:
         first = entries[0].clips[next(iter(entries[0].clips))]
         self.floor_y = float(first.positions[:, [7, 8], 1].min() + body.arrays["v_template"][:, 1].min()
                              - body.arrays["rest_joints"][[7, 8], 1].min())
-        sc.add_grid("/floor", width=20, height=20, plane="xz", cell_size=0.5, section_size=1.0,
+        widest = sum(len(e.clips) for e in entries) * SPACING + 6.0  # every sample side by side
+        sc.add_grid("/floor", width=max(20.0, widest), height=20, plane="xz", cell_size=0.5, section_size=1.0,
                     position=(0.0, self.floor_y, 0.0))
         self._gui()
         self._show()
@@ -243,14 +253,26 @@ class Viewer:
             if len(path) > 1:
                 handles.append(sc.add_spline_catmull_rom(f"/figure{k}/path", path, thickness=0.01,
                                                          color=(230, 120, 40), position=(dx, 0.0, 0.0)))
-            handles.append(sc.add_label(f"/figure{k}/caption", clip.name, position=(dx + path[0, 0], 2.0, path[0, 2]),
-                                        anchor="bottom-center"))
+            handles.append(self._caption(k, clip, len(clips), (dx + path[0, 0], 2.0, path[0, 2])))
             self.figures.append((clip, handles, dx))
+        self.legend.content = "\n".join(f"**{k + 1}** {c.name}  " for k, (c, _) in enumerate(clips))
+        self.legend.visible = len(clips) > 1
         self._hidden = False  # new meshes start visible
         longest = max(c.num_frames for c, _ in clips)
         self.slider.max = max(longest - 1, 1)
         self.fps = clips[0][0].motion.fps
         self._pose()
+
+    def _caption(self, k: int, clip: Clip, count: int, position):
+        """One figure's caption: its prompt for a figure alone; on a stage of several, its number
+        (the panel lists the prompts by number), sized in the scene, so that it never grows
+        wider than the 1.2 m between figures: readable at the framing, larger as one zooms in."""
+        sc = self.server.scene
+        if count == 1:
+            return sc.add_label(f"/figure{k}/caption", clip.name, position=position, anchor="bottom-center")
+        height = min(CAPTION_HEIGHT, 0.06 * _distance(count))
+        return sc.add_label(f"/figure{k}/caption", str(k + 1), position=position, anchor="bottom-center",
+                            font_size_mode="scene", font_scene_height=height)
 
     def _pose(self) -> None:
         """Send frame `self.frame` of every figure: 24 bone transforms a mesh, queued as viser's
@@ -288,6 +310,7 @@ class Viewer:
         self.preset = gui.add_button_group("Camera", ("front", "side", "follow"))
         self.avatar_view = gui.add_checkbox("Avatar view", initial_value=False)
         self.render_button = gui.add_button("Render video")
+        self.legend = gui.add_markdown("", visible=False)  # the prompts of the figures' numbers
         self.progress = gui.add_progress_bar(0.0, visible=False)
 
         @self.play_button.on_click
@@ -341,7 +364,10 @@ class Viewer:
         the current frame; follow stands behind-front of the first figure's root."""
         clips = self.figures if preset != "follow" else self.figures[:1]
         centre = np.mean([c.positions[min(self.frame, c.num_frames - 1), 0] + [dx, 0, 0] for c, _, dx in clips], 0)
-        dist = max(3.5, 1.3 * SPACING * len(clips))
+        dist = _distance(len(clips))
+        if preset == "front" and len(clips) > SEGMENTED_UP_TO:
+            # a long row: look right of its middle, so that it stands clear of the panel on the right
+            centre = centre + [0.4 * dist, 0.0, 0.0]
         offset = {"front": (0.0, 0.5, dist), "side": (dist, 0.5, 0.0), "follow": (0.0, 0.6, 3.5)}[preset]
         return tuple(float(x) for x in centre), tuple(float(x) for x in centre + np.array(offset))
 
@@ -357,9 +383,10 @@ class Viewer:
     def _play(self) -> None:
         last = time.perf_counter()
         while not self.stop.is_set():
-            time.sleep(0.005 if self.playing else 0.05)  # paused: nearly idle
+            watched = bool(self.server.get_clients())
+            time.sleep(0.005 if self.playing and watched else 0.05)  # paused or unwatched: nearly idle
             now = time.perf_counter()
-            if not self.playing:
+            if not (self.playing and watched):  # the timeline waits where it is for the next page
                 last = now
                 continue
             step = 1.0 / (self.fps * float(self.speed.value))
@@ -429,7 +456,7 @@ class Viewer:
                 self.avatar_frames += 1
                 busy = True
             if not busy:
-                time.sleep(0.01)
+                time.sleep(0.01 if self.server.get_clients() else 0.05)
 
     def _render_video(self, client) -> None:
         """The selection (its first figure) from the client's camera through `render`'s path."""

@@ -12,9 +12,11 @@
   (software WebGL in a 1100×700 window: the browser's side of playback);
 - avatar_view_fps: server images (512², default avatar) reaching the page per second, playing;
 - paused_cpu: the server's CPU (share of one core) over 10 s, paused, page open;
+- unwatched_cpu: the same over 5 s, playing "All samples" of 31 motions (../shared's 30 and a
+  walk) after the last page closed: the server idles until a page opens;
 - memory: the server's peak RSS with the 30 motions on stage.
 
-Run: python benchmarks/view.py   (needs chromium, chromium-driver, selenium; ../shared for all_mode)
+Run: python benchmarks/view.py [--unwatched]   (needs chromium, chromium-driver, selenium; ../shared for all_mode)
 """
 
 from __future__ import annotations
@@ -177,6 +179,19 @@ def in_process(paths, all_samples: bool, wait_s: float = 120.0):
     return viewer, d, load, None if shown is None else round(shown[1], 1)
 
 
+def unwatched_cpu(walk: Path) -> dict:
+    viewer, d, _, _ = in_process([SHARED, walk], all_samples=True)
+    d.quit()  # the last page closes (a page navigated away from may stay in the browser's back cache)
+    time.sleep(2)
+    frame, c0, t0 = viewer.frame, time.process_time(), time.perf_counter()
+    time.sleep(5)
+    share = (time.process_time() - c0) / (time.perf_counter() - t0)
+    row = {"bench": "view", "unwatched_cpu_share_of_one_core": round(share, 4), "motions": 31,
+           "frame_held": viewer.frame == frame}
+    viewer.stop.set()
+    return row
+
+
 def main():
     from avatar.demo import procedural_walk
 
@@ -185,6 +200,9 @@ def main():
     walk = procedural_walk(seconds=10, fps=30).joints()[:, :22]
     walk[..., [0, 2]] -= walk[:, :1, [0, 2]]  # on the spot: in the middle of the page at every frame
     np.save(tmp / "walk.npy", walk.astype(np.float32))
+    if "--unwatched" in sys.argv:  # this figure alone
+        print(json.dumps(unwatched_cpu(tmp / "walk.npy")), flush=True)
+        return
     for _ in range(3):
         for row in start_to_first_frame(tmp / "walk.npy"):
             print(json.dumps({"bench": "view", **row}), flush=True)
@@ -201,6 +219,7 @@ def main():
               flush=True)
         d.quit()
         viewer.stop.set()
+        print(json.dumps(unwatched_cpu(tmp / "walk.npy")), flush=True)
     viewer, d, _, _ = in_process([tmp / "walk.npy"], all_samples=False)
     time.sleep(3)
     print(json.dumps({"bench": "view", "page_draws_per_s_playing": round(d.execute_script(DRAWS), 1)}), flush=True)

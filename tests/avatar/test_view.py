@@ -5,6 +5,7 @@ browser or its driver cannot be had; the user-error tests need no browser."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import signal
@@ -106,8 +107,9 @@ def _ctrl_c_as_usual():
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-@pytest.fixture
-def browser_session(tmp_path):
+@contextlib.contextmanager
+def _view_in_browser(motion: Path, *flags):
+    """(headless Chromium's driver on a page of `view MOTION`, the view process)."""
     if CHROMIUM is None or DRIVER is None:
         pytest.skip("Debian's chromium and chromium-driver are not installed (apt-get install chromium chromium-driver)")
     webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed")
@@ -115,8 +117,8 @@ def browser_session(tmp_path):
 
     port = _free_port()
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-m", "avatar.cli", "view", str(_results(tmp_path)), "--port", str(port),
-                             "--gaussians", "8000"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+    proc = subprocess.Popen([sys.executable, "-m", "avatar.cli", "view", str(motion), "--port", str(port), *flags],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
                             preexec_fn=_ctrl_c_as_usual)
     deadline = time.time() + 120
     line = ""
@@ -138,6 +140,12 @@ def browser_session(tmp_path):
         driver.quit()
         if proc.poll() is None:
             proc.kill()
+
+
+@pytest.fixture
+def browser_session(tmp_path):
+    with _view_in_browser(_results(tmp_path), "--gaussians", "8000") as session:
+        yield session
 
 
 def _shot(driver) -> np.ndarray:
@@ -329,3 +337,77 @@ def test_the_crowd_mesh_poses_like_the_body():
 
     d = cKDTree(posed(body.arrays["v_template"], body.arrays["weights"])).query(posed(v, w))[0]
     assert np.percentile(d, 95) < 0.015 and d.max() < 0.03
+
+
+def _caption_blobs(png: np.ndarray) -> list:
+    """Bounding boxes (x, y, w, h) of the captions over a row of figures, left to right: grey
+    text in the band just above the figures' tops, left of the panel, each caption's glyphs
+    merged by a small dilation. Captions that overlap merge into one box."""
+    import cv2
+
+    H, W = png.shape[:2]
+    scene = png[int(0.3 * H):int(0.9 * H), :int(0.68 * W)].astype(int)
+    mx, mn = scene.max(-1), scene.min(-1)
+    top = np.nonzero(((mx - mn) > 60).sum(1) > 3)[0][0]  # the figures' colours begin
+    band = scene[max(top - 60, 0):top]
+    text = ((band.max(-1) < 200) & (np.ptp(band, -1) < 30)).astype(np.uint8)
+    n, _, stats, _ = cv2.connectedComponentsWithStats(cv2.dilate(text, np.ones((3, 5), np.uint8)), 8)
+    return sorted((tuple(int(v) for v in st[:4]) for st in stats[1:] if st[4] >= 15), key=lambda b: b[0])
+
+
+def test_all_samples_captions_can_each_be_read(tmp_path):
+    """30 samples side by side: each figure's number stands over it, apart from its neighbours'
+    (the prompts, 1.2 m apart at the heads, overlapped into one line), and the panel lists the
+    prompts by those numbers."""
+    from selenium.webdriver.common.by import By
+
+    J = procedural_walk(seconds=2.0, fps=20.0).joints()[:, :22]
+    J[..., [0, 2]] -= J[:, :1, [0, 2]]
+    n = 30
+    np.save(tmp_path / "r.npy", {"motion": np.stack([J.transpose(1, 2, 0)] * n).astype(np.float32),
+                                 "text": [f"a person walks, take {i}" for i in range(n)],
+                                 "lengths": np.array([len(J)] * n), "num_samples": n, "num_repetitions": 1},
+            allow_pickle=True)
+    with _view_in_browser(tmp_path / "r.npy") as (driver, _):
+        _click(driver, "Pause")
+        deadline = time.time() + 60
+        while time.time() < deadline and "All samples" not in driver.page_source:
+            time.sleep(0.5)
+        driver.find_element(By.XPATH, "//*[normalize-space(text())='All samples']").click()
+        deadline = time.time() + 120
+        blobs = []
+        while time.time() < deadline and len(blobs) != n:
+            time.sleep(2.0)
+            try:
+                blobs = _caption_blobs(_shot(driver))
+            except IndexError:  # no figure drawn yet
+                blobs = []
+        assert len(blobs) == n, blobs  # thirty captions, none merged with another
+        assert all(a[0] + a[2] < b[0] for a, b in zip(blobs, blobs[1:]))
+        assert "a person walks, take 29" in driver.page_source  # the panel's list
+
+
+def test_with_no_page_open_the_timeline_waits(tmp_path):
+    """No page connected: the play loop sends nothing and the frame stays; a page that connects
+    sees playback go on from there."""
+    import viser
+
+    from avatar.body import BodyModel
+    from avatar.view import Viewer, load_entries
+
+    body = BodyModel.default()
+    server = viser.ViserServer(host="127.0.0.1", port=_free_port(), verbose=False)
+    try:
+        clients = {}
+        server.get_clients = lambda: clients
+        viewer = Viewer(load_entries([_results(tmp_path)], body), body, None, server)
+        time.sleep(0.5)
+        frame, updates = viewer.frame, viewer.updates
+        time.sleep(0.5)
+        assert viewer.frame == frame and viewer.updates == updates
+        clients[1] = object()  # a page opens
+        time.sleep(0.5)
+        assert viewer.updates > updates and viewer.frame != frame
+        viewer.stop.set()
+    finally:
+        server.stop()
