@@ -6,7 +6,10 @@
 - batch_30_s: `motion2avatar batch` of ../shared's 30 MDM motions to .glb (IK included);
 - blender: vertices of Blender's import against our full-weight LBS (median, 99th percentile,
   metres) and the bone heads' largest error, at the first, middle and last frame (skipped
-  without a Blender Python: $MOTION2AVATAR_BLENDER_PYTHON or bpy here).
+  without a Blender Python: $MOTION2AVATAR_BLENDER_PYTHON or bpy here);
+- mesh_vs_glb_blender: a joint-position motion (../shared's MDM sample 0, through the IK):
+  `mesh --frame k` against Blender's frame k of `convert OUT.glb`, vertices' median and 99th
+  percentile distance (metres), at three frames.
 
 Run: python benchmarks/export.py
 """
@@ -79,6 +82,20 @@ def main():
                                   "vertex_median_m": float(np.median(d)), "vertex_p99_m": float(np.percentile(d, 99)),
                                   "bone_head_max_m": float(np.abs(got["heads"] - ref.joints.numpy()).max()),
                                   "frames": int(got["frames"])}), flush=True)
+            if SHARED.exists():
+                import trimesh
+
+                run(["convert", str(SHARED), str(tmp / "mdm.glb")])
+                n = int(np.asarray(__import__("bridge.safe_pickle", fromlist=["x"]).load_npy(SHARED)["lengths"])[0])
+                keys = [0, n // 2, n - 1]
+                subprocess.run([exe, "-c", DUMP, str(tmp / "mdm.glb"), str(tmp / "m.npz"), "20.0", json.dumps(keys),
+                                json.dumps(JOINT_NAMES)], check=True, capture_output=True)
+                got = np.load(tmp / "m.npz")
+                for i, k in enumerate(keys):
+                    run(["mesh", str(SHARED), "--out", str(tmp / f"{k}.ply"), "--frame", str(k)])
+                    d = np.linalg.norm(got["verts"][i] - trimesh.load(tmp / f"{k}.ply", process=False).vertices, axis=1)
+                    print(json.dumps({"bench": "mesh_vs_glb_blender", "frame": k, "vertex_median_m": float(np.median(d)),
+                                      "vertex_p99_m": float(np.percentile(d, 99))}), flush=True)
 
 
 if __name__ == "__main__":
