@@ -36,6 +36,8 @@ velocity-smoothness term, starting from the analytic solution.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from bridge.motion import Motion, check_array
@@ -127,26 +129,28 @@ def _smooth_twist(observed, w, rho, lam):
     bend shows the plane (weight ``w``); nothing observed at all gives zero twist.
     """
     T = len(observed)
-    o = np.empty(T)
-    held = 0.0
+    # The recursions run on Python floats: per-element numpy calls cost ten times as much.
+    obs, wl = observed.tolist(), w.tolist()
+    o = [0.0] * T
+    held, tau = 0.0, 2 * math.pi
     for t in range(T):
-        o[t] = held + _wrap(observed[t] - held)
-        held = held + w[t] * (o[t] - held)
-    c = rho**2 + 1e-6
+        o[t] = held + ((obs[t] - held + math.pi) % tau - math.pi)
+        held = held + wl[t] * (o[t] - held)
+    c = (rho**2 + 1e-6).tolist()
     # Tridiagonal normal equations, solved by the Thomas algorithm.
-    diag = c + lam * np.r_[0.0, np.ones(T - 1)] + lam * np.r_[np.ones(T - 1), 0.0]
-    rhs = c * o
+    diag = [c[t] + lam * (t > 0) + lam * (t < T - 1) for t in range(T)]
     off = -lam
-    cp, dp = np.empty(T), np.empty(T)
-    cp[0], dp[0] = off / diag[0], rhs[0] / diag[0]
+    cp, dp = [0.0] * T, [0.0] * T
+    cp[0], dp[0] = off / diag[0], c[0] * o[0] / diag[0]
     for t in range(1, T):
         m = diag[t] - off * cp[t - 1]
         cp[t] = off / m
-        dp[t] = (rhs[t] - off * dp[t - 1]) / m
-    phi = np.empty(T)
+        dp[t] = (c[t] * o[t] - off * dp[t - 1]) / m
+    phi = [0.0] * T
     phi[-1] = dp[-1]
     for t in range(T - 2, -1, -1):
         phi[t] = dp[t] - cp[t] * phi[t + 1]
+    phi = np.array(phi)
     return phi
 
 

@@ -10,7 +10,7 @@ skeleton gives its SMPL joints' positions (:func:`smpl_joint_positions`, through
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -39,6 +39,7 @@ class Bvh:
     values: np.ndarray
     fps: float
     ends: dict
+    _world: tuple | None = field(default=None, repr=False, compare=False)
 
     def local(self):
         """(rotations as unit quaternions w, x, y, z (T, N, 4), translations (T, N, 3)) of each
@@ -67,7 +68,9 @@ class Bvh:
     def world(self):
         """(rotations (T, N, 3, 3), positions (T, N, 3)) of every joint in the file's world.
         Composed as quaternions: for stacks this long, numpy does a 4-vector product several
-        times faster than a batched 3x3 matmul."""
+        times faster than a batched 3x3 matmul. Computed once."""
+        if self._world is not None:
+            return self._world
         q, t = self.local()
         Q, P = np.empty_like(q), np.empty_like(t)
         for k, p in enumerate(self.parents):
@@ -76,7 +79,8 @@ class Bvh:
             else:
                 Q[:, k] = _qmul(Q[:, p], q[:, k])
                 P[:, k] = P[:, p] + _qrotate(Q[:, p], t[:, k])
-        return quat_to_matrix(Q), P
+        self._world = quat_to_matrix(Q), P
+        return self._world
 
     def rest(self) -> np.ndarray:
         """(N, 3) joint positions with every rotation zero and the root at its offset."""
@@ -218,6 +222,53 @@ def smpl_rotations(bvh: Bvh, path, order=None) -> dict:
     return dict(poses=poses, trans=root - rest[0], fps=bvh.fps, rest_joints=rest)
 
 
+def _body_axes(left, up) -> np.ndarray:
+    """A rotation whose columns are a rest pose's left, up (orthogonalised) and forward."""
+    x = left / np.linalg.norm(left)
+    y = up - (up @ x) * x
+    y /= np.linalg.norm(y)
+    return np.stack([x, y, np.cross(x, y)], 1)
+
+
+# SMPL's own body axes by the same construction (its spine leans forward a few degrees)
+_SMPL_AXES = _body_axes(NEUTRAL_REST_JOINTS[1] - NEUTRAL_REST_JOINTS[2], NEUTRAL_REST_JOINTS[12] - NEUTRAL_REST_JOINTS[0])
+
+
+def rest_frame(bvh: Bvh, smap) -> tuple[np.ndarray, float]:
+    """(the rotation taking SMPL's rest pose into the file's, and the file's pelvis-to-neck
+    length): body axes from the hips (right to left) and the spine (pelvis to its top), the
+    file's against SMPL's; the identity for a file in SMPL's own frame."""
+    rest, b = bvh.rest(), smap.bones
+    up = rest[smap.spine[-1] if smap.spine else b.get(12, b.get(9))] - rest[b[0]]
+    return _body_axes(rest[b[1]] - rest[b[2]], up) @ _SMPL_AXES.T, float(np.linalg.norm(up))
+
+
+def leaf_rotations(bvh: Bvh, smap) -> dict:
+    """{SMPL joint: world rotations (T, 3, 3) in the file's axes} of the joints whose turn about
+    their own bone no joint position shows, taken from their bones: the head (its nod and
+    turn) and the wrists (a hand's roll). A bone's world rotation from the file's rest times
+    the rotation that takes SMPL's rest onto the file's: the body's (:func:`rest_frame`), then
+    the smallest one from SMPL's incoming bone (neck to head, elbow to wrist) onto the file's,
+    so that an A-pose's lowered arm is not counted as a bent wrist."""
+    from bridge.rotations import axis_angle_to_matrix
+
+    frame, _ = rest_frame(bvh, smap)
+    G, _ = bvh.world()
+    rest, b = bvh.rest(), smap.bones
+    out = {}
+    for j, p in ((15, 12), (20, 18), (21, 19)):
+        parent = b.get(p, smap.spine[-1] if smap.spine and p == 12 else None)
+        if j not in b or parent is None:
+            continue
+        d_file = rest[b[j]] - rest[parent]
+        d_smpl = frame @ (NEUTRAL_REST_JOINTS[j] - NEUTRAL_REST_JOINTS[p])
+        axis = np.cross(d_smpl, d_file)
+        angle = np.arctan2(np.linalg.norm(axis), d_smpl @ d_file)
+        turn = axis_angle_to_matrix(axis / max(np.linalg.norm(axis), 1e-300) * angle)
+        out[j] = G[:, b[j]] @ (turn @ frame)
+    return out
+
+
 def smpl_joint_positions(bvh: Bvh, smap) -> np.ndarray:
     """SMPL-order joint positions (T, 22 or 24, 3) of a BVH of another skeleton, in the file's
     units and axes, by its :class:`~bridge.skeleton_map.SkeletonMap`: 24 joints where the map
@@ -232,7 +283,6 @@ def smpl_joint_positions(bvh: Bvh, smap) -> np.ndarray:
     from bridge.skeleton_map import spine_points
 
     G, P = bvh.world()
-    rest = bvh.rest()
     T = len(P)
     b = smap.bones
     hands = 22 in b and 23 in b
@@ -244,14 +294,9 @@ def smpl_joint_positions(bvh: Bvh, smap) -> np.ndarray:
         inner = spine_points(P[:, list(smap.spine)], smap.spine_top)
         for n, j in enumerate((3, 6, 9, 12)[:inner.shape[1]]):
             out[:, j] = inner[:, n]
-    # The file's rest frame, for offsets of placed joints: its own left, up and forward.
-    left = rest[b[1]] - rest[b[2]]
-    up = rest[smap.spine[-1] if smap.spine else b[9]] - rest[b[0]]
-    scale = np.linalg.norm(up) / np.linalg.norm(NEUTRAL_REST_JOINTS[12] - NEUTRAL_REST_JOINTS[0])
-    x = left / np.linalg.norm(left)
-    y = up - (up @ x) * x
-    y /= np.linalg.norm(y)
-    frame = np.stack([x, y, np.cross(x, y)], 1)  # SMPL's axes (left, up, forward) in the file's
+    frame, size = rest_frame(bvh, smap)
+    scale = size / np.linalg.norm(NEUTRAL_REST_JOINTS[12] - NEUTRAL_REST_JOINTS[0])
+    up = size  # a length, to compare End Site offsets with
 
     def carried(j, parent, bone):  # SMPL's rest offset of j from `parent`, turned as `bone` turns
         offset = frame @ (NEUTRAL_REST_JOINTS[j] - NEUTRAL_REST_JOINTS[parent]) * scale
@@ -260,7 +305,7 @@ def smpl_joint_positions(bvh: Bvh, smap) -> np.ndarray:
     for foot, ankle in ((10, 7), (11, 8)):
         if foot not in b:
             end = bvh.ends.get(b[ankle])
-            if end is not None and np.linalg.norm(end) > 1e-3 * np.linalg.norm(up):
+            if end is not None and np.linalg.norm(end) > 1e-3 * up:
                 out[:, foot] = out[:, ankle] + np.einsum("tij,j->ti", G[:, b[ankle]], end)
             else:
                 out[:, foot] = carried(foot, ankle, b[ankle])

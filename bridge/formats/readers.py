@@ -408,7 +408,7 @@ def _read_bvh(path, raw, sample, repetition, input_fps=None, units="auto", up="a
     units inferred from the rest skeleton unless given. Any other skeleton is mapped onto SMPL's
     joints (:mod:`bridge.skeleton_map`; `bone_map`: a --map JSON file) and its SMPL poses are
     solved from those joints' positions, as for joint arrays (units and up axis inferred)."""
-    from bridge.formats.bvh import is_smpl_bvh, parse_bvh, smpl_joint_positions, smpl_rotations
+    from bridge.formats.bvh import is_smpl_bvh, leaf_rotations, parse_bvh, smpl_joint_positions, smpl_rotations
     from bridge.skeleton_map import load_map, match
 
     _check_conventions(path, units, up)
@@ -424,7 +424,8 @@ def _read_bvh(path, raw, sample, repetition, input_fps=None, units="auto", up="a
             joints = smpl_joint_positions(bvh, smap)
             m = _solve(path, joints, input_fps or bvh.fps, refine, "bvh", rest_joints, units, up, infer=True)
             m.conventions["skeleton"] = f"{smap.describe(bvh.names)}; {how}"
-            return m
+            to_y = UP_TO_Y[m.conventions["up"]]  # the solve's world is the file's, turned Y up
+            return _with_world_rotations(m, {j: to_y @ R for j, R in leaf_rotations(bvh, smap).items()})
         m = Motion(**smpl_rotations(bvh, path, order), source_format="bvh")
     if input_fps:
         m.fps = float(input_fps)
@@ -447,6 +448,19 @@ def _read_bvh(path, raw, sample, repetition, input_fps=None, units="auto", up="a
                      "body_height_m": round(body_height(m.rest_joints[None]), 3)}
     if not is_smpl_bvh(bvh) or bone_map is not None:
         m.conventions["skeleton"] = f"{smap.describe(bvh.names)}; {how}"
+    return m
+
+
+def _with_world_rotations(m: Motion, world: dict) -> Motion:
+    """`m` with joints {j: world rotations (T, 3, 3)} turned so: their local rotations become
+    their parents' inverse world rotations times these (joints whose children the solve did
+    not place, so nothing else moves)."""
+    from bridge.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+    from bridge.skeleton import forward_kinematics
+
+    G, _ = forward_kinematics(axis_angle_to_matrix(m.poses), m.skeleton)
+    for j, W in world.items():
+        m.poses[:, j] = matrix_to_axis_angle(np.swapaxes(G[:, PARENTS[j]], -1, -2) @ W)
     return m
 
 

@@ -122,6 +122,11 @@ def write(path, kind: str, poses, trans, fps: float) -> np.ndarray:
             own = rest[follows[0]] - pos
             smpl_dir = NEUTRAL_REST_JOINTS[_CHILD[driver]] - NEUTRAL_REST_JOINTS[driver]
             G[:, k] = G_smpl[:, driver] @ _min_rotation(own, smpl_dir)
+        elif driver in (15, 20, 21) and parent is not None:
+            # an end bone continues the bone into it at rest (a hand continues its forearm)
+            own = pos - rest[index[parent]]
+            smpl_dir = NEUTRAL_REST_JOINTS[driver] - NEUTRAL_REST_JOINTS[PARENTS[driver]]
+            G[:, k] = G_smpl[:, driver] @ _min_rotation(own, smpl_dir)
         else:
             G[:, k] = G_smpl[:, driver]
     up = np.eye(3) if spec["up"] == "y" else np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # Y up -> Z up

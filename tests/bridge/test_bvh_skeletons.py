@@ -122,3 +122,24 @@ def test_malformed_bvh_is_refused_with_its_reason(tmp_path, source):
     (tmp_path / "short.bvh").write_text(text[: len(text) - 200])
     with pytest.raises(MotionFormatError, match=r"short.bvh: MOTION: expected 90 frames of 69 values"):
         parse_bvh(tmp_path / "short.bvh")
+
+
+@pytest.mark.parametrize("kind", ["mixamo", "cmu", "rigify"])
+def test_the_head_and_hands_turn_as_the_file_turns_them(tmp_path, source, kind):
+    """Joint positions cannot show a head's turn or a hand's roll: those come from the file's
+    bones, turned from the file's rest pose into SMPL's (an A-pose, a Z-up file)."""
+    from bridge.rotations import axis_angle_to_matrix
+    from bridge.skeleton import NEUTRAL_REST_JOINTS, forward_kinematics
+
+    poses, trans = source
+    poses = poses.copy()
+    t = np.linspace(0, 1, len(poses))
+    poses[:, 15] = np.stack([0.3 * np.sin(4 * t), 0.8 * np.sin(3 * t), 0.2 * t], -1)  # nods and turns
+    write(tmp_path / "m.bvh", kind, poses, trans, fps=30.0)
+    m = load_motion(tmp_path / "m.bvh")
+    G_file = forward_kinematics(axis_angle_to_matrix(poses), NEUTRAL_REST_JOINTS)[0]
+    G_read = forward_kinematics(axis_angle_to_matrix(m.poses), m.skeleton)[0]
+    for j in (15, 20, 21):
+        rel = np.swapaxes(G_file[:, j], -1, -2) @ G_read[:, j]
+        angle = np.degrees(np.arccos(np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1) / 2, -1, 1)))
+        assert angle.max() < 1.0, (j, angle.max())
