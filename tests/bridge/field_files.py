@@ -26,35 +26,17 @@ from bridge.skeleton import NEUTRAL_REST_JOINTS, pose_joints
 
 import foreign_bvh
 from motion_fixtures import random_motion_joints
+from test_humanml3d import encode
 
 FPS = 30.0
 
 
-def _yrot(angle):
-    c, s = np.cos(angle), np.sin(angle)
-    R = np.zeros(angle.shape + (3, 3))
-    R[..., 0, 0], R[..., 0, 2], R[..., 1, 1], R[..., 2, 0], R[..., 2, 2] = c, s, 1, -s, c
-    return R
-
-
-def features(joints: np.ndarray, rng) -> np.ndarray:
-    """HumanML3D's 263-d features of joints (T, 22, 3) as its ``process_file`` defines them:
-    root yaw velocity, root velocity in the facing frame, root height, root-relative joints in
-    the facing frame, then (here random) rotations, velocities and contacts; the last frame is
-    dropped. Facing from the hips and shoulders, as HumanML3D takes it."""
-    T = len(joints)
+def features(joints: np.ndarray) -> np.ndarray:
+    """HumanML3D's 263-d features of joints (T, 22, 3) (test_humanml3d's encoder of its
+    ``process_file``), facing from the hips and shoulders as HumanML3D takes it."""
     across = (joints[:, 2] - joints[:, 1]) + (joints[:, 17] - joints[:, 16])
     forward = np.cross([0.0, 1.0, 0.0], across)
-    yaw = -np.arctan2(forward[:, 0], forward[:, 2])
-    to_facing = _yrot(yaw)
-    rot_vel = (yaw[1:] - yaw[:-1]) / 2
-    vel = np.einsum("tij,tj->ti", to_facing[1:], joints[1:, 0] - joints[:-1, 0])
-    rel = joints.copy()
-    rel[..., 0] -= joints[:, :1, 0]
-    rel[..., 2] -= joints[:, :1, 2]
-    ric = np.einsum("tij,tkj->tki", to_facing, rel)[:, 1:].reshape(T, -1)
-    rest = rng.normal(size=(T - 1, 263 - 4 - 63))
-    return np.concatenate([rot_vel[:, None], vel[:, [0, 2]], joints[:-1, 0, 1:2], ric[:-1], rest], -1)
+    return encode(joints, -np.arctan2(forward[:, 0], forward[:, 2]))
 
 
 def source_motion(T=40, seed=7):
@@ -86,7 +68,7 @@ def write_all(root: Path) -> dict:
         np.save(root / name, arr)
         files[name] = root / name
     # MDM's feature output, z-normalised with statistics of a small set of motions
-    feats = [features(source_motion(seed=s)[2][:, :22], rng) for s in range(8)]
+    feats = [features(source_motion(seed=s)[2][:, :22]) for s in range(8)]
     stack = np.concatenate(feats)
     mean, std = stack.mean(0), stack.std(0) + 1e-3
     np.save(root / "Mean.npy", mean)
