@@ -1,6 +1,7 @@
 """The ``motion2avatar`` command line, one module per family of verbs:
 
 - :mod:`avatar.cli.motion_files`: ``info``, ``convert``, ``mesh``;
+- :mod:`avatar.cli.editing`: ``edit``;
 - :mod:`avatar.cli.rendering`: ``render``, ``batch``, ``view``, ``demo``;
 - :mod:`avatar.cli.fitting`: ``synth``, ``fit``, ``eval``, ``export-ply``.
 

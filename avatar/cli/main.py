@@ -15,7 +15,7 @@ import signal
 import sys
 from importlib.metadata import PackageNotFoundError, version
 
-from avatar.cli import fitting, motion_files, rendering
+from avatar.cli import editing, fitting, motion_files, rendering
 
 
 def _version() -> str:
@@ -36,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     verbs = parser.add_subparsers(dest="verb", metavar="VERB")
-    for family in (motion_files, rendering, fitting):
+    for family in (motion_files, editing, rendering, fitting):
         family.add_verbs(verbs)
     return parser
 

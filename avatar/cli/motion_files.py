@@ -54,6 +54,12 @@ def cmd_info(args) -> int:
 
 
 def cmd_convert(args) -> int:
+    return convert(args)
+
+
+def convert(args, edit=None) -> int:
+    """Read IN, apply `edit` (a Motion -> Motion, as the `edit` verb gives) and write OUT by its
+    extension, as `convert` does."""
     from bridge.errors import UsageError
     from bridge.formats import save_motion
 
@@ -67,8 +73,10 @@ def cmd_convert(args) -> int:
     if not animated and (args.all or args.betas or args.body != "default"):
         raise UsageError("--all, --betas and --body go with an animated output (.glb or .fbx)")
     if animated:
-        return _convert_animated(args)
+        return _convert_animated(args, edit)
     motion = opt.load(args)
+    if edit is not None:
+        motion = edit(motion)
     if args.fps:
         motion = motion.resample(args.fps)
     save_motion(motion, args.output, inputs=[args.input])
@@ -77,7 +85,7 @@ def cmd_convert(args) -> int:
     return 0
 
 
-def _convert_animated(args) -> int:
+def _convert_animated(args, edit=None) -> int:
     """MOTION -> .glb / .fbx: the motion (or with --all every MDM sample) on the body."""
     from avatar.export.gltf import save_animation
     from bridge.errors import UsageError
@@ -99,6 +107,8 @@ def _convert_animated(args) -> int:
     for s, r in picks:
         args.sample, args.repetition = s, r
         m = opt.load(args, rest)
+        if edit is not None:
+            m = edit(m)
         if args.fps:
             m = m.resample(args.fps)
         name = m.text or Path(args.input).stem

@@ -1,6 +1,7 @@
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from avatar.cli import main
@@ -175,3 +176,20 @@ def test_each_verb_is_found_by_its_name():
         assert run.__name__ == "cmd_" + verb.replace("-", "_") and run.__module__.startswith("avatar.cli.")
     for module in Path(avatar.cli.__file__).parent.glob("*.py"):
         assert len(module.read_text().splitlines()) <= 300, module
+
+
+def test_edit_writes_what_convert_writes_and_names_its_errors(tmp_path, capsys):
+    from bridge.edit import mirror
+    from bridge.formats import load_motion, save_motion
+    from bridge.motion import Motion
+
+    rng = np.random.default_rng(0)
+    m = Motion(poses=0.2 * rng.standard_normal((40, 24, 3)), trans=0.1 * rng.standard_normal((40, 3)), fps=20.0)
+    save_motion(m, tmp_path / "m.npz")
+    assert main(["edit", str(tmp_path / "m.npz"), str(tmp_path / "e.npz"), "--mirror", "--trim", "5:25"]) == 0
+    back, ref = load_motion(tmp_path / "e.npz"), mirror(load_motion(tmp_path / "m.npz"))
+    np.testing.assert_allclose(back.joints(), ref.joints()[5:25], atol=1e-6)
+    assert main(["edit", str(tmp_path / "m.npz"), str(tmp_path / "x.npz")]) == 2
+    assert "nothing to do" in capsys.readouterr().err
+    assert main(["edit", str(tmp_path / "m.npz"), str(tmp_path / "x.npz"), "--trim", "30:90"]) == 2
+    assert "the clip has 40 frames" in capsys.readouterr().err and not (tmp_path / "x.npz").exists()

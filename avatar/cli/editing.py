@@ -1,0 +1,59 @@
+"""Verbs that change a motion: ``edit`` (trim, speed, mirror, loop)."""
+
+from __future__ import annotations
+
+import argparse
+
+from avatar.cli import options as opt
+
+
+def _speed(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a factor like 1.5, got {text!r}") from None
+    if not 0.05 <= value <= 20:  # also refuses nan and inf
+        raise argparse.ArgumentTypeError(f"expected a factor from 0.05 to 20, got {text!r}")
+    return value
+
+
+def add_verbs(verbs) -> None:
+    edit = verbs.add_parser(
+        "edit", help="trim, retime, mirror or loop a motion, writing what convert writes",
+        description="Read any motion this tool reads, edit it (in this order: --trim, --speed, --mirror, "
+                    "--loop) and write it by OUT's extension as convert does: .npz (AMASS), .pkl (AIST++), "
+                    ".bvh, or an animated body: .glb, .fbx.")
+    edit.add_argument("input", metavar="IN", help="motion file")
+    edit.add_argument("output", metavar="OUT", help="output file: .npz, .pkl, .bvh, .glb or .fbx")
+    edit.add_argument("--trim", metavar="START:END",
+                      help="keep frames START..END-1 (10:80), or seconds with an s (1.5s:4s); either end may be left out")
+    edit.add_argument("--speed", type=_speed, metavar="F", help="play F times faster (0.5: half speed), resampled "
+                                                               "on rotations at the same frame rate")
+    edit.add_argument("--mirror", action="store_true", help="swap left and right (the motion seen in a mirror)")
+    edit.add_argument("--loop", type=float, nargs="?", const=0.5, metavar="SECONDS",
+                      help="a seamless loop: the last SECONDS (default 0.5) blended into the start")
+    opt.motion_options(edit)
+    opt.body_option(edit)
+    edit.set_defaults(run=cmd_edit, fps=None, betas=None, all=False)
+
+
+def cmd_edit(args) -> int:
+    from avatar.cli.motion_files import convert
+    from bridge.edit import loop, mirror, parse_span, retime, trim
+    from bridge.errors import UsageError
+
+    if not (args.trim or args.speed or args.mirror or args.loop is not None):
+        raise UsageError("edit: nothing to do; give --trim, --speed, --mirror or --loop (convert copies as it is)")
+
+    def apply(m):
+        if args.trim:
+            m = trim(m, *parse_span(args.trim, m))
+        if args.speed:
+            m = retime(m, args.speed)
+        if args.mirror:
+            m = mirror(m)
+        if args.loop is not None:
+            m = loop(m, args.loop)
+        return m
+
+    return convert(args, apply)
