@@ -1,4 +1,4 @@
-"""Verbs that change a motion: ``edit`` (trim, speed, mirror, loop)."""
+"""Verbs that change motions: ``edit`` (trim, speed, mirror, loop) and ``join``."""
 
 from __future__ import annotations
 
@@ -36,6 +36,20 @@ def add_verbs(verbs) -> None:
     opt.body_option(edit)
     edit.set_defaults(run=cmd_edit, fps=None, betas=None, all=False)
 
+    join = verbs.add_parser(
+        "join", help="join clips one after another, each starting where the previous one ends",
+        description="Join motions into one: each clip is turned about the vertical and placed where the previous "
+                    "one ends, and the seam is blended by inertialization (the offset between the two poses "
+                    "decays to zero over --blend seconds). Pick an MDM sample with FILE:N (results.npy:3). "
+                    "OUT by extension as for convert: .npz, .pkl, .bvh, .glb, .fbx.")
+    join.add_argument("clips", nargs="+", metavar="CLIP", help="two or more motion files (FILE:N for sample N), "
+                                                               "then OUT")
+    join.add_argument("--blend", type=float, default=0.3, metavar="SECONDS",
+                      help="seconds over which each seam is blended (default 0.3)")
+    opt.motion_options(join)
+    opt.body_option(join)
+    join.set_defaults(run=cmd_join, fps=None, betas=None, all=False)
+
 
 def cmd_edit(args) -> int:
     from avatar.cli.motion_files import convert
@@ -57,3 +71,43 @@ def cmd_edit(args) -> int:
         return m
 
     return convert(args, apply)
+
+
+def _clip(text: str) -> tuple[str, int | None]:
+    """FILE or FILE:N (sample N), FILE taken whole when it exists as it is."""
+    from pathlib import Path
+
+    head, sep, tail = text.rpartition(":")
+    if sep and tail.isdigit() and not Path(text).exists():
+        return head, int(tail)
+    return text, None
+
+
+def cmd_join(args) -> int:
+    from avatar.cli.motion_files import convert
+    from bridge.errors import UsageError
+    from bridge.join import join
+
+    if len(args.clips) < 3:
+        raise UsageError(f"join: expected two or more clips and OUT, got {len(args.clips)} argument"
+                         f"{'s' if len(args.clips) != 1 else ''}")
+    *clips, args.output = args.clips
+    picks = [_clip(c) for c in clips]
+    args.input, args.inputs = picks[0][0], [p for p, _ in picks]
+    sample = args.sample
+
+    def source(rest):
+        import logging
+
+        motions = []
+        for path, s in picks:
+            args.input, args.sample = path, sample if s is None else s
+            motions.append(opt.load(args, rest))
+        joined, blends = join(motions, args.blend)
+        longer = [f"seam {k + 1}: {b:.2f} s" for k, b in enumerate(blends) if b > args.blend + 1e-9]
+        if longer:
+            logging.getLogger("motion2avatar").warning(
+                f"--blend {args.blend:g}: lengthened where the poses differ too much to blend so fast ({', '.join(longer)})")
+        return joined
+
+    return convert(args, source=source)

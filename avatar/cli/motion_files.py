@@ -57,9 +57,11 @@ def cmd_convert(args) -> int:
     return convert(args)
 
 
-def convert(args, edit=None) -> int:
+def convert(args, edit=None, source=None) -> int:
     """Read IN, apply `edit` (a Motion -> Motion, as the `edit` verb gives) and write OUT by its
-    extension, as `convert` does."""
+    extension, as `convert` does. `source(rest_joints)`, when given, makes the motion instead of
+    reading IN (as `join` does; `rest_joints`: the body's skeleton for a body output, else None);
+    `args.inputs` then lists the files OUT must not be."""
     from bridge.errors import UsageError
     from bridge.formats import save_motion
 
@@ -73,26 +75,26 @@ def convert(args, edit=None) -> int:
     if not animated and (args.all or args.betas or args.body != "default"):
         raise UsageError("--all, --betas and --body go with an animated output (.glb or .fbx)")
     if animated:
-        return _convert_animated(args, edit)
-    motion = opt.load(args)
+        return _convert_animated(args, edit, source)
+    motion = opt.load(args) if source is None else source(None)
     if edit is not None:
         motion = edit(motion)
     if args.fps:
         motion = motion.resample(args.fps)
-    save_motion(motion, args.output, inputs=[args.input])
+    save_motion(motion, args.output, inputs=getattr(args, "inputs", [args.input]))
     print(f"wrote {args.output}: {motion.num_frames} frames at {motion.fps:g} fps"
           + (f" ('{motion.text}')" if motion.text else ""))
     return 0
 
 
-def _convert_animated(args, edit=None) -> int:
+def _convert_animated(args, edit=None, source=None) -> int:
     """MOTION -> .glb / .fbx: the motion (or with --all every MDM sample) on the body."""
     from avatar.export.gltf import save_animation
     from bridge.errors import UsageError
     from bridge.formats import mdm_layout
     from bridge.outputs import check_file_target
 
-    inputs = [args.input, None if args.body == "default" else args.body]
+    inputs = [*getattr(args, "inputs", [args.input]), None if args.body == "default" else args.body]
     check_file_target(args.output, inputs)  # before reading and solving
     if Path(args.output).exists():
         raise UsageError(f"{args.output}: exists; remove it or name another output")
@@ -106,12 +108,12 @@ def _convert_animated(args, edit=None) -> int:
     motions = []
     for s, r in picks:
         args.sample, args.repetition = s, r
-        m = opt.load(args, rest)
+        m = opt.load(args, rest) if source is None else source(rest)
         if edit is not None:
             m = edit(m)
         if args.fps:
             m = m.resample(args.fps)
-        name = m.text or Path(args.input).stem
+        name = m.text or Path(getattr(args, "inputs", [args.input])[0]).stem
         motions.append((f"{name} (sample {s}, repetition {r})" if layout is not None else name, m))
     betas = None
     if args.betas:
