@@ -53,7 +53,7 @@ def add_verbs(verbs) -> None:
 
 def cmd_edit(args) -> int:
     from avatar.cli.motion_files import convert
-    from bridge.edit import loop, mirror, parse_span, retime, trim
+    from bridge.editing.edit import loop, mirror, parse_span, retime, trim
     from bridge.errors import UsageError
 
     if not (args.trim or args.speed or args.mirror or args.loop is not None):
@@ -86,7 +86,7 @@ def _clip(text: str) -> tuple[str, int | None]:
 def cmd_join(args) -> int:
     from avatar.cli.motion_files import convert
     from bridge.errors import UsageError
-    from bridge.join import join
+    from bridge.editing.join import join
 
     if len(args.clips) < 3:
         raise UsageError(f"join: expected two or more clips and OUT, got {len(args.clips)} argument"

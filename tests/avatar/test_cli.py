@@ -179,7 +179,7 @@ def test_each_verb_is_found_by_its_name():
 
 
 def test_edit_writes_what_convert_writes_and_names_its_errors(tmp_path, capsys):
-    from bridge.edit import mirror
+    from bridge.editing.edit import mirror
     from bridge.formats import load_motion, save_motion
     from bridge.motion import Motion
 

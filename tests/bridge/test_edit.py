@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from bridge.edit import MIRROR, loop, mirror, parse_span, retime, trim
+from bridge.editing.edit import MIRROR, loop, mirror, parse_span, retime, trim
 from bridge.errors import UsageError
 from bridge.motion import Motion
 from bridge.rotations import axis_angle_to_matrix

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from bridge.errors import UsageError
-from bridge.join import _heading, join
+from bridge.editing.join import _heading, join
 from bridge.motion import Motion
 
 from motion_fixtures import random_motion_joints
