@@ -12,6 +12,9 @@ def add_verbs(verbs) -> None:
     info = verbs.add_parser("info", help="describe a motion file (format, frames, fps, samples, prompt)",
                             description="Describe a motion file: format, frames, fps, samples x repetitions, prompt.")
     info.add_argument("input", metavar="IN", help="motion file (.npy, .npz, .pkl, .bvh, .csv, .txt)")
+    info.add_argument("--quality", action="store_true",
+                      help="also measure the motion's flaws (of --sample/--repetition): foot skating ratio, "
+                           "weighted foot sliding, floor penetration and floating, jitter")
     opt.motion_options(info)
     info.set_defaults(run=cmd_info)
 
@@ -49,7 +52,12 @@ def add_verbs(verbs) -> None:
 def cmd_info(args) -> int:
     from bridge.formats import describe
 
-    print(json.dumps(describe(args.input, **opt.load_options(args)), indent=2))
+    info = describe(args.input, **opt.load_options(args))
+    if args.quality:
+        from bridge.editing.quality import quality
+
+        info["quality"] = quality(opt.load(args))
+    print(json.dumps(info, indent=2))
     return 0
 
 

@@ -193,3 +193,16 @@ def test_edit_writes_what_convert_writes_and_names_its_errors(tmp_path, capsys):
     assert "nothing to do" in capsys.readouterr().err
     assert main(["edit", str(tmp_path / "m.npz"), str(tmp_path / "x.npz"), "--trim", "30:90"]) == 2
     assert "the clip has 40 frames" in capsys.readouterr().err and not (tmp_path / "x.npz").exists()
+
+
+def test_info_quality_reports_the_flaws(tmp_path, capsys):
+    import json
+
+    from bridge.formats import save_motion
+    from bridge.motion import Motion
+
+    m = Motion(poses=np.zeros((30, 24, 3)), trans=np.c_[np.zeros(30), np.zeros(30), np.linspace(0, 1.5, 30)], fps=20.0)
+    save_motion(m, tmp_path / "glide.npz")
+    assert main(["info", str(tmp_path / "glide.npz"), "--quality"]) == 0
+    q = json.loads(capsys.readouterr().out)["quality"]
+    assert q["skating_ratio"] > 0.8 and q["sliding_mm"] > 50  # a body gliding 1 m/s on its feet
