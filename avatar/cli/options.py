@@ -73,13 +73,20 @@ def fps(text: str) -> float:
 
 
 def motion_options(p: argparse.ArgumentParser) -> None:
+    """Which motion of a file, and how to read it (reading_options)."""
+    p.add_argument("--sample", type=int, default=0,
+                   help="sample index in an MDM results file, or in any file with a leading batch axis (default 0)")
+    p.add_argument("--repetition", type=int, default=0, help="repetition index in an MDM results file (default 0)")
+    reading_options(p)
+
+
+def reading_options(p: argparse.ArgumentParser) -> None:
+    """How to read a motion file where its content does not say: frame rate, format, units, up
+    axis, layout of bare SMPL columns, another skeleton's bone map, normalisation statistics."""
     from bridge.formats import FORMATS
 
     from bridge.formats.layouts import SMPL_LAYOUTS
 
-    p.add_argument("--sample", type=int, default=0,
-                   help="sample index in an MDM results file, or in any file with a leading batch axis (default 0)")
-    p.add_argument("--repetition", type=int, default=0, help="repetition index in an MDM results file (default 0)")
     p.add_argument("--input-fps", type=fps, help="frame rate of the input when the format does not fix it")
     p.add_argument("--format", choices=FORMATS, help="input format (default: detected from the content)")
     p.add_argument("--units", choices=("m", "cm", "mm", "auto"), default="auto",
@@ -104,8 +111,9 @@ def motion_options(p: argparse.ArgumentParser) -> None:
 def load_options(args) -> dict:
     """The reading options of motion_options' flags, as bridge.formats.load_motion takes them
     (flags not given are left out)."""
-    options = dict(format=args.format, sample=args.sample, repetition=args.repetition, units=args.units, up=args.up,
-                   input_fps=args.input_fps, layout=args.layout, bone_map=args.map, mean=args.mean, std=args.std)
+    options = dict(format=args.format, sample=getattr(args, "sample", None), repetition=getattr(args, "repetition", None),
+                   units=args.units, up=args.up, input_fps=args.input_fps, layout=args.layout, bone_map=args.map,
+                   mean=args.mean, std=args.std)
     return {k: v for k, v in options.items() if v is not None}
 
 

@@ -64,8 +64,7 @@ def add_verbs(verbs) -> None:
     view.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this machine only)")
     view.add_argument("--port", type=int, default=8080, help="port (default 8080)")
     view.add_argument("--gaussians", type=int, help="Gaussians on the default avatar (default 30000)")
-    view.add_argument("--units", choices=("m", "cm", "mm", "auto"), default="auto", help="as for render")
-    view.add_argument("--up", choices=("y", "z", "auto"), default="auto", help="as for render")
+    opt.reading_options(view)
     view.set_defaults(run=cmd_view, size=512)
 
     demo = verbs.add_parser(
@@ -167,7 +166,7 @@ def cmd_view(args) -> int:
     else:
         avatar = opt.avatar(args)
         body = avatar.body
-    serve(args.inputs, avatar=avatar, body=body, host=args.host, port=args.port, units=args.units, up=args.up)
+    serve(args.inputs, avatar=avatar, body=body, host=args.host, port=args.port, **opt.load_options(args))
     return 0
 
 
