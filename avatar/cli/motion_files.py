@@ -34,6 +34,9 @@ def add_verbs(verbs) -> None:
                                                           "(default: the motion's own, else the mean shape)")
     conv.add_argument("--all", action="store_true", help=".glb/.fbx of an MDM results file: one animation per "
                                                          "(sample, repetition), named by its prompt, in one file")
+    conv.add_argument("--character", metavar="CHAR.glb",
+                      help=".glb: your own rigged humanoid animated by the motion instead of the body (its mesh, "
+                           "materials, skin and nodes kept; bones mapped by their names)")
     conv.set_defaults(run=cmd_convert)
 
     mesh = verbs.add_parser(
@@ -82,6 +85,8 @@ def convert(args, edit=None, source=None) -> int:
                          ".pkl (AIST++), .bvh, .glb or .fbx")
     if not animated and (args.all or args.betas or args.body != "default"):
         raise UsageError("--all, --betas and --body go with an animated output (.glb or .fbx)")
+    if getattr(args, "character", None) and suffix != ".glb":
+        raise UsageError(f"--character: the output {args.output} must be a .glb (the character is written as glTF)")
     if animated:
         return _convert_animated(args, edit, source)
     motion = opt.load(args) if source is None else source(None)
@@ -133,6 +138,12 @@ def _convert_animated(args, edit=None, source=None) -> int:
         betas = motions[0][1].betas[:body.num_betas]
     if betas is not None and not body.num_betas:
         raise UsageError(f"--betas: {body.name} has no shape space (an SMPL --body has)")
+    if getattr(args, "character", None):
+        from avatar.export.character import load_character, save_on_character
+
+        out = save_on_character(motions, load_character(args.character), args.output, inputs)
+        print(f"wrote {out}: {len(motions)} animation{'s' if len(motions) > 1 else ''} on {Path(args.character).name}")
+        return 0
     out = save_animation(motions, body, args.output, betas, inputs)
     frames = sum(m.num_frames for _, m in motions)
     print(f"wrote {out}: {len(motions)} animation{'s' if len(motions) > 1 else ''}, {frames} frames at "

@@ -1,0 +1,248 @@
+"""A motion on the user's own rigged humanoid: a .glb character, its mesh, materials, textures,
+skin and nodes kept as they are, with one animation per motion added.
+
+1. The character: its skin's joints, their rest pose (the nodes' own translation, rotation and
+   scale), and which joint is which SMPL joint (:func:`bridge.skeleton_map.match`: Mixamo,
+   Unity/VRM names, the Unreal mannequin, Rigify, Character Creator, or name fragments).
+2. Rotations, relative to both rest poses. A mapped bone's world rotation is the SMPL joint's
+   world rotation times the bone's own rest world rotation, after the smallest rotation that
+   turns the bone's rest direction onto SMPL's for that joint, so that an A-posed arm is not
+   lowered twice and the bone keeps its roll. SMPL's three spine joints are spread over a
+   spine of another length. Bones the motion does not move keep their rest rotation relative
+   to their parents.
+3. The hips: their way across the floor scaled by the ratio of the two legs' lengths, their
+   height above the floor likewise, on the character's own floor (the lowest point of its mesh
+   at rest).
+
+Characters face +Z with Y up, as glTF's own convention and SMPL's agree.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bridge.errors import UsageError
+from bridge.motion import Motion
+from bridge.outputs import atomic_output, check_file_target
+from bridge.rotations import axis_angle_to_matrix, matrix_to_quat, quat_to_matrix
+from bridge.skeleton import NEUTRAL_REST_JOINTS, forward_kinematics
+
+from avatar.export.gltf import FLOAT, _Buffer, accessor, glb_bytes, read_glb
+
+__all__ = ["Character", "load_character", "retarget", "save_on_character"]
+
+log = logging.getLogger("motion2avatar")
+# SMPL's bone that orients each joint: the joint and the child it points at
+_CHILD = {0: 3, 1: 4, 2: 5, 3: 6, 4: 7, 5: 8, 6: 9, 7: 10, 8: 11, 9: 12, 12: 15, 13: 16, 14: 17, 16: 18, 17: 19,
+          18: 20, 19: 21, 20: 22, 21: 23}
+_INCOMING = {15: 12, 22: 20, 23: 21, 10: 7, 11: 8}  # end joints: oriented by the bone into them
+
+
+def _trs(node: dict):
+    """(translation (3,), rotation (3, 3), scale (3,)) of a glTF node."""
+    if "matrix" in node:
+        M = np.array(node["matrix"], dtype=np.float64).reshape(4, 4).T
+        S = np.linalg.norm(M[:3, :3], axis=0)
+        return M[:3, 3].copy(), M[:3, :3] / S, S
+    q = node.get("rotation", [0.0, 0.0, 0.0, 1.0])  # x, y, z, w
+    return (np.array(node.get("translation", [0.0, 0.0, 0.0]), dtype=np.float64),
+            quat_to_matrix(np.array([q[3], q[0], q[1], q[2]], dtype=np.float64)),
+            np.array(node.get("scale", [1.0, 1.0, 1.0]), dtype=np.float64))
+
+
+@dataclass
+class Character:
+    """A .glb character: its document and binary chunk, and of its skin's joints (node indices
+    `joints`) their names, parents, rest world matrices (4, 4) and rest world rotations."""
+
+    path: Path
+    doc: dict
+    binary: bytes
+    joints: list
+    names: list
+    parent: dict  # node -> parent node (every node)
+    world: dict  # node -> rest world matrix
+    rotation: dict  # node -> rest world rotation (3, 3), scale removed
+    floor: float  # the lowest point of its skinned mesh at rest, world height
+
+
+def load_character(path) -> Character:
+    """Read a rigged humanoid .glb (the first skin): UsageError naming the file otherwise."""
+    path = Path(path)
+    if path.suffix.lower() != ".glb":
+        raise UsageError(f"--character {path}: expected a .glb (glTF binary) character; .gltf, .vrm and .fbx are "
+                         "not read yet")
+    try:
+        doc, binary = read_glb(path)
+    except (OSError, ValueError) as e:
+        raise UsageError(f"--character {path}: cannot be read as .glb ({e})") from None
+    if not doc.get("skins"):
+        raise UsageError(f"--character {path}: has no skin (a rigged character has one)")
+    nodes = doc.get("nodes", [])
+    parent = {c: i for i, n in enumerate(nodes) for c in n.get("children", [])}
+    world, rotation = {}, {}
+
+    def resolve(i):
+        if i in world:
+            return
+        t, R, S = _trs(nodes[i])
+        M = np.eye(4)
+        M[:3, :3], M[:3, 3] = R * S, t
+        Rw = R
+        if i in parent:
+            resolve(parent[i])
+            M, Rw = world[parent[i]] @ M, rotation[parent[i]] @ R
+        world[i], rotation[i] = M, Rw
+
+    for i in range(len(nodes)):
+        resolve(i)
+    joints = list(doc["skins"][0]["joints"])
+    names = [nodes[j].get("name", f"node{j}") for j in joints]
+    floor = _rest_floor(doc, binary, world)
+    return Character(path, doc, binary, joints, names, parent, world, rotation, floor)
+
+
+def _rest_floor(doc, binary, world) -> float:
+    """The lowest point of the skinned meshes at rest (their bind pose), in world height."""
+    lows = []
+    for i, node in enumerate(doc["nodes"]):
+        if "mesh" not in node:
+            continue
+        for prim in doc["meshes"][node["mesh"]]["primitives"]:
+            if "POSITION" in prim.get("attributes", {}):
+                v = accessor(doc, binary, prim["attributes"]["POSITION"]).astype(np.float64)
+                M = np.eye(4) if "skin" in node else world[i]  # a skinned mesh's bind pose is in the world
+                lows.append(float((v @ M[:3, :3].T + M[:3, 3])[:, 1].min()))
+    if not lows:
+        raise UsageError("--character: has no mesh to put on the floor")
+    return min(lows)
+
+
+def _skin_parents(char: Character) -> list:
+    index = {n: k for k, n in enumerate(char.joints)}
+    out = []
+    for n in char.joints:
+        p = char.parent.get(n)
+        while p is not None and p not in index:
+            p = char.parent.get(p)
+        out.append(-1 if p is None else index[p])
+    return out
+
+
+def _min_rotation(a, b) -> np.ndarray:
+    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+    axis = np.cross(a, b)
+    s = np.linalg.norm(axis)
+    return axis_angle_to_matrix(axis / max(s, 1e-300) * np.arctan2(s, a @ b))
+
+
+def retarget(motion: Motion, char: Character):
+    """({node: local rotations (T, 3, 3)} for every skin joint, the hips' node, its local
+    translations (T, 3), and a sentence on the mapping), as the module docstring describes."""
+    from bridge.editing.quality import floor_height
+    from bridge.skeleton_map import match
+
+    parents = _skin_parents(char)
+    smap = match(char.names, parents, source=f"--character {char.path}")
+    b = {j: char.joints[k] for j, k in smap.bones.items()}
+    spread, next_in_chain = {}, {}
+    if smap.spine:  # SMPL's spine joints spread over the character's own chain
+        chain = [char.joints[k] for k in smap.spine]
+        inner = chain[1:-1]
+        spread = {node: (3, 6, 9)[min(2, i * 3 // max(len(inner), 1))] for i, node in enumerate(inner)}
+        next_in_chain = dict(zip(chain[:-1], chain[1:]))
+    R = axis_angle_to_matrix(motion.poses)
+    G, P = forward_kinematics(R, motion.skeleton, motion.trans)
+    rest_pos = {n: char.world[n][:3, 3] for n in char.joints}
+    smpl = NEUTRAL_REST_JOINTS
+    driven = {node: j for j, node in b.items()}
+    driven.update(spread)
+
+    def align(node, j):
+        """The smallest rotation taking the bone's rest direction onto SMPL's for joint j."""
+        kids = [c for c in char.joints if char.parent.get(c) == node]
+        if j in _CHILD:
+            child = next_in_chain.get(node, b.get(_CHILD[j]))
+            child = child if child is not None else (kids[0] if kids else None)
+            if child is not None and np.linalg.norm(rest_pos[child] - rest_pos[node]) > 1e-9:
+                return _min_rotation(rest_pos[child] - rest_pos[node], smpl[_CHILD[j]] - smpl[j])
+        if j in _INCOMING and char.parent.get(node) is not None:
+            p = char.parent[node]
+            if np.linalg.norm(rest_pos[node] - char.world[p][:3, 3]) > 1e-9:
+                return _min_rotation(rest_pos[node] - char.world[p][:3, 3], smpl[j] - smpl[_INCOMING[j]])
+        return np.eye(3)
+
+    T = motion.num_frames
+    world_rot, local = {}, {}
+    for node in sorted(char.joints, key=lambda n: _depth(char, n)):
+        p = char.parent.get(node)
+        parent_world = world_rot[p] if p in world_rot else np.broadcast_to(
+            char.rotation[p] if p is not None else np.eye(3), (T, 3, 3))
+        if node in driven:
+            j = driven[node]
+            world_rot[node] = G[:, j] @ (align(node, j) @ char.rotation[node])
+        else:
+            _, Rl, _ = _trs(char.doc["nodes"][node])
+            world_rot[node] = parent_world @ Rl
+        local[node] = np.swapaxes(parent_world, -1, -2) @ world_rot[node]
+    # 3. The hips.
+    hips = b[0]
+    char_leg = sum(np.linalg.norm(rest_pos[b[c]] - rest_pos[b[a]]) for a, c in ((1, 4), (4, 7)))
+    smpl_leg = sum(np.linalg.norm(motion.skeleton[c] - motion.skeleton[a]) for a, c in ((1, 4), (4, 7)))
+    ratio = char_leg / smpl_leg
+    world_hips = np.empty((T, 3))
+    world_hips[:, [0, 2]] = rest_pos[hips][[0, 2]] + ratio * (P[:, 0, [0, 2]] - P[0, 0, [0, 2]])
+    world_hips[:, 1] = char.floor + ratio * (P[:, 0, 1] - floor_height(P))
+    hp = char.parent.get(hips)
+    M = char.world[hp] if hp is not None else np.eye(4)
+    translation = (np.c_[world_hips, np.ones(T)] @ np.linalg.inv(M).T)[:, :3]
+    placed = sum(1 for n in char.joints if n in driven)
+    note = f"{smap.describe(char.names)}; {placed} of the character's {len(char.joints)} joints animated"
+    return local, hips, translation, note
+
+
+def _depth(char: Character, node: int) -> int:
+    d, p = 0, char.parent.get(node)
+    while p is not None:
+        d, p = d + 1, char.parent.get(p)
+    return d
+
+
+def save_on_character(motions: list[tuple[str, Motion]], char: Character, out, inputs=()) -> Path:
+    """Write the character with one animation per named motion added (LINEAR rotation channels
+    for every skin joint, the hips' translation), every other part of the file as it was."""
+    out = Path(out)
+    check_file_target(out, [*inputs, str(char.path)])
+    doc = dict(char.doc)
+    buf = _Buffer()
+    buf.parts = [char.binary + b"\0" * ((-len(char.binary)) % 4)]
+    buf.length = len(buf.parts[0])
+    buf.views = [dict(v) for v in doc.get("bufferViews", [])]
+    buf.accessors = [dict(a) for a in doc.get("accessors", [])]
+    animations = [dict(a) for a in doc.get("animations", [])]
+    for k, (name, motion) in enumerate(motions):
+        local, hips, translation, note = retarget(motion, char)
+        if k == 0:
+            log.warning(f"--character {char.path.name}: {note}")
+        times = buf.add((np.arange(motion.num_frames) / motion.fps).astype(np.float32), "SCALAR", FLOAT, bounds=True)
+        samplers, channels = [], []
+        for node, Rl in local.items():
+            q = matrix_to_quat(Rl)[:, [1, 2, 3, 0]]  # w, x, y, z -> x, y, z, w
+            flip = np.cumsum((q[1:] * q[:-1]).sum(-1) < 0) % 2 == 1  # one hemisphere: short interpolation
+            q[1:][flip] *= -1
+            samplers.append({"input": times, "output": buf.add(q.astype(np.float32), "VEC4", FLOAT),
+                             "interpolation": "LINEAR"})
+            channels.append({"sampler": len(samplers) - 1, "target": {"node": node, "path": "rotation"}})
+        samplers.append({"input": times, "output": buf.add(translation.astype(np.float32), "VEC3", FLOAT),
+                         "interpolation": "LINEAR"})
+        channels.append({"sampler": len(samplers) - 1, "target": {"node": hips, "path": "translation"}})
+        animations.append({"name": name, "samplers": samplers, "channels": channels})
+    doc.update(animations=animations, bufferViews=buf.views, accessors=buf.accessors)
+    doc["buffers"] = [dict(doc["buffers"][0], byteLength=buf.length)] + doc["buffers"][1:]
+    with atomic_output(out, [*inputs, str(char.path)]) as tmp:
+        tmp.write_bytes(glb_bytes(doc, b"".join(buf.parts)))
+    return out

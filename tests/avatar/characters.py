@@ -1,0 +1,116 @@
+"""Rigged humanoid characters the tests build, as .glb: skeletons of other tools' naming, rest
+poses and proportions, bone rolls, a skinned mesh; and glTF's own evaluation of a node tree."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from avatar.export.gltf import FLOAT, UBYTE, UINT, _Buffer, glb_bytes
+from bridge.rotations import axis_angle_to_matrix, matrix_to_quat, quat_to_matrix
+from bridge.skeleton import NEUTRAL_REST_JOINTS, PARENTS
+
+MIXAMO = {0: "Hips", 1: "LeftUpLeg", 2: "RightUpLeg", 3: "Spine", 4: "LeftLeg", 5: "RightLeg", 6: "Spine1",
+          7: "LeftFoot", 8: "RightFoot", 9: "Spine2", 10: "LeftToeBase", 11: "RightToeBase", 12: "Neck",
+          13: "LeftShoulder", 14: "RightShoulder", 15: "Head", 16: "LeftArm", 17: "RightArm", 18: "LeftForeArm",
+          19: "RightForeArm", 20: "LeftHand", 21: "RightHand"}
+
+
+def mixamo_character(path, *, prefix="mixamorig:", a_pose_degrees=40.0, scale=1.1, roll_seed=0, centimetres=True):
+    """Write a Mixamo-named character: SMPL's skeleton `scale`d, the arms lowered into an A-pose,
+    every bone rolled about itself by a random angle (its rest rotation), under an Armature node
+    of scale 0.01 with the skeleton in centimetres (as Mixamo's exports are), and a box per bone
+    skinned to it. Returns the joints' rest world positions (22, 3), metres."""
+    P = NEUTRAL_REST_JOINTS[:22] * scale
+    for side, chain in ((1, (16, 18, 20)), (-1, (17, 19, 21))):
+        turn = axis_angle_to_matrix(np.array([0.0, 0.0, -side * np.radians(a_pose_degrees)]))
+        for j in chain[1:]:
+            P[j] = P[chain[0]] + turn @ (P[j] - P[chain[0]])
+    rng = np.random.default_rng(roll_seed)
+    W = []  # rest world rotations: each bone rolled about its own direction
+    for j in range(22):
+        child = next((c for c in range(22) if PARENTS[c] == j), None)
+        d = (P[child] - P[j]) if child is not None else (P[j] - P[PARENTS[j]])
+        W.append(axis_angle_to_matrix(d / np.linalg.norm(d) * rng.uniform(-1.0, 1.0)))
+    unit = 100.0 if centimetres else 1.0
+    nodes = [{"name": "Armature", "scale": [1 / unit] * 3, "children": [1]}]  # node j + 1 is joint j
+    for j in range(22):
+        p = PARENTS[j]
+        Wp = W[p] if p >= 0 else np.eye(3)
+        t = Wp.T @ ((P[j] - (P[p] if p >= 0 else 0.0)) * unit)
+        R = Wp.T @ W[j]
+        q = matrix_to_quat(R)
+        node = {"name": prefix + MIXAMO[j], "translation": [float(v) for v in t],
+                "rotation": [float(q[1]), float(q[2]), float(q[3]), float(q[0])]}
+        kids = [c + 1 for c in range(22) if PARENTS[c] == j]
+        if kids:
+            node["children"] = kids
+        nodes.append(node)
+    # a box per bone, from the joint towards its child (or on, for end joints), skinned to it
+    verts, faces, joints4, weights4 = [], [], [], []
+    cube = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
+    quads = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
+    for j in range(22):
+        child = next((c for c in range(22) if PARENTS[c] == j), None)
+        a = P[j]
+        b = P[child] if child is not None else P[j] + 0.5 * (P[j] - P[PARENTS[j]])
+        mid, half = (a + b) / 2, np.maximum(np.abs(b - a) / 2, 0.03)
+        base = len(verts)
+        verts += list(mid + cube * half)
+        for q in quads:
+            faces += [(base + q[0], base + q[1], base + q[2]), (base + q[0], base + q[2], base + q[3])]
+        joints4 += [[j, 0, 0, 0]] * 8
+        weights4 += [[1.0, 0, 0, 0]] * 8
+    verts = np.array(verts)
+    buf = _Buffer()
+    attributes = {"POSITION": buf.add(verts.astype(np.float32), "VEC3", FLOAT, 34962, bounds=True),
+                  "JOINTS_0": buf.add(np.array(joints4, np.uint8), "VEC4", UBYTE, 34962),
+                  "WEIGHTS_0": buf.add(np.array(weights4, np.float32), "VEC4", FLOAT, 34962)}
+    indices = buf.add(np.array(faces, np.uint32).reshape(-1), "SCALAR", UINT, 34963)
+    ibm = np.stack([np.linalg.inv(_world_matrix(W[j], P[j])) for j in range(22)])
+    ibm = buf.add(ibm.transpose(0, 2, 1).reshape(22, 16).astype(np.float32), "MAT4", FLOAT)
+    nodes.append({"name": "Body", "mesh": 0, "skin": 0})
+    doc = {"asset": {"version": "2.0", "generator": "motion2avatar tests"}, "scene": 0,
+           "scenes": [{"nodes": [0, len(nodes) - 1]}], "nodes": nodes,
+           "meshes": [{"name": "Body", "primitives": [{"attributes": attributes, "indices": indices}]}],
+           "materials": [{"name": "skin", "pbrMetallicRoughness": {"baseColorFactor": [0.8, 0.6, 0.5, 1.0]}}],
+           "skins": [{"joints": list(range(1, 23)), "inverseBindMatrices": ibm, "skeleton": 1}],
+           "buffers": [{"byteLength": buf.length}], "bufferViews": buf.views, "accessors": buf.accessors}
+    doc["meshes"][0]["primitives"][0]["material"] = 0
+    with open(path, "wb") as f:
+        f.write(glb_bytes(doc, b"".join(buf.parts)))
+    return P
+
+
+def _world_matrix(R, p):
+    M = np.eye(4)
+    M[:3, :3], M[:3, 3] = R, p
+    return M
+
+
+def evaluate(doc: dict, binary: bytes, animation: int, frame: int) -> dict:
+    """{node: world matrix (4, 4)} at a key of an animation, by glTF's rules (a node's matrix is
+    T R S of its translation, rotation and scale, the animation's channels replacing them)."""
+    from avatar.export.gltf import accessor
+
+    nodes = doc["nodes"]
+    trs = {i: [np.array(n.get("translation", [0.0, 0, 0]), float), np.array(n.get("rotation", [0.0, 0, 0, 1]), float),
+               np.array(n.get("scale", [1.0, 1, 1]), float)] for i, n in enumerate(nodes)}
+    anim = doc["animations"][animation]
+    for ch in anim["channels"]:
+        value = accessor(doc, binary, anim["samplers"][ch["sampler"]]["output"])[frame].astype(np.float64)
+        trs[ch["target"]["node"]][{"translation": 0, "rotation": 1, "scale": 2}[ch["target"]["path"]]] = value
+    parent = {c: i for i, n in enumerate(nodes) for c in n.get("children", [])}
+    world = {}
+
+    def resolve(i):
+        if i not in world:
+            t, q, s = trs[i]
+            M = np.eye(4)
+            M[:3, :3] = quat_to_matrix(np.array([q[3], q[0], q[1], q[2]])) * s
+            M[:3, 3] = t
+            world[i] = (resolve(parent[i]) @ M) if i in parent else M
+        return world[i]
+
+    for i in range(len(nodes)):
+        resolve(i)
+    return world

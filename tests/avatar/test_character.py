@@ -1,0 +1,136 @@
+"""A motion on the user's own character: a Mixamo-named rig in an A-pose, with other proportions,
+rolled bones and a centimetre skeleton under a scaled Armature node, built by the tests."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+
+from avatar.cli import main
+from avatar.export.character import load_character, save_on_character
+from avatar.export.gltf import accessor, read_glb
+from bridge.motion import Motion
+
+from characters import evaluate, mixamo_character
+
+BONES = ((1, 4), (4, 7), (2, 5), (5, 8), (16, 18), (18, 20), (17, 19), (19, 21), (0, 12), (12, 15), (13, 16))
+
+
+def _motion(T=30):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parents[1] / "bridge"))
+    from motion_fixtures import random_motion_joints
+
+    poses, trans, _ = random_motion_joints(T=T, seed=2, scale=0.3)
+    return Motion(poses=poses, trans=trans, fps=30.0)
+
+
+def test_limbs_point_where_the_motions_do_and_the_character_is_kept(tmp_path, caplog):
+    mixamo_character(tmp_path / "char.glb")
+    m = _motion()
+    out = save_on_character([("walk", m)], load_character(tmp_path / "char.glb"), tmp_path / "out.glb")
+    assert "mixamo skeleton" in caplog.text
+    doc, binary = read_glb(out)
+    before, before_bin = read_glb(tmp_path / "char.glb")
+    # every node, the mesh, the skin and the bind pose as they were
+    assert doc["nodes"] == before["nodes"] and doc["skins"] == before["skins"] and doc["meshes"] == before["meshes"]
+    pos = before["meshes"][0]["primitives"][0]["attributes"]["POSITION"]
+    np.testing.assert_array_equal(accessor(doc, binary, pos), accessor(before, before_bin, pos))
+    J = m.joints()
+    err = []
+    for t in range(m.num_frames):
+        W = evaluate(doc, binary, 0, t)
+        for a, b in BONES:
+            f, s = W[b + 1][:3, 3] - W[a + 1][:3, 3], J[t, b] - J[t, a]
+            err.append(np.degrees(np.arccos(np.clip(f @ s / np.linalg.norm(f) / np.linalg.norm(s), -1, 1))))
+    assert np.mean(err) <= 3.0 and np.percentile(err, 99) <= 10.0, (np.mean(err), np.percentile(err, 99))
+
+
+def test_convert_onto_a_character_and_its_errors(tmp_path, capsys):
+    mixamo_character(tmp_path / "char.glb", prefix="")  # names without mixamorig:
+    _motion().save(tmp_path / "m.npz")
+    assert main(["convert", str(tmp_path / "m.npz"), str(tmp_path / "o.glb"), "--character", str(tmp_path / "char.glb")]) == 0
+    assert "on char.glb" in capsys.readouterr().out
+    assert main(["convert", str(tmp_path / "m.npz"), str(tmp_path / "o.fbx"), "--character", str(tmp_path / "char.glb")]) == 2
+    assert "must be a .glb" in capsys.readouterr().err
+    (tmp_path / "flat.glb").write_bytes(b"not a glb at all, not even close")
+    assert main(["convert", str(tmp_path / "m.npz"), str(tmp_path / "p.glb"), "--character", str(tmp_path / "flat.glb")]) == 2
+    err = capsys.readouterr().err
+    assert "--character" in err and "flat.glb" in err and not (tmp_path / "p.glb").exists()
+
+
+BLENDER = r"""
+import sys, json, bpy, numpy as np
+path, out, names, keys = sys.argv[1], sys.argv[2], json.loads(sys.argv[3]), json.loads(sys.argv[4])
+bpy.ops.wm.read_factory_settings(use_empty=True)
+bpy.context.scene.render.fps, bpy.context.scene.render.fps_base = 30, 1.0  # the motion's: a key a frame
+bpy.ops.import_scene.gltf(filepath=path)
+arm = next(o for o in bpy.context.scene.objects if o.type == "ARMATURE")
+first = int(arm.animation_data.action.frame_range[0])
+heads = []
+for k in keys:
+    bpy.context.scene.frame_set(first + k)
+    heads.append([tuple(arm.matrix_world @ arm.pose.bones[n].head) for n in names])
+h = np.array(heads)
+np.save(out, np.stack([h[..., 0], h[..., 2], -h[..., 1]], -1))
+"""
+
+
+def test_blender_imports_the_animated_character(tmp_path):
+    from avatar.export.fbx import blender_python
+    from bridge.errors import UsageError
+
+    try:
+        exe = blender_python()
+    except UsageError as e:
+        pytest.skip(str(e))
+    mixamo_character(tmp_path / "char.glb")
+    m = _motion()
+    save_on_character([("walk", m)], load_character(tmp_path / "char.glb"), tmp_path / "out.glb")
+    doc, binary = read_glb(tmp_path / "out.glb")
+    names = [doc["nodes"][j]["name"] for j in doc["skins"][0]["joints"]]
+    keys = [0, 15, 29]
+    r = subprocess.run([exe, "-c", BLENDER, str(tmp_path / "out.glb"), str(tmp_path / "h.npy"), json.dumps(names),
+                        json.dumps(keys)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    got = np.load(tmp_path / "h.npy")
+    for i, k in enumerate(keys):
+        W = evaluate(doc, binary, 0, k)
+        ours = np.array([W[j][:3, 3] for j in doc["skins"][0]["joints"]])
+        np.testing.assert_allclose(got[i], ours, atol=1e-4)
+
+
+UNREAL = {"Hips": "pelvis", "LeftUpLeg": "thigh_l", "RightUpLeg": "thigh_r", "Spine": "spine_01",
+          "LeftLeg": "calf_l", "RightLeg": "calf_r", "Spine1": "spine_02", "LeftFoot": "foot_l", "RightFoot": "foot_r",
+          "Spine2": "spine_03", "LeftToeBase": "ball_l", "RightToeBase": "ball_r", "Neck": "neck_01",
+          "LeftShoulder": "clavicle_l", "RightShoulder": "clavicle_r", "Head": "head", "LeftArm": "upperarm_l",
+          "RightArm": "upperarm_r", "LeftForeArm": "lowerarm_l", "RightForeArm": "lowerarm_r", "LeftHand": "hand_l",
+          "RightHand": "hand_r"}
+
+
+def test_an_unreal_mannequins_names_and_spine(tmp_path, caplog):
+    """The Unreal mannequin's names (its spine_01..03 spread from SMPL's spine1..3)."""
+    from avatar.export.gltf import glb_bytes
+
+    mixamo_character(tmp_path / "m.glb", prefix="", centimetres=False)
+    doc, binary = read_glb(tmp_path / "m.glb")
+    for n in doc["nodes"]:
+        n["name"] = UNREAL.get(n["name"], n["name"])
+    (tmp_path / "ue.glb").write_bytes(glb_bytes(doc, binary))
+    m = _motion()
+    save_on_character([("walk", m)], load_character(tmp_path / "ue.glb"), tmp_path / "out.glb")
+    assert "unreal skeleton" in caplog.text
+    out, out_bin = read_glb(tmp_path / "out.glb")
+    J = m.joints()
+    err = []
+    for t in range(0, m.num_frames, 3):
+        W = evaluate(out, out_bin, 0, t)
+        for a, b in BONES:
+            f, s = W[b + 1][:3, 3] - W[a + 1][:3, 3], J[t, b] - J[t, a]
+            err.append(np.degrees(np.arccos(np.clip(f @ s / np.linalg.norm(f) / np.linalg.norm(s), -1, 1))))
+    assert np.mean(err) <= 3.0 and np.percentile(err, 99) <= 10.0, (np.mean(err), np.percentile(err, 99))
