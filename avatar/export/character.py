@@ -29,7 +29,7 @@ from bridge.errors import UsageError
 from bridge.motion import Motion
 from bridge.outputs import atomic_output, check_file_target
 from bridge.rotations import axis_angle_to_matrix, matrix_to_quat, quat_to_matrix
-from bridge.skeleton import NEUTRAL_REST_JOINTS, forward_kinematics
+from bridge.skeleton import forward_kinematics
 
 from avatar.export.gltf import FLOAT, _Buffer, accessor, glb_bytes, read_glb
 
@@ -158,7 +158,7 @@ def retarget(motion: Motion, char: Character):
     R = axis_angle_to_matrix(motion.poses)
     G, P = forward_kinematics(R, motion.skeleton, motion.trans)
     rest_pos = {n: char.world[n][:3, 3] for n in char.joints}
-    smpl = NEUTRAL_REST_JOINTS
+    smpl = motion.skeleton  # the rest the motion's rotations are relative to
     driven = {node: j for j, node in b.items()}
     driven.update(spread)
 

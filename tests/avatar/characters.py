@@ -15,11 +15,13 @@ MIXAMO = {0: "Hips", 1: "LeftUpLeg", 2: "RightUpLeg", 3: "Spine", 4: "LeftLeg", 
           19: "RightForeArm", 20: "LeftHand", 21: "RightHand"}
 
 
-def mixamo_character(path, *, prefix="mixamorig:", a_pose_degrees=40.0, scale=1.1, roll_seed=0, centimetres=True):
+def mixamo_character(path, *, prefix="mixamorig:", a_pose_degrees=40.0, scale=1.1, roll_seed=0, centimetres=True,
+                     fingers=0):
     """Write a Mixamo-named character: SMPL's skeleton `scale`d, the arms lowered into an A-pose,
     every bone rolled about itself by a random angle (its rest rotation), under an Armature node
     of scale 0.01 with the skeleton in centimetres (as Mixamo's exports are), and a box per bone
-    skinned to it. Returns the joints' rest world positions (22, 3), metres."""
+    skinned to it; `fingers` chains of 3 bones under each hand, which no SMPL joint drives.
+    Returns the joints' rest world positions (22, 3), metres."""
     P = NEUTRAL_REST_JOINTS[:22] * scale
     for side, chain in ((1, (16, 18, 20)), (-1, (17, 19, 21))):
         turn = axis_angle_to_matrix(np.array([0.0, 0.0, -side * np.radians(a_pose_degrees)]))
@@ -45,6 +47,17 @@ def mixamo_character(path, *, prefix="mixamorig:", a_pose_degrees=40.0, scale=1.
         if kids:
             node["children"] = kids
         nodes.append(node)
+    for hand, side in ((20, "Left"), (21, "Right")):
+        d = P[hand] - P[hand - 2]
+        for f in range(fingers):
+            previous = hand + 1
+            for k in range(3):
+                node = {"name": f"{prefix}{side}HandFinger{f + 1}_{k + 1}",
+                        "translation": [float(v) for v in (W[hand].T @ (0.25 * d + [0, 0.01 * f, 0]) * unit
+                                                           if k == 0 else [0.0, 2.0 * unit / 100, 0.0])]}
+                nodes.append(node)
+                nodes[previous].setdefault("children", []).append(len(nodes) - 1)
+                previous = len(nodes) - 1
     # a box per bone, from the joint towards its child (or on, for end joints), skinned to it
     verts, faces, joints4, weights4 = [], [], [], []
     cube = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=np.float64)
@@ -67,13 +80,28 @@ def mixamo_character(path, *, prefix="mixamorig:", a_pose_degrees=40.0, scale=1.
                   "WEIGHTS_0": buf.add(np.array(weights4, np.float32), "VEC4", FLOAT, 34962)}
     indices = buf.add(np.array(faces, np.uint32).reshape(-1), "SCALAR", UINT, 34963)
     ibm = np.stack([np.linalg.inv(_world_matrix(W[j], P[j])) for j in range(22)])
-    ibm = buf.add(ibm.transpose(0, 2, 1).reshape(22, 16).astype(np.float32), "MAT4", FLOAT)
+    skin_joints = list(range(1, len(nodes)))
+    extra = len(skin_joints) - 22
+    if extra:  # the finger bones' inverse bind matrices: their rest world matrices, inverted
+        from bridge.rotations import quat_to_matrix as q2m
+
+        world = {0: np.diag([1 / unit] * 3 + [1.0])}
+        parent = {c: i for i, n in enumerate(nodes) for c in n.get("children", [])}
+        for i in range(1, len(nodes)):
+            n = nodes[i]
+            q = n.get("rotation", [0.0, 0.0, 0.0, 1.0])
+            M = np.eye(4)
+            M[:3, :3] = q2m(np.array([q[3], q[0], q[1], q[2]]))
+            M[:3, 3] = n["translation"]
+            world[i] = world[parent[i]] @ M
+        ibm = np.concatenate([ibm, np.stack([np.linalg.inv(world[i]) for i in skin_joints[22:]])])
+    ibm = buf.add(ibm.transpose(0, 2, 1).reshape(-1, 16).astype(np.float32), "MAT4", FLOAT)
     nodes.append({"name": "Body", "mesh": 0, "skin": 0})
     doc = {"asset": {"version": "2.0", "generator": "motion2avatar tests"}, "scene": 0,
            "scenes": [{"nodes": [0, len(nodes) - 1]}], "nodes": nodes,
            "meshes": [{"name": "Body", "primitives": [{"attributes": attributes, "indices": indices}]}],
            "materials": [{"name": "skin", "pbrMetallicRoughness": {"baseColorFactor": [0.8, 0.6, 0.5, 1.0]}}],
-           "skins": [{"joints": list(range(1, 23)), "inverseBindMatrices": ibm, "skeleton": 1}],
+           "skins": [{"joints": skin_joints, "inverseBindMatrices": ibm, "skeleton": 1}],
            "buffers": [{"byteLength": buf.length}], "bufferViews": buf.views, "accessors": buf.accessors}
     doc["meshes"][0]["primitives"][0]["material"] = 0
     with open(path, "wb") as f:
