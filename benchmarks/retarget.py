@@ -28,9 +28,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "avatar"))
 
-from characters import evaluate, mixamo_character  # noqa: E402
-
-BONES = ((1, 4), (4, 7), (2, 5), (5, 8), (16, 18), (18, 20), (17, 19), (19, 21), (0, 12), (12, 15), (13, 16))
+from characters import limb_errors, mixamo_character  # noqa: E402
 
 
 def main():
@@ -48,13 +46,7 @@ def main():
         m = load_motion(sys.argv[1])
         save_on_character([("clip", m)], load_character(tmp / "char.glb"), tmp / "out.glb")
         doc, binary = read_glb(tmp / "out.glb")
-        J = m.joints()
-        err = []
-        for t in range(m.num_frames):
-            W = evaluate(doc, binary, 0, t)
-            for a, b in BONES:
-                f, s = W[b + 1][:3, 3] - W[a + 1][:3, 3], J[t, b] - J[t, a]
-                err.append(np.degrees(np.arccos(np.clip(f @ s / np.linalg.norm(f) / np.linalg.norm(s), -1, 1))))
+        err = limb_errors(doc, binary, m.joints())
         print(json.dumps({"bench": "retarget_directions", "motion": Path(sys.argv[1]).name, "frames": m.num_frames,
                           "mean_deg": round(float(np.mean(err)), 4), "p99_deg": round(float(np.percentile(err, 99)), 4),
                           "max_deg": round(float(np.max(err)), 4)}), flush=True)

@@ -142,3 +142,19 @@ def evaluate(doc: dict, binary: bytes, animation: int, frame: int) -> dict:
     for i in range(len(nodes)):
         resolve(i)
     return world
+
+
+# the limb bones whose directions the retargeting tests and benchmark compare: SMPL joint pairs
+LIMBS = ((1, 4), (4, 7), (2, 5), (5, 8), (16, 18), (18, 20), (17, 19), (19, 21), (0, 12), (12, 15), (13, 16))
+
+
+def limb_errors(doc: dict, binary: bytes, joints: np.ndarray, frames=None) -> np.ndarray:
+    """Angles (degrees) between the LIMBS of an animated test character (joint j is node j + 1)
+    and of the motion's joints (T, 24, 3), at every frame of `frames` (default all)."""
+    err = []
+    for t in range(len(joints)) if frames is None else frames:
+        W = evaluate(doc, binary, 0, t)
+        for a, b in LIMBS:
+            f, s = W[b + 1][:3, 3] - W[a + 1][:3, 3], joints[t, b] - joints[t, a]
+            err.append(np.degrees(np.arccos(np.clip(f @ s / np.linalg.norm(f) / np.linalg.norm(s), -1, 1))))
+    return np.array(err)

@@ -14,10 +14,7 @@ from avatar.export.character import load_character, save_on_character
 from avatar.export.gltf import accessor, read_glb
 from bridge.motion import Motion
 
-from characters import evaluate, mixamo_character
-
-BONES = ((1, 4), (4, 7), (2, 5), (5, 8), (16, 18), (18, 20), (17, 19), (19, 21), (0, 12), (12, 15), (13, 16))
-
+from characters import evaluate, limb_errors, mixamo_character
 
 def _motion(T=30):
     import sys
@@ -41,13 +38,7 @@ def test_limbs_point_where_the_motions_do_and_the_character_is_kept(tmp_path, ca
     assert doc["nodes"] == before["nodes"] and doc["skins"] == before["skins"] and doc["meshes"] == before["meshes"]
     pos = before["meshes"][0]["primitives"][0]["attributes"]["POSITION"]
     np.testing.assert_array_equal(accessor(doc, binary, pos), accessor(before, before_bin, pos))
-    J = m.joints()
-    err = []
-    for t in range(m.num_frames):
-        W = evaluate(doc, binary, 0, t)
-        for a, b in BONES:
-            f, s = W[b + 1][:3, 3] - W[a + 1][:3, 3], J[t, b] - J[t, a]
-            err.append(np.degrees(np.arccos(np.clip(f @ s / np.linalg.norm(f) / np.linalg.norm(s), -1, 1))))
+    err = limb_errors(doc, binary, m.joints())
     assert np.mean(err) <= 3.0 and np.percentile(err, 99) <= 10.0, (np.mean(err), np.percentile(err, 99))
 
 
@@ -126,11 +117,5 @@ def test_an_unreal_mannequins_names_and_spine(tmp_path, caplog):
     save_on_character([("walk", m)], load_character(tmp_path / "ue.glb"), tmp_path / "out.glb")
     assert "unreal skeleton" in caplog.text
     out, out_bin = read_glb(tmp_path / "out.glb")
-    J = m.joints()
-    err = []
-    for t in range(0, m.num_frames, 3):
-        W = evaluate(out, out_bin, 0, t)
-        for a, b in BONES:
-            f, s = W[b + 1][:3, 3] - W[a + 1][:3, 3], J[t, b] - J[t, a]
-            err.append(np.degrees(np.arccos(np.clip(f @ s / np.linalg.norm(f) / np.linalg.norm(s), -1, 1))))
+    err = limb_errors(out, out_bin, m.joints(), range(0, m.num_frames, 3))
     assert np.mean(err) <= 3.0 and np.percentile(err, 99) <= 10.0, (np.mean(err), np.percentile(err, 99))
