@@ -134,6 +134,23 @@ def _umask_mode(tmp) -> None:
     os.chmod(tmp, (0o777 if os.path.isdir(tmp) else 0o666) & ~mask)
 
 
+def _listing(path: Path):
+    """The names in the folder at `path`, or None when the folder listed is no longer the one
+    there: a racing writer can move a folder aside and delete its files while it is being
+    read, and the listing then shows a part of it (the marker gone, the frames not yet)."""
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    try:
+        listed = os.fstat(fd)
+        names = os.listdir(fd)
+    finally:
+        os.close(fd)
+    try:
+        now = os.stat(path)
+    except FileNotFoundError:
+        return None
+    return names if (now.st_ino, now.st_dev) == (listed.st_ino, listed.st_dev) else None
+
+
 def publish(tmp, path, is_frame=None) -> None:
     """Move a finished temporary file or folder to `path`. A folder replaces only an empty
     folder or one of ours (see the module docstring); a racing writer that published the same
@@ -153,8 +170,10 @@ def publish(tmp, path, is_frame=None) -> None:
             if e.errno not in (errno.ENOTEMPTY, errno.EEXIST):
                 raise
         try:
-            names = os.listdir(path)
+            names = _listing(path)
         except FileNotFoundError:  # a racing writer moved it aside meanwhile
+            continue
+        if names is None:  # listed while a racing writer moved it aside and emptied it
             continue
         _refuse_unless_ours(path, names, is_frame)
         old = temp_path(path)
