@@ -215,13 +215,14 @@ def _chain(parents, top: int, bottom: int) -> tuple:
     return tuple(reversed(chain))
 
 
-def match(names, parents, *, overrides: dict | None = None, source: str = "skeleton") -> SkeletonMap:
+def match(names, parents, *, overrides: dict | None = None, source: str = "skeleton",
+          auto: bool = True) -> SkeletonMap:
     """The SMPL joints of a skeleton given by its bone `names` and `parents` (-1 for a root).
 
     The convention that names the most required joints wins (ties go to the one whose own
     signature names it has); below all of the required joints by name, the fragment fallback.
     `overrides` ({SMPL joint name: bone name}, a --map file's, see :func:`load_map`) replace
-    what was found. A
+    what was found; with `auto` False they are the whole map (a VRM file's own humanoid map). A
     required joint that no rule finds raises MotionFormatError naming it and the bones there are.
     """
     names, parents = list(names), list(parents)
@@ -237,7 +238,7 @@ def match(names, parents, *, overrides: dict | None = None, source: str = "skele
         if sum(j in fallback for j in REQUIRED) > best_key[0]:
             best = SkeletonMap("names", fallback)
     if overrides:
-        best = SkeletonMap("map", dict(best.bones))
+        best = SkeletonMap("map", dict(best.bones) if auto else {})
         index = {n: i for i, n in enumerate(names)}
         for joint, bone in overrides.items():
             if bone not in index:

@@ -34,9 +34,10 @@ def add_verbs(verbs) -> None:
                                                           "(default: the motion's own, else the mean shape)")
     conv.add_argument("--all", action="store_true", help=".glb/.fbx of an MDM results file: one animation per "
                                                          "(sample, repetition), named by its prompt, in one file")
-    conv.add_argument("--character", metavar="CHAR.glb",
+    conv.add_argument("--character", metavar="CHAR.glb|CHAR.vrm",
                       help=".glb: your own rigged humanoid animated by the motion instead of the body (its mesh, "
-                           "materials, skin and nodes kept; bones mapped by their names)")
+                           "materials, skin and nodes kept; bones mapped by a .vrm's humanoid extension, else by "
+                           "their names)")
     conv.set_defaults(run=cmd_convert)
 
     mesh = verbs.add_parser(

@@ -2,8 +2,10 @@
 skin and nodes kept as they are, with one animation per motion added.
 
 1. The character: its skin's joints, their rest pose (the nodes' own translation, rotation and
-   scale), and which joint is which SMPL joint (:func:`bridge.skeleton_map.match`: Mixamo,
-   Unity/VRM names, the Unreal mannequin, Rigify, Character Creator, or name fragments).
+   scale), and which joint is which SMPL joint: a .vrm file's own humanoid extension (VRM 1.0's
+   VRMC_vrm, or 0.x's VRM, whose characters face -Z), else by the bones' names
+   (:func:`bridge.skeleton_map.match`: Mixamo, Unity/VRM names, the Unreal mannequin, Rigify,
+   Character Creator, or name fragments).
 2. Rotations, relative to both rest poses. A mapped bone's world rotation is the SMPL joint's
    world rotation times the bone's own rest world rotation, after the smallest rotation that
    turns the bone's rest direction onto SMPL's for that joint, so that an A-posed arm is not
@@ -14,7 +16,8 @@ skin and nodes kept as they are, with one animation per motion added.
    height above the floor likewise, on the character's own floor (the lowest point of its mesh
    at rest).
 
-Characters face +Z with Y up, as glTF's own convention and SMPL's agree.
+Characters face +Z with Y up, as glTF's own convention and SMPL's agree (VRM 0.x's -Z: the
+motion is turned half a turn for them).
 """
 
 from __future__ import annotations
@@ -68,14 +71,42 @@ class Character:
     world: dict  # node -> rest world matrix
     rotation: dict  # node -> rest world rotation (3, 3), scale removed
     floor: float  # the lowest point of its skinned mesh at rest, world height
+    humanoid: dict | None = None  # a VRM file's own map: {SMPL joint name: node}
+    faces_minus_z: bool = False  # VRM 0.x characters face -Z
+
+
+# VRM's humanoid bones (0.x and 1.0 name them alike) as SMPL joints. Its spine, chest and
+# upperChest are SMPL's three only when all three are there; otherwise SMPL's are spread.
+VRM_BONES = {"hips": "pelvis", "neck": "neck", "head": "head"}
+for _side in ("left", "right"):
+    VRM_BONES.update({f"{_side}UpperLeg": f"{_side}_hip", f"{_side}LowerLeg": f"{_side}_knee",
+                      f"{_side}Foot": f"{_side}_ankle", f"{_side}Toes": f"{_side}_foot",
+                      f"{_side}Shoulder": f"{_side}_collar", f"{_side}UpperArm": f"{_side}_shoulder",
+                      f"{_side}LowerArm": f"{_side}_elbow", f"{_side}Hand": f"{_side}_wrist"})
+
+
+def _vrm_humanoid(doc: dict):
+    """({SMPL joint name: node}, faces -Z) from a VRM file's humanoid extension, or (None, False)."""
+    ext = doc.get("extensions", {})
+    if "VRMC_vrm" in ext:  # VRM 1.0: {bone: {"node": i}}, facing +Z
+        bones = {k: v["node"] for k, v in ext["VRMC_vrm"].get("humanoid", {}).get("humanBones", {}).items()}
+        minus_z = False
+    elif "VRM" in ext:  # VRM 0.x: [{"bone": name, "node": i}], facing -Z
+        bones = {b["bone"]: b["node"] for b in ext["VRM"].get("humanoid", {}).get("humanBones", [])}
+        minus_z = True
+    else:
+        return None, False
+    out = {VRM_BONES[k]: n for k, n in bones.items() if k in VRM_BONES}
+    if all(k in bones for k in ("spine", "chest", "upperChest")):
+        out.update(spine1=bones["spine"], spine2=bones["chest"], spine3=bones["upperChest"])
+    return out, minus_z
 
 
 def load_character(path) -> Character:
     """Read a rigged humanoid .glb (the first skin): UsageError naming the file otherwise."""
     path = Path(path)
-    if path.suffix.lower() != ".glb":
-        raise UsageError(f"--character {path}: expected a .glb (glTF binary) character; .gltf, .vrm and .fbx are "
-                         "not read yet")
+    if path.suffix.lower() not in (".glb", ".vrm"):
+        raise UsageError(f"--character {path}: expected a .glb or .vrm character; .gltf and .fbx are not read yet")
     try:
         doc, binary = read_glb(path)
     except (OSError, ValueError) as e:
@@ -103,7 +134,8 @@ def load_character(path) -> Character:
     joints = list(doc["skins"][0]["joints"])
     names = [nodes[j].get("name", f"node{j}") for j in joints]
     floor = _rest_floor(doc, binary, world)
-    return Character(path, doc, binary, joints, names, parent, world, rotation, floor)
+    humanoid, minus_z = _vrm_humanoid(doc)
+    return Character(path, doc, binary, joints, names, parent, world, rotation, floor, humanoid, minus_z)
 
 
 def _rest_floor(doc, binary, world) -> float:
@@ -147,7 +179,17 @@ def retarget(motion: Motion, char: Character):
     from bridge.skeleton_map import match
 
     parents = _skin_parents(char)
-    smap = match(char.names, parents, source=f"--character {char.path}")
+    overrides = None
+    if char.humanoid:  # a VRM file names its own bones
+        overrides = {j: char.doc["nodes"][n].get("name", f"node{n}") for j, n in char.humanoid.items()}
+    smap = match(char.names, parents, overrides=overrides, source=f"--character {char.path}",
+                 auto=not char.humanoid)
+    if char.humanoid:
+        smap.convention = "VRM humanoid"
+    if char.faces_minus_z:  # turn the motion to face the character's way
+        from bridge.motion import change_frame
+
+        motion = change_frame(motion, np.diag([-1.0, 1.0, -1.0]))
     b = {j: char.joints[k] for j, k in smap.bones.items()}
     spread, next_in_chain = {}, {}
     if smap.spine:  # SMPL's spine joints spread over the character's own chain

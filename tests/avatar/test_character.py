@@ -119,3 +119,41 @@ def test_an_unreal_mannequins_names_and_spine(tmp_path, caplog):
     out, out_bin = read_glb(tmp_path / "out.glb")
     err = limb_errors(out, out_bin, m.joints(), range(0, m.num_frames, 3))
     assert np.mean(err) <= 3.0 and np.percentile(err, 99) <= 10.0, (np.mean(err), np.percentile(err, 99))
+
+
+VRM = {"Hips": "hips", "Spine": "spine", "Spine1": "chest", "Spine2": "upperChest", "Neck": "neck", "Head": "head"}
+for _s in ("Left", "Right"):
+    VRM.update({f"{_s}UpLeg": f"{_s.lower()}UpperLeg", f"{_s}Leg": f"{_s.lower()}LowerLeg", f"{_s}Foot": f"{_s.lower()}Foot",
+                f"{_s}ToeBase": f"{_s.lower()}Toes", f"{_s}Shoulder": f"{_s.lower()}Shoulder",
+                f"{_s}Arm": f"{_s.lower()}UpperArm", f"{_s}ForeArm": f"{_s.lower()}LowerArm", f"{_s}Hand": f"{_s.lower()}Hand"})
+
+
+@pytest.mark.parametrize("version", ["1.0", "0.x"])
+def test_a_vrm_maps_from_its_humanoid_extension(tmp_path, caplog, version):
+    """Bones named nothing anyone could map (Bone00 ...): the VRM humanoid extension says which
+    is which. VRM 0.x characters face -Z: the motion is turned to face their way."""
+    from avatar.export.gltf import glb_bytes
+
+    mixamo_character(tmp_path / "m.glb", prefix="", centimetres=False)
+    doc, binary = read_glb(tmp_path / "m.glb")
+    human = {}
+    for i, n in enumerate(doc["nodes"]):
+        if n["name"] in VRM:
+            human[VRM[n["name"]]] = i
+            n["name"] = f"Bone{i:02d}"
+    if version == "1.0":
+        doc["extensions"] = {"VRMC_vrm": {"specVersion": "1.0", "humanoid": {
+            "humanBones": {k: {"node": v} for k, v in human.items()}}}}
+    else:
+        doc["extensions"] = {"VRM": {"humanoid": {"humanBones": [{"bone": k, "node": v} for k, v in human.items()]}}}
+        doc["nodes"][0]["rotation"] = [0.0, 1.0, 0.0, 0.0]  # the Armature turned: the character faces -Z
+    (tmp_path / "c.vrm").write_bytes(glb_bytes(doc, binary))
+    m = _motion()
+    save_on_character([("walk", m)], load_character(tmp_path / "c.vrm"), tmp_path / "out.glb")
+    assert "VRM humanoid" in caplog.text
+    out, out_bin = read_glb(tmp_path / "out.glb")
+    J = m.joints()
+    if version == "0.x":
+        J = J * [-1.0, 1.0, -1.0]  # half a turn about Y: where the character's limbs should point
+    err = limb_errors(out, out_bin, J, range(0, m.num_frames, 3))
+    assert np.mean(err) <= 3.0 and np.percentile(err, 99) <= 10.0, (np.mean(err), np.percentile(err, 99))
