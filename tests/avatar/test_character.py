@@ -157,3 +157,52 @@ def test_a_vrm_maps_from_its_humanoid_extension(tmp_path, caplog, version):
         J = J * [-1.0, 1.0, -1.0]  # half a turn about Y: where the character's limbs should point
     err = limb_errors(out, out_bin, J, range(0, m.num_frames, 3))
     assert np.mean(err) <= 3.0 and np.percentile(err, 99) <= 10.0, (np.mean(err), np.percentile(err, 99))
+
+
+RIGIFY = r"""
+import sys, bpy, addon_utils
+bpy.ops.wm.read_factory_settings(use_empty=True)
+addon_utils.enable("rigify", default_set=True)
+bpy.ops.object.armature_human_metarig_add()
+arm = bpy.context.object
+bpy.ops.mesh.primitive_cylinder_add(vertices=16, radius=0.25, depth=1.8, location=(0, 0, 0.9))
+body = bpy.context.object
+bpy.ops.object.select_all(action="DESELECT")
+body.select_set(True)
+arm.select_set(True)
+bpy.context.view_layer.objects.active = arm
+bpy.ops.object.parent_set(type="ARMATURE_AUTO")
+bpy.ops.export_scene.gltf(filepath=sys.argv[1], export_format="GLB", export_animations=False)
+"""
+
+
+def test_a_rigify_metarig_that_blender_builds_and_exports(tmp_path, caplog):
+    """Blender's own Python builds Rigify's human metarig (159 bones, Z up), skins a body to it
+    and exports it with its glTF exporter: its limbs follow the motion's."""
+    from avatar.export.fbx import blender_python
+    from bridge.errors import UsageError
+
+    try:
+        exe = blender_python()
+    except UsageError as e:
+        pytest.skip(str(e))
+    r = subprocess.run([exe, "-c", RIGIFY, str(tmp_path / "rig.glb")], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    m = _motion()
+    save_on_character([("walk", m)], load_character(tmp_path / "rig.glb"), tmp_path / "out.glb")
+    assert "rigify skeleton" in caplog.text
+    doc, binary = read_glb(tmp_path / "out.glb")
+    node = {doc["nodes"][j]["name"]: j for j in doc["skins"][0]["joints"]}
+    pairs = {(1, 4): ("thigh.L", "shin.L"), (4, 7): ("shin.L", "foot.L"), (2, 5): ("thigh.R", "shin.R"),
+             (5, 8): ("shin.R", "foot.R"), (16, 18): ("upper_arm.L", "forearm.L"), (18, 20): ("forearm.L", "hand.L"),
+             (17, 19): ("upper_arm.R", "forearm.R"), (19, 21): ("forearm.R", "hand.R"),
+             (13, 16): ("shoulder.L", "upper_arm.L"), (0, 12): ("spine", "spine.004"), (12, 15): ("spine.004", "spine.006")}
+    J = m.joints()
+    err = []
+    for t in range(0, m.num_frames, 3):
+        W = evaluate(doc, binary, 0, t)
+        for (a, b), (na, nb) in pairs.items():
+            f, s = W[node[nb]][:3, 3] - W[node[na]][:3, 3], J[t, b] - J[t, a]
+            err.append(np.degrees(np.arccos(np.clip(f @ s / np.linalg.norm(f) / np.linalg.norm(s), -1, 1))))
+    # the limbs to rounding; the spread spine's pelvis-to-neck line to a few degrees
+    assert np.mean(err) <= 3.0 and np.percentile(err, 99) <= 10.0, (np.mean(err), np.percentile(err, 99))
