@@ -31,6 +31,7 @@ class Options:
     background: str = "white"
     quality: int | None = None
     gaussians: int | None = None
+    character: str | None = None  # .glb jobs: the user's own character instead of the body
 
 
 _AVATARS: dict = {}  # per process: the avatar of each option set, built once
@@ -97,8 +98,14 @@ def _render(job: Job, options: Options) -> int:
         body = _body(options)
         motion = load_motion(job.input, sample=job.sample or 0, repetition=job.repetition or 0,
                              rest_joints=body.arrays["rest_joints"])
-        save_animation([(motion.text or Path(job.input).stem, motion)], body, job.output,
-                       inputs=[job.input, None if options.avatar == "default" else options.avatar])
+        inputs = [job.input, None if options.avatar == "default" else options.avatar]
+        if options.character:
+            from avatar.export.character import load_character, save_on_character
+
+            save_on_character([(motion.text or Path(job.input).stem, motion)], load_character(options.character),
+                              job.output, inputs)
+            return motion.num_frames
+        save_animation([(motion.text or Path(job.input).stem, motion)], body, job.output, inputs=inputs)
         return motion.num_frames
     avatar = _avatar(options)
     rest = avatar.body.arrays["rest_joints"]

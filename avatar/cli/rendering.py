@@ -42,6 +42,8 @@ def add_verbs(verbs) -> None:
                             "animated body: .glb, .fbx (with the [fbx] extra) (default .mp4)")
     opt.avatar_option(batch)
     batch.add_argument("--grid", action="store_true", help="one captioned grid per MDM results file")
+    batch.add_argument("--character", metavar="CHAR.glb|CHAR.vrm",
+                       help="with --ext .glb: your own rigged humanoid animated by each motion (see convert)")
     batch.add_argument("--workers", type=int, metavar="N",
                        help="local processes (default: one per CPU, which measured best); with --ray, actors "
                             "(default: one per CPU of the cluster)")
@@ -141,9 +143,16 @@ def cmd_batch(args) -> int:
     check_size(args.size)
     if args.avatar != "default" and not Path(args.avatar).is_file():
         raise UsageError(f"--avatar {args.avatar}: no such file")
+    if args.character:
+        if args.ext != ".glb":
+            raise UsageError(f"--character goes with --ext .glb (the character is written as glTF), not {args.ext}")
+        from avatar.export.character import load_character
+
+        load_character(args.character)  # a bad character is the user's error before any job
     jobs = plan(args.inputs, args.out, ext=args.ext, grid=args.grid)
     options = Options(avatar=args.avatar, size=args.size, fps=args.fps, camera=args.camera, floor=args.floor,
-                      background=args.background, quality=args.quality, gaussians=args.gaussians)
+                      background=args.background, quality=args.quality, gaussians=args.gaussians,
+                      character=args.character)
     failed = run_batch(jobs, options, args.out, workers=args.workers, ray=args.ray, progress=sys.stderr.isatty())
     summary(failed)
     print(f"{len(jobs) - len(failed)} of {len(jobs)} jobs done in {args.out} (manifest: "

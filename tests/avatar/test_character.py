@@ -206,3 +206,21 @@ def test_a_rigify_metarig_that_blender_builds_and_exports(tmp_path, caplog):
             err.append(np.degrees(np.arccos(np.clip(f @ s / np.linalg.norm(f) / np.linalg.norm(s), -1, 1))))
     # the limbs to rounding; the spread spine's pelvis-to-neck line to a few degrees
     assert np.mean(err) <= 3.0 and np.percentile(err, 99) <= 10.0, (np.mean(err), np.percentile(err, 99))
+
+
+def test_batch_puts_every_sample_on_the_character(tmp_path, capsys):
+    from avatar.demo import procedural_walk
+
+    mixamo_character(tmp_path / "char.glb")
+    J = procedural_walk(seconds=1.0, fps=20.0).joints()[:, :22].astype(np.float32)
+    np.save(tmp_path / "results.npy", {"motion": np.stack([J.transpose(1, 2, 0)] * 2), "text": ["walk", "stroll"],
+                                       "lengths": np.array([20, 15]), "num_samples": 2, "num_repetitions": 1},
+            allow_pickle=True)
+    argv = ["batch", str(tmp_path / "results.npy"), "--out", str(tmp_path / "out"), "--workers", "1",
+            "--character", str(tmp_path / "char.glb")]
+    assert main(argv + ["--ext", ".glb"]) == 0
+    doc, _ = read_glb(tmp_path / "out" / "results_s1_r0.glb")
+    before, _ = read_glb(tmp_path / "char.glb")
+    assert doc["nodes"] == before["nodes"] and doc["animations"][0]["name"] == "stroll"
+    assert main(argv + ["--ext", ".mp4"]) == 2
+    assert "--character goes with --ext .glb" in capsys.readouterr().err
