@@ -260,6 +260,16 @@ def save_on_character(motions: list[tuple[str, Motion]], char: Character, out, i
     out = Path(out)
     check_file_target(out, [*inputs, str(char.path)])
     doc = dict(char.doc)
+    # glTF animates only nodes given by translation, rotation and scale: a joint given by a
+    # matrix is rewritten as the same three
+    doc["nodes"] = [dict(n) for n in doc["nodes"]]
+    for j in char.joints:
+        if "matrix" in doc["nodes"][j]:
+            t, R, S = _trs(doc["nodes"][j])
+            q = matrix_to_quat(R)
+            del doc["nodes"][j]["matrix"]
+            doc["nodes"][j].update(translation=[float(v) for v in t], scale=[float(v) for v in S],
+                                   rotation=[float(q[1]), float(q[2]), float(q[3]), float(q[0])])
     buf = _Buffer()
     buf.parts = [char.binary + b"\0" * ((-len(char.binary)) % 4)]
     buf.length = len(buf.parts[0])

@@ -224,3 +224,24 @@ def test_batch_puts_every_sample_on_the_character(tmp_path, capsys):
     assert doc["nodes"] == before["nodes"] and doc["animations"][0]["name"] == "stroll"
     assert main(argv + ["--ext", ".mp4"]) == 2
     assert "--character goes with --ext .glb" in capsys.readouterr().err
+
+
+def test_joints_given_by_matrices_are_animated_as_trs(tmp_path):
+    from avatar.export.gltf import glb_bytes
+    from bridge.rotations import quat_to_matrix
+
+    mixamo_character(tmp_path / "m.glb", centimetres=False)
+    doc, binary = read_glb(tmp_path / "m.glb")
+    for n in doc["nodes"][1:23]:  # the joints as matrices (column-major), as some exporters write them
+        q = n.pop("rotation")
+        M = np.eye(4)
+        M[:3, :3] = quat_to_matrix(np.array([q[3], q[0], q[1], q[2]]))
+        M[:3, 3] = n.pop("translation")
+        n["matrix"] = [float(v) for v in M.T.reshape(-1)]
+    (tmp_path / "mat.glb").write_bytes(glb_bytes(doc, binary))
+    m = _motion()
+    save_on_character([("walk", m)], load_character(tmp_path / "mat.glb"), tmp_path / "out.glb")
+    out, out_bin = read_glb(tmp_path / "out.glb")
+    assert all("matrix" not in out["nodes"][j] for j in out["skins"][0]["joints"])
+    err = limb_errors(out, out_bin, m.joints(), range(0, m.num_frames, 5))
+    assert np.mean(err) <= 3.0
