@@ -34,10 +34,10 @@ def add_verbs(verbs) -> None:
                                                           "(default: the motion's own, else the mean shape)")
     conv.add_argument("--all", action="store_true", help=".glb/.fbx of an MDM results file: one animation per "
                                                          "(sample, repetition), named by its prompt, in one file")
-    conv.add_argument("--character", metavar="CHAR.glb|CHAR.vrm",
-                      help=".glb: your own rigged humanoid animated by the motion instead of the body (its mesh, "
-                           "materials, skin and nodes kept; bones mapped by a .vrm's humanoid extension, else by "
-                           "their names)")
+    conv.add_argument("--character", metavar="CHAR.glb|CHAR.vrm|CHAR.fbx",
+                      help=".glb/.fbx: your own rigged humanoid animated by the motion instead of the body (its "
+                           "mesh, materials, skin and nodes kept; bones mapped by a .vrm's humanoid extension, else "
+                           "by their names; .fbx in or out through Blender)")
     conv.set_defaults(run=cmd_convert)
 
     mesh = verbs.add_parser(
@@ -86,8 +86,8 @@ def convert(args, edit=None, source=None) -> int:
                          ".pkl (AIST++), .bvh, .glb or .fbx")
     if not animated and (args.all or args.betas or args.body != "default"):
         raise UsageError("--all, --betas and --body go with an animated output (.glb or .fbx)")
-    if getattr(args, "character", None) and suffix != ".glb":
-        raise UsageError(f"--character: the output {args.output} must be a .glb (the character is written as glTF)")
+    if getattr(args, "character", None) and suffix not in (".glb", ".fbx"):
+        raise UsageError(f"--character: the output {args.output} must be a .glb or .fbx (an animated character)")
     if animated:
         return _convert_animated(args, edit, source)
     motion = opt.load(args) if source is None else source(None)

@@ -105,8 +105,19 @@ def _vrm_humanoid(doc: dict):
 def load_character(path) -> Character:
     """Read a rigged humanoid .glb (the first skin): UsageError naming the file otherwise."""
     path = Path(path)
+    if path.suffix.lower() == ".fbx":  # through Blender's importer, as .glb
+        import tempfile
+
+        from avatar.export.fbx import fbx_to_glb
+
+        with tempfile.TemporaryDirectory() as tmp:
+            glb = Path(tmp) / (path.stem + ".glb")
+            fbx_to_glb(path, glb)
+            char = load_character(glb)
+        char.path = path
+        return char
     if path.suffix.lower() not in (".glb", ".vrm"):
-        raise UsageError(f"--character {path}: expected a .glb or .vrm character; .gltf and .fbx are not read yet")
+        raise UsageError(f"--character {path}: expected a .glb, .vrm or .fbx character; .gltf is not read yet")
     try:
         doc, binary = read_glb(path)
     except (OSError, ValueError) as e:
@@ -139,15 +150,31 @@ def load_character(path) -> Character:
 
 
 def _rest_floor(doc, binary, world) -> float:
-    """The lowest point of the skinned meshes at rest (their bind pose), in world height."""
+    """The lowest point of the meshes at rest, in world height: a skinned mesh's vertices taken
+    by its skin at rest (each joint's rest world matrix times its inverse bind matrix), as a
+    viewer shows the character before any animation."""
     lows = []
     for i, node in enumerate(doc["nodes"]):
         if "mesh" not in node:
             continue
         for prim in doc["meshes"][node["mesh"]]["primitives"]:
-            if "POSITION" in prim.get("attributes", {}):
-                v = accessor(doc, binary, prim["attributes"]["POSITION"]).astype(np.float64)
-                M = np.eye(4) if "skin" in node else world[i]  # a skinned mesh's bind pose is in the world
+            attrs = prim.get("attributes", {})
+            if "POSITION" not in attrs:
+                continue
+            v = accessor(doc, binary, attrs["POSITION"]).astype(np.float64)
+            if "skin" in node and "JOINTS_0" in attrs and "WEIGHTS_0" in attrs:
+                skin = doc["skins"][node["skin"]]
+                ibm = (accessor(doc, binary, skin["inverseBindMatrices"]).reshape(-1, 4, 4).transpose(0, 2, 1)
+                       if "inverseBindMatrices" in skin else np.tile(np.eye(4), (len(skin["joints"]), 1, 1)))
+                mats = np.stack([world[j] for j in skin["joints"]]) @ ibm
+                idx = accessor(doc, binary, attrs["JOINTS_0"]).astype(np.int64)
+                w = accessor(doc, binary, attrs["WEIGHTS_0"]).astype(np.float64)
+                if np.issubdtype(w.dtype, np.integer):
+                    w = w / np.iinfo(w.dtype).max
+                M = np.einsum("vk,vkrc->vrc", w / np.maximum(w.sum(1, keepdims=True), 1e-12), mats[idx])
+                lows.append(float((np.einsum("vrc,vc->vr", M[:, :3, :3], v) + M[:, :3, 3])[:, 1].min()))
+            else:
+                M = world[i]
                 lows.append(float((v @ M[:3, :3].T + M[:3, 3])[:, 1].min()))
     if not lows:
         raise UsageError("--character: has no mesh to put on the floor")
@@ -256,8 +283,23 @@ def _depth(char: Character, node: int) -> int:
 
 def save_on_character(motions: list[tuple[str, Motion]], char: Character, out, inputs=()) -> Path:
     """Write the character with one animation per named motion added (LINEAR rotation channels
-    for every skin joint, the hips' translation), every other part of the file as it was."""
+    for every skin joint, the hips' translation), every other part of the file as it was:
+    .glb, or .fbx through Blender (`avatar.export.fbx`)."""
     out = Path(out)
+    if out.suffix.lower() == ".fbx":
+        import shutil
+        import tempfile
+
+        from avatar.export.fbx import blender_python, glb_to_fbx
+
+        blender_python()
+        check_file_target(out, [*inputs, str(char.path)])
+        with tempfile.TemporaryDirectory(prefix="m2a-fbx-") as work:
+            glb = save_on_character(motions, char, Path(work) / "character.glb")
+            glb_to_fbx(glb, Path(work) / "character.fbx", motions[0][1].fps)
+            with atomic_output(out, [*inputs, str(char.path)]) as tmp:
+                shutil.copyfile(Path(work) / "character.fbx", tmp)
+        return out
     check_file_target(out, [*inputs, str(char.path)])
     doc = dict(char.doc)
     # glTF animates only nodes given by translation, rotation and scale: a joint given by a

@@ -66,3 +66,25 @@ def glb_to_fbx(glb: Path, fbx: Path, fps: float) -> None:
     if r.returncode != 0 or not fbx.exists():
         last = (r.stderr.strip() or r.stdout.strip() or "no output").splitlines()[-1]
         raise RuntimeError(f"Blender could not write {fbx.name}: {last}")
+
+
+# Run inside Blender's Python: argv = [fbx, glb]. A character read by Blender's FBX importer and
+# written by its glTF exporter (the mesh, its skin and materials; its own animations left out).
+FROM_FBX = r"""
+import sys, bpy
+fbx, glb = sys.argv[1], sys.argv[2]
+bpy.ops.wm.read_factory_settings(use_empty=True)
+bpy.ops.import_scene.fbx(filepath=fbx)
+if not any(o.type == "ARMATURE" for o in bpy.context.scene.objects):
+    raise SystemExit("no armature in the file")
+bpy.ops.export_scene.gltf(filepath=glb, export_format="GLB", export_animations=False, export_yup=True)
+"""
+
+
+def fbx_to_glb(fbx: Path, glb: Path) -> None:
+    """A rigged .fbx character as .glb, through Blender's importer and exporter."""
+    exe = blender_python()
+    r = subprocess.run([exe, "-c", FROM_FBX, str(fbx), str(glb)], capture_output=True, text=True)
+    if r.returncode != 0 or not glb.exists():
+        last = (r.stderr.strip() or r.stdout.strip() or "no output").splitlines()[-1]
+        raise UsageError(f"--character {fbx}: Blender could not read it as a rigged character: {last}")

@@ -79,22 +79,18 @@ def mixamo_character(path, *, prefix="mixamorig:", a_pose_degrees=40.0, scale=1.
                   "JOINTS_0": buf.add(np.array(joints4, np.uint8), "VEC4", UBYTE, 34962),
                   "WEIGHTS_0": buf.add(np.array(weights4, np.float32), "VEC4", FLOAT, 34962)}
     indices = buf.add(np.array(faces, np.uint32).reshape(-1), "SCALAR", UINT, 34963)
-    ibm = np.stack([np.linalg.inv(_world_matrix(W[j], P[j])) for j in range(22)])
     skin_joints = list(range(1, len(nodes)))
-    extra = len(skin_joints) - 22
-    if extra:  # the finger bones' inverse bind matrices: their rest world matrices, inverted
-        from bridge.rotations import quat_to_matrix as q2m
-
-        world = {0: np.diag([1 / unit] * 3 + [1.0])}
-        parent = {c: i for i, n in enumerate(nodes) for c in n.get("children", [])}
-        for i in range(1, len(nodes)):
-            n = nodes[i]
-            q = n.get("rotation", [0.0, 0.0, 0.0, 1.0])
-            M = np.eye(4)
-            M[:3, :3] = q2m(np.array([q[3], q[0], q[1], q[2]]))
-            M[:3, 3] = n["translation"]
-            world[i] = world[parent[i]] @ M
-        ibm = np.concatenate([ibm, np.stack([np.linalg.inv(world[i]) for i in skin_joints[22:]])])
+    # inverse bind matrices: each joint's rest world matrix (the Armature's scale included), inverted
+    world = {0: np.diag([1 / unit] * 3 + [1.0])}
+    parent = {c: i for i, n in enumerate(nodes) for c in n.get("children", [])}
+    for i in range(1, len(nodes)):
+        n = nodes[i]
+        q = n.get("rotation", [0.0, 0.0, 0.0, 1.0])
+        M = np.eye(4)
+        M[:3, :3] = quat_to_matrix(np.array([q[3], q[0], q[1], q[2]]))
+        M[:3, 3] = n["translation"]
+        world[i] = world[parent[i]] @ M
+    ibm = np.stack([np.linalg.inv(world[i]) for i in skin_joints])
     ibm = buf.add(ibm.transpose(0, 2, 1).reshape(-1, 16).astype(np.float32), "MAT4", FLOAT)
     nodes.append({"name": "Body", "mesh": 0, "skin": 0})
     doc = {"asset": {"version": "2.0", "generator": "motion2avatar tests"}, "scene": 0,

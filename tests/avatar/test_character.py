@@ -47,8 +47,8 @@ def test_convert_onto_a_character_and_its_errors(tmp_path, capsys):
     _motion().save(tmp_path / "m.npz")
     assert main(["convert", str(tmp_path / "m.npz"), str(tmp_path / "o.glb"), "--character", str(tmp_path / "char.glb")]) == 0
     assert "on char.glb" in capsys.readouterr().out
-    assert main(["convert", str(tmp_path / "m.npz"), str(tmp_path / "o.fbx"), "--character", str(tmp_path / "char.glb")]) == 2
-    assert "must be a .glb" in capsys.readouterr().err
+    assert main(["convert", str(tmp_path / "m.npz"), str(tmp_path / "o.bvh"), "--character", str(tmp_path / "char.glb")]) == 2
+    assert "must be a .glb or .fbx" in capsys.readouterr().err
     (tmp_path / "flat.glb").write_bytes(b"not a glb at all, not even close")
     assert main(["convert", str(tmp_path / "m.npz"), str(tmp_path / "p.glb"), "--character", str(tmp_path / "flat.glb")]) == 2
     err = capsys.readouterr().err
@@ -245,3 +245,32 @@ def test_joints_given_by_matrices_are_animated_as_trs(tmp_path):
     assert all("matrix" not in out["nodes"][j] for j in out["skins"][0]["joints"])
     err = limb_errors(out, out_bin, m.joints(), range(0, m.num_frames, 5))
     assert np.mean(err) <= 3.0
+
+
+def test_an_fbx_character_in_and_out_through_blender(tmp_path, capsys):
+    """A character as .fbx (our test rig written by Blender's FBX exporter) is read through
+    Blender's importer; the animated character can be written as .fbx too."""
+    from avatar.export.fbx import blender_python, glb_to_fbx
+    from bridge.errors import UsageError
+
+    try:
+        blender_python()
+    except UsageError as e:
+        pytest.skip(str(e))
+    mixamo_character(tmp_path / "char.glb")
+    glb_to_fbx(tmp_path / "char.glb", tmp_path / "char.fbx", 30.0)
+    m = _motion()
+    m.save(tmp_path / "m.npz")
+    assert main(["convert", str(tmp_path / "m.npz"), str(tmp_path / "o.glb"), "--character", str(tmp_path / "char.fbx")]) == 0
+    doc, binary = read_glb(tmp_path / "o.glb")
+    node = {doc["nodes"][j]["name"]: j for j in doc["skins"][0]["joints"]}
+    names = {1: "LeftUpLeg", 4: "LeftLeg", 7: "LeftFoot", 16: "LeftArm", 18: "LeftForeArm", 20: "LeftHand"}
+    J = m.joints()
+    for t in (0, 15, 29):
+        W = evaluate(doc, binary, 0, t)
+        for a, b in ((1, 4), (4, 7), (16, 18), (18, 20)):
+            f = W[node["mixamorig:" + names[b]]][:3, 3] - W[node["mixamorig:" + names[a]]][:3, 3]
+            s = J[t, b] - J[t, a]
+            assert np.degrees(np.arccos(np.clip(f @ s / np.linalg.norm(f) / np.linalg.norm(s), -1, 1))) < 1.0
+    assert main(["convert", str(tmp_path / "m.npz"), str(tmp_path / "o.fbx"), "--character", str(tmp_path / "char.fbx")]) == 0
+    assert (tmp_path / "o.fbx").stat().st_size > 10_000
