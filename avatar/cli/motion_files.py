@@ -37,7 +37,9 @@ def add_verbs(verbs) -> None:
     conv.add_argument("--character", metavar="CHAR.glb|CHAR.vrm|CHAR.fbx",
                       help=".glb/.fbx: your own rigged humanoid animated by the motion instead of the body (its "
                            "mesh, materials, skin and nodes kept; bones mapped by a .vrm's humanoid extension, else "
-                           "by their names; .fbx in or out through Blender)")
+                           "by their names, --map MAP.json over both; .fbx in or out through Blender)")
+    conv.add_argument("--save-map", metavar="MAP.json", help="with --character: write the map of SMPL joints to "
+                                                             "the character's bones that was used, for --map")
     conv.set_defaults(run=cmd_convert)
 
     mesh = verbs.add_parser(
@@ -73,7 +75,8 @@ def convert(args, edit=None, source=None) -> int:
     """Read IN, apply `edit` (a Motion -> Motion, as the `edit` verb gives) and write OUT by its
     extension, as `convert` does. `source(rest_joints)`, when given, makes the motion instead of
     reading IN (as `join` does; `rest_joints`: the body's skeleton for a body output, else None);
-    `args.inputs` then lists the files OUT must not be."""
+    `args.inputs` then lists the files OUT must not be. With a character, `--map` maps the
+    character's bones (not the input's)."""
     from bridge.errors import UsageError
     from bridge.formats import save_motion
 
@@ -88,6 +91,8 @@ def convert(args, edit=None, source=None) -> int:
         raise UsageError("--all, --betas and --body go with an animated output (.glb or .fbx)")
     if getattr(args, "character", None) and suffix not in (".glb", ".fbx"):
         raise UsageError(f"--character: the output {args.output} must be a .glb or .fbx (an animated character)")
+    if getattr(args, "save_map", None) and not getattr(args, "character", None):
+        raise UsageError("--save-map writes the map of a --character's bones: give --character")
     if animated:
         return _convert_animated(args, edit, source)
     motion = opt.load(args) if source is None else source(None)
@@ -102,7 +107,11 @@ def convert(args, edit=None, source=None) -> int:
 
 
 def _convert_animated(args, edit=None, source=None) -> int:
-    """MOTION -> .glb / .fbx: the motion (or with --all every MDM sample) on the body."""
+    """MOTION -> .glb / .fbx: the motion (or with --all every MDM sample) on the body, or on a
+    --character (whose bones --map then maps)."""
+    character_map_file = getattr(args, "map", None) if getattr(args, "character", None) else None
+    if character_map_file:
+        args.map = None  # the character's map, not the input's
     from avatar.export.gltf import save_animation
     from bridge.errors import UsageError
     from bridge.formats import mdm_layout
@@ -140,9 +149,19 @@ def _convert_animated(args, edit=None, source=None) -> int:
     if betas is not None and not body.num_betas:
         raise UsageError(f"--betas: {body.name} has no shape space (an SMPL --body has)")
     if getattr(args, "character", None):
-        from avatar.export.character import load_character, save_on_character
+        from avatar.export.character import load_character, map_json, save_on_character
+        from bridge.skeleton_map import load_map
 
-        out = save_on_character(motions, load_character(args.character), args.output, inputs)
+        char = load_character(args.character)
+        char.bone_map = load_map(character_map_file) if character_map_file else None
+        if args.save_map:
+            import json
+
+            from bridge.outputs import atomic_output
+
+            with atomic_output(Path(args.save_map), [args.character, *inputs]) as tmp:
+                tmp.write_text(json.dumps(map_json(char), indent=1) + "\n")
+        out = save_on_character(motions, char, args.output, inputs)
         print(f"wrote {out}: {len(motions)} animation{'s' if len(motions) > 1 else ''} on {Path(args.character).name}")
         return 0
     out = save_animation(motions, body, args.output, betas, inputs)

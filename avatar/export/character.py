@@ -73,6 +73,7 @@ class Character:
     floor: float  # the lowest point of its skinned mesh at rest, world height
     humanoid: dict | None = None  # a VRM file's own map: {SMPL joint name: node}
     faces_minus_z: bool = False  # VRM 0.x characters face -Z
+    bone_map: dict | None = None  # the user's --map: {SMPL joint name: bone name}, over everything
 
 
 # VRM's humanoid bones (0.x and 1.0 name them alike) as SMPL joints. Its spine, chest and
@@ -199,20 +200,38 @@ def _min_rotation(a, b) -> np.ndarray:
     return axis_angle_to_matrix(axis / max(s, 1e-300) * np.arctan2(s, a @ b))
 
 
+def character_map(char: Character):
+    """The character's :class:`~bridge.skeleton_map.SkeletonMap` (bone indices into its skin's
+    joints): a VRM file's own humanoid map, else found by the bones' names; the user's --map
+    over either."""
+    from bridge.skeleton_map import match
+
+    overrides = {}
+    if char.humanoid:  # a VRM file names its own bones
+        overrides = {j: char.doc["nodes"][n].get("name", f"node{n}") for j, n in char.humanoid.items()}
+    overrides.update(char.bone_map or {})
+    smap = match(char.names, _skin_parents(char), overrides=overrides or None, source=f"--character {char.path}",
+                 auto=not char.humanoid)
+    if char.humanoid:
+        smap.convention = "VRM humanoid"
+    return smap
+
+
+def map_json(char: Character) -> dict:
+    """{SMPL joint name: bone name} of the map used (for --save-map; SMPL's spine joints spread
+    over a spine of another length are not listed)."""
+    from bridge.skeleton import JOINT_NAMES
+
+    smap = character_map(char)
+    return {JOINT_NAMES[j]: char.names[k] for j, k in sorted(smap.bones.items())}
+
+
 def retarget(motion: Motion, char: Character):
     """({node: local rotations (T, 3, 3)} for every skin joint, the hips' node, its local
     translations (T, 3), and a sentence on the mapping), as the module docstring describes."""
     from bridge.editing.quality import floor_height
-    from bridge.skeleton_map import match
 
-    parents = _skin_parents(char)
-    overrides = None
-    if char.humanoid:  # a VRM file names its own bones
-        overrides = {j: char.doc["nodes"][n].get("name", f"node{n}") for j, n in char.humanoid.items()}
-    smap = match(char.names, parents, overrides=overrides, source=f"--character {char.path}",
-                 auto=not char.humanoid)
-    if char.humanoid:
-        smap.convention = "VRM humanoid"
+    smap = character_map(char)
     if char.faces_minus_z:  # turn the motion to face the character's way
         from bridge.motion import change_frame
 

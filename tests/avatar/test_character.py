@@ -274,3 +274,31 @@ def test_an_fbx_character_in_and_out_through_blender(tmp_path, capsys):
             assert np.degrees(np.arccos(np.clip(f @ s / np.linalg.norm(f) / np.linalg.norm(s), -1, 1))) < 1.0
     assert main(["convert", str(tmp_path / "m.npz"), str(tmp_path / "o.fbx"), "--character", str(tmp_path / "char.fbx")]) == 0
     assert (tmp_path / "o.fbx").stat().st_size > 10_000
+
+
+def test_save_map_and_map_for_a_character_no_rule_can_read(tmp_path, capsys):
+    """--save-map writes the map used; a character whose bones say nothing is refused naming the
+    joints it lacks, and animated with that map given back as --map."""
+    from avatar.export.gltf import glb_bytes
+
+    mixamo_character(tmp_path / "m.glb")
+    _motion().save(tmp_path / "m.npz")
+    base = ["convert", str(tmp_path / "m.npz")]
+    assert main(base + [str(tmp_path / "a.glb"), "--character", str(tmp_path / "m.glb"),
+                        "--save-map", str(tmp_path / "map.json")]) == 0
+    saved = json.loads((tmp_path / "map.json").read_text())
+    assert saved["left_hip"] == "mixamorig:LeftUpLeg" and saved["right_wrist"] == "mixamorig:RightHand"
+    doc, binary = read_glb(tmp_path / "m.glb")
+    rename = {n["name"]: f"b{i:02d}" for i, n in enumerate(doc["nodes"]) if n["name"].startswith("mixamorig:")}
+    for n in doc["nodes"]:
+        n["name"] = rename.get(n["name"], n["name"])
+    (tmp_path / "odd.glb").write_bytes(glb_bytes(doc, binary))
+    assert main(base + [str(tmp_path / "b.glb"), "--character", str(tmp_path / "odd.glb")]) == 2
+    err = capsys.readouterr().err
+    assert "no bone found for SMPL's" in err and "--map" in err
+    (tmp_path / "odd.json").write_text(json.dumps({k: rename[v] for k, v in saved.items()}))
+    assert main(base + [str(tmp_path / "b.glb"), "--character", str(tmp_path / "odd.glb"), "--map",
+                        str(tmp_path / "odd.json")]) == 0
+    out, out_bin = read_glb(tmp_path / "b.glb")
+    ref, ref_bin = read_glb(tmp_path / "a.glb")
+    np.testing.assert_allclose(evaluate(out, out_bin, 0, 10)[5], evaluate(ref, ref_bin, 0, 10)[5], atol=1e-5)
