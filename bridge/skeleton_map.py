@@ -139,7 +139,7 @@ class SkeletonMap:
     spine: tuple = ()
     spine_top: str = "neck"
 
-    def describe(self, names) -> str:
+    def describe(self) -> str:
         """One line: the convention, the bones mapped, and what is placed instead of found."""
         placed = [JOINT_NAMES[j] for j in range(22) if j not in self.bones and j not in REQUIRED]
         text = f"{self.convention} skeleton, {len(self.bones)} bones mapped to SMPL joints"
@@ -226,10 +226,11 @@ def match(names, parents, *, overrides: dict | None = None, source: str = "skele
     required joint that no rule finds raises MotionFormatError naming it and the bones there are.
     """
     names, parents = list(names), list(parents)
+    normalised = {normalise(n) for n in names}
     best, best_key = None, None
     for convention in CONVENTIONS:
         bones = _first_per_joint(names, convention)
-        signed = any(normalise(s) in {normalise(n) for n in names} for s in _SIGNATURES.get(convention, ()))
+        signed = any(normalise(s) in normalised for s in _SIGNATURES.get(convention, ()))
         key = (sum(j in bones for j in REQUIRED), signed, len(bones))
         if best_key is None or key > best_key:
             best, best_key = SkeletonMap(convention, bones), key

@@ -34,7 +34,7 @@ from bridge.outputs import atomic_output, check_file_target
 from bridge.rotations import axis_angle_to_matrix, matrix_to_quat, quat_to_matrix
 from bridge.skeleton import forward_kinematics
 
-from avatar.export.gltf import FLOAT, _Buffer, accessor, glb_bytes, read_glb
+from avatar.export.gltf import _Buffer, accessor, add_animation, glb_bytes, read_glb
 
 __all__ = ["Character", "load_character", "retarget", "save_on_character"]
 
@@ -289,7 +289,7 @@ def retarget(motion: Motion, char: Character):
     M = char.world[hp] if hp is not None else np.eye(4)
     translation = (np.c_[world_hips, np.ones(T)] @ np.linalg.inv(M).T)[:, :3]
     placed = sum(1 for n in char.joints if n in driven)
-    note = f"{smap.describe(char.names)}; {placed} of the character's {len(char.joints)} joints animated"
+    note = f"{smap.describe()}; {placed} of the character's {len(char.joints)} joints animated"
     return local, hips, translation, note
 
 
@@ -331,29 +331,14 @@ def save_on_character(motions: list[tuple[str, Motion]], char: Character, out, i
             del doc["nodes"][j]["matrix"]
             doc["nodes"][j].update(translation=[float(v) for v in t], scale=[float(v) for v in S],
                                    rotation=[float(q[1]), float(q[2]), float(q[3]), float(q[0])])
-    buf = _Buffer()
-    buf.parts = [char.binary + b"\0" * ((-len(char.binary)) % 4)]
-    buf.length = len(buf.parts[0])
-    buf.views = [dict(v) for v in doc.get("bufferViews", [])]
-    buf.accessors = [dict(a) for a in doc.get("accessors", [])]
+    buf = _Buffer(char.binary, doc.get("bufferViews", []), doc.get("accessors", []))
     animations = [dict(a) for a in doc.get("animations", [])]
     for k, (name, motion) in enumerate(motions):
         local, hips, translation, note = retarget(motion, char)
         if k == 0:
             log.warning(f"--character {char.path.name}: {note}")
-        times = buf.add((np.arange(motion.num_frames) / motion.fps).astype(np.float32), "SCALAR", FLOAT, bounds=True)
-        samplers, channels = [], []
-        for node, Rl in local.items():
-            q = matrix_to_quat(Rl)[:, [1, 2, 3, 0]]  # w, x, y, z -> x, y, z, w
-            flip = np.cumsum((q[1:] * q[:-1]).sum(-1) < 0) % 2 == 1  # one hemisphere: short interpolation
-            q[1:][flip] *= -1
-            samplers.append({"input": times, "output": buf.add(q.astype(np.float32), "VEC4", FLOAT),
-                             "interpolation": "LINEAR"})
-            channels.append({"sampler": len(samplers) - 1, "target": {"node": node, "path": "rotation"}})
-        samplers.append({"input": times, "output": buf.add(translation.astype(np.float32), "VEC3", FLOAT),
-                         "interpolation": "LINEAR"})
-        channels.append({"sampler": len(samplers) - 1, "target": {"node": hips, "path": "translation"}})
-        animations.append({"name": name, "samplers": samplers, "channels": channels})
+        rotations = {node: matrix_to_quat(Rl) for node, Rl in local.items()}
+        animations.append(add_animation(buf, name, motion.fps, rotations, hips, translation))
     doc.update(animations=animations, bufferViews=buf.views, accessors=buf.accessors)
     doc["buffers"] = [dict(doc["buffers"][0], byteLength=buf.length)] + doc["buffers"][1:]
     with atomic_output(out, [*inputs, str(char.path)]) as tmp:

@@ -63,8 +63,11 @@ def top_weights(weights: np.ndarray, k: int = INFLUENCES) -> tuple[np.ndarray, n
 class _Buffer:
     """The binary chunk: views and accessors appended one array at a time, 4-byte aligned."""
 
-    def __init__(self):
-        self.parts, self.length, self.views, self.accessors = [], 0, [], []
+    def __init__(self, binary: bytes = b"", views=(), accessors=()):
+        """Empty, or an existing file's chunk, views and accessors to append to."""
+        self.parts = [binary + b"\0" * ((-len(binary)) % 4)] if binary else []
+        self.length = sum(len(p) for p in self.parts)
+        self.views, self.accessors = [dict(v) for v in views], [dict(a) for a in accessors]
 
     def add(self, array: np.ndarray, kind: str, component: int, target: int | None = None,
             bounds: bool = False, normalized: bool = False) -> int:
@@ -86,6 +89,25 @@ class _Buffer:
             acc["max"] = [float(v) for v in flat.max(0)]
         self.accessors.append(acc)
         return len(self.accessors) - 1
+
+
+def add_animation(buf: _Buffer, name: str, fps: float, rotations: dict, node: int, translations) -> dict:
+    """A glTF animation of LINEAR keys at `fps`, its arrays appended to `buf`: rotations
+    {node: unit quaternions (T, 4), w, x, y, z} and one `node`'s translations (T, 3)."""
+    T = len(translations)
+    times = buf.add((np.arange(T) / fps).astype(np.float32), "SCALAR", FLOAT, bounds=True)
+    samplers, channels = [], []
+    tracks = [(n, "rotation", "VEC4", q[:, [1, 2, 3, 0]]) for n, q in rotations.items()]  # -> x, y, z, w
+    for target, path, kind, values in tracks + [(node, "translation", "VEC3", translations)]:
+        values = np.array(values, dtype=np.float64)
+        if path == "rotation":  # q and -q are one rotation: keep each track on one hemisphere, so that
+            # interpolating between keys (component-wise in some players) takes the short way
+            flip = np.cumsum((values[1:] * values[:-1]).sum(-1) < 0) % 2 == 1
+            values[1:][flip] *= -1
+        samplers.append({"input": times, "output": buf.add(values.astype(np.float32), kind, FLOAT),
+                         "interpolation": "LINEAR"})
+        channels.append({"sampler": len(samplers) - 1, "target": {"node": target, "path": path}})
+    return {"name": name, "samplers": samplers, "channels": channels}
 
 
 def gltf_document(body: BodyModel, motions: list[tuple[str, Motion]], betas=None) -> tuple[dict, bytes]:
@@ -120,22 +142,9 @@ def gltf_document(body: BodyModel, motions: list[tuple[str, Motion]], betas=None
     # 3. One animation per motion.
     animations = []
     for name, motion in motions:
-        times = buf.add((np.arange(motion.num_frames) / motion.fps).astype(np.float32), "SCALAR", FLOAT, bounds=True)
-        quats = axis_angle_to_quat(np.asarray(motion.poses, np.float64))[..., [1, 2, 3, 0]]  # w,x,y,z -> x,y,z,w
-        # q and -q are one rotation: keep each joint's sequence on one hemisphere, so that
-        # interpolating between keys (component-wise in some players) takes the short way
-        flip = np.cumsum((quats[1:] * quats[:-1]).sum(-1) < 0, axis=0) % 2 == 1
-        quats[1:][flip] *= -1
-        root = J[0] + body_trans(motion, body)
-        samplers, channels = [], []
-        for j in range(NUM_JOINTS):
-            out = buf.add(np.ascontiguousarray(quats[:, j]).astype(np.float32), "VEC4", FLOAT)
-            samplers.append({"input": times, "output": out, "interpolation": "LINEAR"})
-            channels.append({"sampler": j, "target": {"node": j + 1, "path": "rotation"}})
-        out = buf.add(root.astype(np.float32), "VEC3", FLOAT)
-        samplers.append({"input": times, "output": out, "interpolation": "LINEAR"})
-        channels.append({"sampler": NUM_JOINTS, "target": {"node": 1, "path": "translation"}})
-        animations.append({"name": name, "samplers": samplers, "channels": channels})
+        quats = axis_angle_to_quat(np.asarray(motion.poses, np.float64))
+        rotations = {j + 1: quats[:, j] for j in range(NUM_JOINTS)}
+        animations.append(add_animation(buf, name, motion.fps, rotations, 1, J[0] + body_trans(motion, body)))
     from importlib.metadata import PackageNotFoundError, version
 
     try:

@@ -19,7 +19,7 @@ from dataclasses import replace
 import numpy as np
 
 from bridge.errors import UsageError
-from bridge.motion import Motion
+from bridge.motion import Motion, quat_multiply
 from bridge.rotations import axis_angle_to_matrix, axis_angle_to_quat, matrix_to_axis_angle, quat_to_axis_angle
 
 __all__ = ["join"]
@@ -34,13 +34,6 @@ def _heading(root_aa: np.ndarray) -> np.ndarray:
 def _yaw(angle: float) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-
-
-def _qmul(a, b):
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
 
 
 def _place(prev: Motion, nxt: Motion) -> Motion:
@@ -62,11 +55,11 @@ def _seam(out: Motion, nxt: Motion, n: int) -> Motion:
     x = np.arange(n) / n
     decay = 0.5 * (1 + np.cos(np.pi * x))  # 1 -> 0, zero slope at both ends
     q_prev, q_next = axis_angle_to_quat(out.poses[-1]), axis_angle_to_quat(nxt.poses[:n])
-    offset = _qmul(q_prev, q_next[0] * [1.0, -1.0, -1.0, -1.0])  # takes nxt's first pose onto prev's last
+    offset = quat_multiply(q_prev, q_next[0] * [1.0, -1.0, -1.0, -1.0])  # takes nxt's first pose onto prev's last
     offset = offset * np.where(offset[..., :1] < 0, -1.0, 1.0)
     partial = axis_angle_to_quat(quat_to_axis_angle(offset)[None] * decay[:, None, None])
     poses = nxt.poses.copy()
-    poses[:n] = quat_to_axis_angle(_qmul(partial, q_next))
+    poses[:n] = quat_to_axis_angle(quat_multiply(partial, q_next))
     trans = nxt.trans.copy()
     trans[:n, 1] += (out.trans[-1, 1] - nxt.trans[0, 1]) * decay
     return replace(out, poses=np.concatenate([out.poses, poses]), trans=np.concatenate([out.trans, trans]),
@@ -74,8 +67,8 @@ def _seam(out: Motion, nxt: Motion, n: int) -> Motion:
 
 
 def _fastest(m: Motion, frames=slice(None)) -> float:
-    """The fastest any joint moves, m/s, over `frames` of `m`."""
-    J = m.joints()[frames]
+    """The fastest any joint moves, m/s, over `frames` of `m` (only those frames posed)."""
+    J = replace(m, poses=m.poses[frames], trans=m.trans[frames]).joints()
     return float(np.linalg.norm(np.diff(J, axis=0), axis=-1).max() * m.fps) if len(J) > 1 else 0.0
 
 

@@ -21,15 +21,6 @@ FEET = (7, 10, 8, 11)  # left ankle, left ball of the foot, right ankle, right b
 SOLE = np.array([0.071, 0.024, 0.071, 0.024])
 
 
-def _uniform(x: np.ndarray, size: int) -> np.ndarray:
-    """A centred running mean over axis 0, zero beyond the ends (scipy's uniform_filter1d
-    with mode "constant", as GMD's skating ratio takes its 5-frame mean)."""
-    pad = np.zeros((size // 2,) + x.shape[1:])
-    padded = np.concatenate([pad, x, np.zeros(((size - 1) // 2,) + x.shape[1:])])
-    c = np.cumsum(np.concatenate([np.zeros((1,) + x.shape[1:]), padded]), axis=0)
-    return (c[size:] - c[:-size]) / size
-
-
 def floor_height(joints: np.ndarray, sole=SOLE) -> float:
     """The floor under joints (T, 24, 3): the 5th percentile over frames of the feet's lowest
     sole, robust to the odd frame that dips through."""
@@ -54,6 +45,8 @@ def quality(m: Motion, floor: float | None = None, sole=SOLE) -> dict:
       with others of its kind);
     - ``floor_m``: the floor's height used.
     """
+    from scipy.ndimage import uniform_filter1d  # scipy's start-up only when measuring
+
     J = m.joints()
     sole = np.asarray(sole, dtype=np.float64)
     level = floor_height(J, sole) if floor is None else float(floor)
@@ -62,7 +55,8 @@ def quality(m: Motion, floor: float | None = None, sole=SOLE) -> dict:
     h = soles[:, [1, 3]]  # 0 with the foot flat, as GMD's HumanML3D joints have it (floor at the lowest foot joint)
     step = np.linalg.norm(np.diff(balls[..., [0, 2]], axis=0), axis=-1)  # (T-1, 2)
     v = step * m.fps
-    skating = ((h[1:] < 0.05) & (h[:-1] < 0.05) & (v > 0.5) & (_uniform(v, 5) > 0.5)).any(1)
+    mean = uniform_filter1d(v, 5, axis=0, mode="constant")  # GMD's 5-frame mean, zero beyond the ends
+    skating = ((h[1:] < 0.05) & (h[:-1] < 0.05) & (v > 0.5) & (mean > 0.5)).any(1)
     w = np.clip(2 - 2 ** (soles[1:, [1, 3]] / 0.025), 0, 1)
     low = soles.min(1)
     speed = np.zeros(soles.shape)

@@ -60,7 +60,7 @@ import numpy as np
 from bridge.errors import MotionFormatError, UserError
 from bridge.formats.layouts import SMPL_WIDTHS
 from bridge.formats.readers import (READERS, _FEATURE_WIDTHS, _JOINT_COUNTS, NormalisedFeatures, _layout,
-                                    _shape)
+                                    _shape, first_text)
 from bridge.humanml3d import KIT_FPS, KIT_JOINTS, kit_to_smpl_joints
 from bridge.motion import Motion, change_frame, save_motion
 from bridge.safe_pickle import load_npy, load_npz, load_pickle
@@ -113,6 +113,8 @@ def _read_raw(path: Path):
 # Keys under which tools save a bare motion array in a dict of their own (with a prompt or a
 # frame rate beside it, or nothing), in the order they are looked for.
 WRAPPER_KEYS = ("motion", "joints", "poses", "smpl_poses", "feats")
+
+
 def _detect_dict(raw: dict) -> str | None:
     """The format of a dict that is a known format's own layout, or None."""
     if "smpl_poses" in raw and "smpl_trans" in raw:
@@ -136,13 +138,25 @@ def _detect_dict(raw: dict) -> str | None:
 
 
 def _unwrap(path, raw: dict):
-    """(array, key) of a dict that wraps a bare motion array under one of WRAPPER_KEYS."""
-    for key in WRAPPER_KEYS:
-        if key in raw and _shape(raw[key]):
-            return raw[key], key
-    raise MotionFormatError(f"{path}: a dict with keys {sorted(raw)} is no known motion format (expected "
-                            f"'motion', 'thetas', 'poses' or 'smpl_poses' of a known layout, or an array under "
-                            f"one of {', '.join(WRAPPER_KEYS)})")
+    """(array, wrapper) of a dict that wraps a bare motion array under one of WRAPPER_KEYS:
+    `wrapper` holds the key and what the dict said beside the array ({"key", "text", "fps"})."""
+    key = next((k for k in WRAPPER_KEYS if k in raw and _shape(raw[k])), None)
+    if key is None:
+        raise MotionFormatError(f"{path}: a dict with keys {sorted(raw)} is no known motion format (expected "
+                                f"'motion', 'thetas', 'poses' or 'smpl_poses' of a known layout, or an array under "
+                                f"one of {', '.join(WRAPPER_KEYS)})")
+    wrapper = {"key": key}
+    text = first_text(raw.get("text", raw.get("caption", "")))
+    if isinstance(text, str) and text:
+        wrapper["text"] = text
+    for k in ("fps", "framerate", "mocap_framerate", "frame_rate"):
+        if k in raw:
+            try:
+                wrapper["fps"] = float(np.asarray(raw[k]).item())
+            except (TypeError, ValueError):
+                raise MotionFormatError(f"{path}: {k}: expected a frame rate, found {raw[k]!r:.40}") from None
+            break
+    return raw[key], wrapper
 
 
 def _detect_array(path: Path, raw) -> str:
@@ -150,7 +164,7 @@ def _detect_array(path: Path, raw) -> str:
 
     if isinstance(raw, Table):
         return "table"
-    shape = _shape(raw) if hasattr(raw, "shape") else tuple(np.shape(raw))
+    shape = tuple(np.shape(raw))
     if shape[-1:] and shape[-1] in _FEATURE_WIDTHS and len(shape) in (2, 3):
         return "humanml3d"  # [T, 263] or a batch [B, T, 263]
     if shape[-3:-1] in ((263, 1), (251, 1)) and len(shape) in (3, 4):
@@ -170,17 +184,6 @@ def _detect_array(path: Path, raw) -> str:
                             "rotations, each with or without a leading batch axis)")
 
 
-def _detect(path: Path, raw) -> str:
-    if raw is None:
-        return "bvh"
-    if isinstance(raw, dict):
-        fmt = _detect_dict(raw)
-        if fmt is None:
-            raise MotionFormatError(f"{path}: internal: unwrap the dict before detecting")
-        return fmt
-    return _detect_array(path, raw)
-
-
 def _read(path, format: str | None):
     """(raw content, format, wrapper) of a motion file, with every read failure as a
     MotionFormatError. A dict that is no format's own layout but wraps a motion array (see
@@ -198,24 +201,16 @@ def _read(path, format: str | None):
             raise
         msg = str(e)
         raise MotionFormatError(msg if msg.startswith(str(path)) else f"{path}: could not be read: {msg}") from None
-    wrapper = {}
-    if isinstance(raw, dict) and _detect_dict(raw) is None:
-        array, key = _unwrap(path, raw)
-        wrapper = {"key": key}
-        texts = raw.get("text", raw.get("caption", ""))
-        if isinstance(texts, (list, tuple)) and texts:
-            texts = texts[0]
-        if isinstance(texts, str) and texts:
-            wrapper["text"] = texts
-        for k in ("fps", "framerate", "mocap_framerate", "frame_rate"):
-            if k in raw:
-                try:
-                    wrapper["fps"] = float(np.asarray(raw[k]).item())
-                except (TypeError, ValueError):
-                    raise MotionFormatError(f"{path}: {k}: expected a frame rate, found {raw[k]!r:.40}") from None
-                break
-        raw = array
-    return raw, format or _detect(path, raw), wrapper
+    wrapper, detected = {}, None
+    if raw is None:
+        detected = "bvh"
+    elif isinstance(raw, dict):
+        detected = _detect_dict(raw)
+        if detected is None:
+            raw, wrapper = _unwrap(path, raw)
+    if format is None and detected is None:
+        detected = _detect_array(path, raw)
+    return raw, format or detected, wrapper
 
 
 def _samples(fmt: str, raw) -> int | None:
@@ -243,7 +238,11 @@ def load_motion(path, *, format: str | None = None, sample: int = 0, repetition:
     file for BVH of another skeleton, see :mod:`bridge.skeleton_map`). ``sample`` picks one
     sample of an MDM results file or of any array with a leading batch axis.
     """
-    raw, fmt, wrapper = _read(path, format)
+    return _load(path, *_read(path, format), sample, repetition, **options)
+
+
+def _load(path, raw, fmt, wrapper, sample, repetition, **options) -> Motion:
+    """:func:`load_motion` of content already read by :func:`_read`."""
     reader = READERS[fmt]
     accepted = set(inspect.signature(reader).parameters)
     options = {k: v for k, v in options.items() if v is not None}
@@ -291,7 +290,11 @@ def mdm_layout(path):
     are not read)."""
     if Path(path).suffix.lower() != ".npy":
         return None
-    raw, fmt, wrapper = _read(path, None)
+    return _batch_layout(path, *_read(path, None))
+
+
+def _batch_layout(path, raw, fmt, wrapper):
+    """:func:`mdm_layout` of content already read by :func:`_read`."""
     if fmt in ("mdm_results", "humanml3d") and isinstance(raw, dict) and len(_shape(raw["motion"])) == 4:
         _, samples, repetitions, prompts = _layout(path, raw)
         return samples, repetitions, prompts
@@ -305,7 +308,8 @@ def describe(path, **options) -> dict:
     """Format, frames, fps and prompt of a motion file; for MDM results, samples x repetitions,
     lengths and prompts without solving IK for every sample; for other files, what reading it
     took (units, up axis, layout and why), with `options` as :func:`load_motion` takes them."""
-    raw, fmt, wrapper = _read(path, options.get("format"))
+    options = dict(options)
+    raw, fmt, wrapper = _read(path, options.pop("format", None))
     info = {"file": str(path), "format": fmt, "layout": LAYOUTS[fmt]}
     if wrapper:
         info["array_under"] = wrapper["key"]
@@ -323,11 +327,12 @@ def describe(path, **options) -> dict:
             first = kit_to_smpl_joints(first)
         info.update(units="m", up="y", body_height_m=round(body_height(first), 3))  # as the format fixes them
         return info
-    layout = mdm_layout(path)
+    layout = _batch_layout(path, raw, fmt, wrapper) if Path(path).suffix.lower() == ".npy" else None
     if layout is not None:
         info.update(samples=layout[0], repetitions=layout[1])
     try:
-        m = load_motion(path, **options)
+        sample, repetition = options.pop("sample", 0), options.pop("repetition", 0)
+        m = _load(path, raw, fmt, wrapper, sample, repetition, **options)
     except NormalisedFeatures as e:
         info.update(normalised=True, error=str(e))
         return info

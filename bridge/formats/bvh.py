@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from bridge.errors import MotionFormatError
+from bridge.motion import quat_multiply
 from bridge.rotations import quat_to_axis_angle, quat_to_matrix
 from bridge.skeleton import JOINT_NAMES, NEUTRAL_REST_JOINTS, NUM_JOINTS, PARENTS, bone_offsets
 
@@ -62,7 +63,7 @@ class Bvh:
                     half = np.radians(v) / 2
                     e = np.zeros((T, 4))
                     e[:, 0], e[:, 1 + axis] = np.cos(half), np.sin(half)
-                    q[:, k] = _qmul(q[:, k], e)
+                    q[:, k] = quat_multiply(q[:, k], e)
         return q, t
 
     def world(self):
@@ -77,7 +78,7 @@ class Bvh:
             if p < 0:
                 Q[:, k], P[:, k] = q[:, k], t[:, k]
             else:
-                Q[:, k] = _qmul(Q[:, p], q[:, k])
+                Q[:, k] = quat_multiply(Q[:, p], q[:, k])
                 P[:, k] = P[:, p] + _qrotate(Q[:, p], t[:, k])
         self._world = quat_to_matrix(Q), P
         return self._world
@@ -88,14 +89,6 @@ class Bvh:
         for k, p in enumerate(self.parents):
             P[k] = self.offsets[k] + (P[p] if p >= 0 else 0.0)
         return P
-
-
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton products of quaternion stacks (..., 4), w first."""
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], -1)
 
 
 def _qrotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -177,12 +170,6 @@ def parse_bvh(path) -> Bvh:
     fps = float(round(fps)) if abs(fps - round(fps)) < 1e-4 * fps else round(fps, 3)
     return Bvh(names, parents, np.array(offsets, dtype=np.float64), channels,
                values.reshape(n_frames, n_channels), fps, ends)
-
-
-def read_bvh(path) -> dict:
-    """Read a BVH whose joints carry SMPL's 24 names (as :func:`write_bvh` writes): the keyword
-    arguments of a `bridge.motion.Motion` (poses, trans, fps, rest_joints)."""
-    return smpl_rotations(parse_bvh(path), path)
 
 
 def is_smpl_bvh(bvh: Bvh) -> bool:

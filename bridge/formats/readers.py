@@ -27,6 +27,14 @@ def _shape(value) -> tuple:
     return tuple(np.shape(value)) if hasattr(value, "shape") else ()
 
 
+def _numpy(raw) -> np.ndarray:
+    """A bare array as saved (numpy, or a torch tensor pickled by torch.save-like code)."""
+    return np.asarray(raw.detach().cpu().numpy() if hasattr(raw, "detach") else raw)
+
+
+def first_text(value):
+    """A prompt saved as a list of prompts (its first) or alone."""
+    return value[0] if isinstance(value, (list, tuple)) and value else value
 
 
 def _count(path, raw, key, default, n):
@@ -72,6 +80,17 @@ def _pick(path, raw, sample, repetition):
     if not 0 <= repetition < num_reps:
         raise MotionFormatError(f"{path}: repetition {repetition} out of range: the file has {num_reps} repetitions")
     return repetition * num_samples + sample
+
+
+def _length(path, raw, index: int, n: int, T: int) -> int:
+    """Frames of motion `index` of an MDM results dict of `n` motions of T frames: its
+    ``lengths`` entry, or T without one."""
+    if "lengths" not in raw:
+        return T
+    length = int(check_array(raw["lengths"], "lengths", (n,), source=str(path))[index])
+    if not 0 < length <= T:
+        raise MotionFormatError(f"{path}: lengths[{index}]: expected 1..{T}, found {length}")
+    return length
 
 
 log = logging.getLogger("motion2avatar")
@@ -147,13 +166,7 @@ def _read_mdm_results(path, raw, sample, repetition, person=0, input_fps=None, r
     if J not in _JOINT_COUNTS:
         raise MotionFormatError(f"{path}: motion: expected 21 (KIT-ML), 22 (HumanML3D) or 24 (HumanAct12/UESTC) "
                                 f"joints, found {J}")
-    T = motion.shape[3]
-    length = T
-    if "lengths" in raw:
-        lengths = check_array(raw["lengths"], "lengths", (motion.shape[0],), source=str(path))
-        length = int(lengths[index])
-        if not 0 < length <= T:
-            raise MotionFormatError(f"{path}: lengths[{index}]: expected 1..{T}, found {length}")
+    length = _length(path, raw, index, motion.shape[0], motion.shape[3])
     joints = np.asarray(motion[index, :, :, :length], dtype=np.float64).transpose(2, 0, 1)
     m = _solve(path, joints, input_fps, refine, "mdm_results", rest_joints, units, up)
     m.text = _layout(path, raw)[3][index]
@@ -171,17 +184,12 @@ def _read_mdm_smpl(path, raw, sample, repetition, input_fps=None):
     else:
         trans = check_array(raw["motion"], "motion", (25, 6, T), source=str(path))[NUM_JOINTS, :3].T
     poses = rot6d_to_axis_angle(np.asarray(thetas, np.float64).transpose(2, 0, 1))
-    text = raw.get("text", "")
     return Motion(poses=poses, trans=trans, fps=float(input_fps or 20.0), source_format="mdm_smpl",
-                  text=str(text[0] if isinstance(text, (list, tuple)) and text else text))
+                  text=str(first_text(raw.get("text", ""))))
 
 
 def _read_rot6d(path, raw, sample, repetition, input_fps=None):
-    arr = np.asarray(raw, dtype=np.float64)
-    if arr.ndim == 4:
-        if not 0 <= sample < arr.shape[0]:
-            raise MotionFormatError(f"{path}: sample {sample} out of range: the file has {arr.shape[0]} samples")
-        arr = arr[sample]
+    arr = pick_sample(path, np.asarray(raw, dtype=np.float64), sample, 3)
     arr = check_array(arr, "array", (25, 6, None), source=str(path))
     poses = rot6d_to_axis_angle(arr[:NUM_JOINTS].transpose(2, 0, 1))
     return Motion(poses=poses, trans=arr[NUM_JOINTS, :3].T, fps=float(input_fps or 20.0), source_format="rot6d")
@@ -218,17 +226,12 @@ def _feature_array(path, raw, sample, repetition):
             index = _pick(path, raw, sample, repetition)
             text = _layout(path, raw)[3][index]
             arr = check_array(motion, "motion", (None, None, 1, None), source=str(path))[index, :, 0].T
-            if "lengths" in raw:
-                length = int(check_array(raw["lengths"], "lengths", (motion.shape[0],), source=str(path))[index])
-                if not 0 < length <= arr.shape[0]:
-                    raise MotionFormatError(f"{path}: lengths[{index}]: expected 1..{arr.shape[0]}, found {length}")
-                arr = arr[:length]
+            arr = arr[:_length(path, raw, index, motion.shape[0], arr.shape[0])]
         else:
             arr = check_array(motion, "motion", (None, 1, None), source=str(path))[:, 0].T
-            texts = raw.get("text", "")
-            text = str(texts[0] if isinstance(texts, (list, tuple)) and texts else texts)
+            text = str(first_text(raw.get("text", "")))
         return np.asarray(arr), text
-    arr = np.asarray(raw.detach().cpu().numpy() if hasattr(raw, "detach") else raw)
+    arr = _numpy(raw)
     if arr.shape[-2:-1] == (1,) and arr.ndim >= 3 and arr.shape[-3] in _FEATURE_WIDTHS:
         return pick_sample(path, arr, sample, 3)[:, 0].T, text
     return pick_sample(path, arr, sample, 2), text
@@ -264,7 +267,7 @@ def _read_humanml3d(path, raw, sample, repetition, input_fps=None, mean=None, st
 
 def _read_joints(path, raw, sample, repetition, input_fps=None, refine=False, rest_joints=None, units="auto",
                  up="auto"):
-    arr = np.asarray(raw.detach().cpu().numpy() if hasattr(raw, "detach") else raw)
+    arr = _numpy(raw)
     if arr.ndim == 4 and arr.shape[2] == 3 and arr.shape[1] in _JOINT_COUNTS and arr.shape[-1] != 3:
         arr = pick_sample(path, arr, sample, 3).transpose(2, 0, 1)  # MDM's [N, J, 3, T], saved bare
     else:
@@ -285,7 +288,7 @@ def _read_smpl_params(path, raw, sample, repetition, input_fps=None, layout=None
     from bridge.formats.layouts import smpl_layout
     from bridge.skeleton import pose_joints
 
-    arr = pick_sample(path, np.asarray(raw.detach().cpu().numpy() if hasattr(raw, "detach") else raw), sample, 2)
+    arr = pick_sample(path, _numpy(raw), sample, 2)
     arr = check_array(arr, "array", (None, None), source=str(path)).astype(np.float64)
     if len(arr) == 0:
         raise MotionFormatError(f"{path}: array: expected at least one frame, found 0")
@@ -413,17 +416,19 @@ def _read_bvh(path, raw, sample, repetition, input_fps=None, units="auto", up="a
 
     _check_conventions(path, units, up)
     bvh = parse_bvh(path)
+    skeleton = None  # for another skeleton than SMPL's: how it was read
     if is_smpl_bvh(bvh) and bone_map is None:
         m = Motion(**smpl_rotations(bvh, path), source_format="bvh")
     else:
         smap = match(bvh.names, bvh.parents, overrides=load_map(bone_map) if bone_map else None, source=str(path))
         order = _smpl_order(bvh, smap)
         how = "rotations read as SMPL's" if order else "SMPL poses solved from its joints' positions"
-        log.warning(f"{path}: {smap.describe(bvh.names)}; {how} (--map MAP.json overrides)")
+        skeleton = f"{smap.describe()}; {how}"
+        log.warning(f"{path}: {skeleton} (--map MAP.json overrides)")
         if not order:
             joints = smpl_joint_positions(bvh, smap)
             m = _solve(path, joints, input_fps or bvh.fps, refine, "bvh", rest_joints, units, up, infer=True)
-            m.conventions["skeleton"] = f"{smap.describe(bvh.names)}; {how}"
+            m.conventions["skeleton"] = skeleton
             to_y = UP_TO_Y[m.conventions["up"]]  # the solve's world is the file's, turned Y up
             return _with_world_rotations(m, {j: to_y @ R for j, R in leaf_rotations(bvh, smap).items()})
         m = Motion(**smpl_rotations(bvh, path, order), source_format="bvh")
@@ -446,8 +451,8 @@ def _read_bvh(path, raw, sample, repetition, input_fps=None, units="auto", up="a
         m = change_frame(m, UP_TO_Y[up])
     m.conventions = {"units": units, "up": "y" if up == "auto" else up,
                      "body_height_m": round(body_height(m.rest_joints[None]), 3)}
-    if not is_smpl_bvh(bvh) or bone_map is not None:
-        m.conventions["skeleton"] = f"{smap.describe(bvh.names)}; {how}"
+    if skeleton:
+        m.conventions["skeleton"] = skeleton
     return m
 
 
