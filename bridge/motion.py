@@ -51,6 +51,8 @@ class Motion:
         text: the text prompt, when the file has one.
         conventions: what reading it took the file's units and axes to be: {"units", "up",
             "body_height_m"} (position inputs and BVH; see `bridge.skeleton.infer_units`).
+        contacts: optional (T, 4) bool, the foot contacts the file carries (HumanML3D's
+            channels 259-262): left ankle, left ball of the foot, right ankle, right ball.
     World frame: Y up, the body facing +Z in its rest orientation.
     """
 
@@ -62,6 +64,7 @@ class Motion:
     source_format: str = ""
     text: str = ""
     conventions: dict | None = None
+    contacts: np.ndarray | None = None
 
     def __post_init__(self):
         self.poses = check_array(self.poses, "poses", (None, NUM_JOINTS, 3)).astype(np.float64)
@@ -74,6 +77,8 @@ class Motion:
             self.betas = check_array(self.betas, "betas", (None,)).astype(np.float64)
         if self.rest_joints is not None:
             self.rest_joints = check_array(self.rest_joints, "rest_joints", (NUM_JOINTS, 3)).astype(np.float64)
+        if self.contacts is not None:
+            self.contacts = check_array(np.asarray(self.contacts, dtype=np.uint8), "contacts", (T, 4)).astype(bool)
 
     @property
     def num_frames(self) -> int:
@@ -102,7 +107,8 @@ class Motion:
         q = axis_angle_to_quat(self.poses)
         poses = quat_to_axis_angle(slerp(q[i0], q[i0 + 1], w[:, :, None]))
         trans = (1 - w) * self.trans[i0] + w * self.trans[i0 + 1]
-        return replace(self, poses=poses, trans=trans, fps=float(fps))
+        contacts = None if self.contacts is None else self.contacts[np.minimum(np.rint(t).astype(int), T - 1)]
+        return replace(self, poses=poses, trans=trans, fps=float(fps), contacts=contacts)
 
     def save(self, path, format: str | None = None) -> None:
         """Write by extension (``.npz`` AMASS, ``.pkl`` AIST++, ``.bvh``), atomically."""
@@ -149,7 +155,7 @@ def change_frame(motion: Motion, R: np.ndarray) -> Motion:
     poses[:, 0] = matrix_to_axis_angle(R @ axis_angle_to_matrix(poses[:, 0]))
     trans = (motion.trans + J0) @ R.T - J0
     return Motion(poses=poses, trans=trans, fps=motion.fps, betas=motion.betas, rest_joints=motion.rest_joints,
-                  source_format=motion.source_format, text=motion.text)
+                  source_format=motion.source_format, text=motion.text, contacts=motion.contacts)
 
 
 # --------------------------------------------------------------------------------------------

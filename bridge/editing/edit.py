@@ -45,7 +45,8 @@ def parse_span(text: str, m: Motion) -> tuple[int, int]:
 
 def trim(m: Motion, start: int, end: int) -> Motion:
     """Frames start..end-1."""
-    return replace(m, poses=m.poses[start:end].copy(), trans=m.trans[start:end].copy())
+    return replace(m, poses=m.poses[start:end].copy(), trans=m.trans[start:end].copy(),
+                   contacts=None if m.contacts is None else m.contacts[start:end].copy())
 
 
 def retime(m: Motion, speed: float) -> Motion:
@@ -64,7 +65,8 @@ def mirror(m: Motion) -> Motion:
     twice gives the input back exactly."""
     poses = m.poses[:, MIRROR] * [1.0, -1.0, -1.0]
     rest = None if m.rest_joints is None else m.rest_joints[MIRROR] * [-1.0, 1.0, 1.0]
-    return replace(m, poses=poses, trans=m.trans * [-1.0, 1.0, 1.0], rest_joints=rest)
+    contacts = None if m.contacts is None else m.contacts[:, [2, 3, 0, 1]]
+    return replace(m, poses=poses, trans=m.trans * [-1.0, 1.0, 1.0], rest_joints=rest, contacts=contacts)
 
 
 def loop(m: Motion, seconds: float = 0.5) -> Motion:
@@ -87,4 +89,8 @@ def loop(m: Motion, seconds: float = 0.5) -> Motion:
     trans = m.trans[:T].copy()
     tail = m.trans[T:] - (m.trans[T] - m.trans[0]) * [1.0, 0.0, 1.0]  # the tail moved to where the clip starts
     trans[:B] = (1 - w) * tail + w * m.trans[:B]
-    return replace(m, poses=poses, trans=trans)
+    contacts = None
+    if m.contacts is not None:  # the blended head keeps the contacts of either end
+        contacts = m.contacts[:T].copy()
+        contacts[:B] |= m.contacts[T:]
+    return replace(m, poses=poses, trans=trans, contacts=contacts)

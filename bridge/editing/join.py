@@ -62,13 +62,14 @@ def _seam(out: Motion, nxt: Motion, n: int) -> Motion:
     poses[:n] = quat_to_axis_angle(quat_multiply(partial, q_next))
     trans = nxt.trans.copy()
     trans[:n, 1] += (out.trans[-1, 1] - nxt.trans[0, 1]) * decay
+    contacts = None if out.contacts is None or nxt.contacts is None else np.concatenate([out.contacts, nxt.contacts])
     return replace(out, poses=np.concatenate([out.poses, poses]), trans=np.concatenate([out.trans, trans]),
-                   text=" / ".join(t for t in (out.text, nxt.text) if t))
+                   contacts=contacts, text=" / ".join(t for t in (out.text, nxt.text) if t))
 
 
 def _fastest(m: Motion, frames=slice(None)) -> float:
     """The fastest any joint moves, m/s, over `frames` of `m` (only those frames posed)."""
-    J = replace(m, poses=m.poses[frames], trans=m.trans[frames]).joints()
+    J = replace(m, poses=m.poses[frames], trans=m.trans[frames], contacts=None).joints()
     return float(np.linalg.norm(np.diff(J, axis=0), axis=-1).max() * m.fps) if len(J) > 1 else 0.0
 
 

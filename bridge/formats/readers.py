@@ -262,6 +262,8 @@ def _read_humanml3d(path, raw, sample, repetition, input_fps=None, mean=None, st
                                 f"person in metres ({reason}): are they the statistics of this model's data set?")
     m = _solve(path, joints, input_fps, refine, "humanml3d", rest_joints, units, up)
     m.text = text
+    if width == 263:  # the feet's contacts, as HumanML3D labels them (ankles and balls of the feet, left then right)
+        m.contacts = plain[:, 259:263] > 0.5
     return m
 
 
