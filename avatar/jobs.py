@@ -32,6 +32,7 @@ class Options:
     quality: int | None = None
     gaussians: int | None = None
     character: str | None = None  # .glb jobs: the user's own character instead of the body
+    clean: bool = False  # each motion cleaned first (the clean verb's defaults)
 
 
 _AVATARS: dict = {}  # per process: the avatar of each option set, built once
@@ -88,16 +89,31 @@ def _body(options: Options):
     return _avatar(options).body
 
 
+def _load(job: Job, options: Options, body):
+    """The job's motion, solved on `body`'s skeleton (cleaned on it with options.clean)."""
+    from bridge.formats import load_motion
+
+    motion = load_motion(job.input, sample=job.sample or 0, repetition=job.repetition or 0,
+                         rest_joints=body.arrays["rest_joints"])
+    return _clean(motion, options, body)
+
+
+def _clean(motion, options: Options, body):
+    if not options.clean:
+        return motion
+    from avatar.body.motion import clean_on_body
+
+    return clean_on_body(motion, body, contacts=motion.contacts)[0]
+
+
 def _render(job: Job, options: Options) -> int:
     from avatar.render.motion import mdm_grid, render_grid, render_motion
-    from bridge.formats import load_motion
 
     if Path(job.output).suffix in (".glb", ".fbx"):
         from avatar.export.gltf import save_animation
 
         body = _body(options)
-        motion = load_motion(job.input, sample=job.sample or 0, repetition=job.repetition or 0,
-                             rest_joints=body.arrays["rest_joints"])
+        motion = _load(job, options, body)
         inputs = [job.input, None if options.avatar == "default" else options.avatar]
         if options.character:
             from avatar.export.character import load_character, save_on_character
@@ -113,7 +129,7 @@ def _render(job: Job, options: Options) -> int:
     common = dict(size=options.size, fps=options.fps, camera=options.camera, background=options.background,
                   floor=options.floor, progress=False, inputs=inputs, quality=options.quality)
     if job.grid:
-        tiles, columns = mdm_grid(job.input, rest)
+        tiles, columns = mdm_grid(job.input, rest, prepare=lambda m: _clean(m, options, avatar.body))
         return render_grid(tiles, avatar, job.output, columns=columns, **common)
-    motion = load_motion(job.input, sample=job.sample or 0, repetition=job.repetition or 0, rest_joints=rest)
+    motion = _load(job, options, avatar.body)
     return render_motion(motion, avatar, job.output, **common)

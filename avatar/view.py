@@ -80,9 +80,16 @@ class Entry:
     repetitions: int = 1
 
 
-def load_entries(paths, body: BodyModel, **options) -> list[Entry]:
-    """Read and pose every motion before a server starts: a bad file is a UserError here."""
-    from bridge.formats import load_motion, mdm_layout
+def load_entries(paths, body: BodyModel, prepare=None, **options) -> list[Entry]:
+    """Read and pose every motion before a server starts: a bad file is a UserError here.
+    `prepare`: optional Motion -> Motion applied to each (cleaning)."""
+    from bridge.formats import load_motion as read
+
+    from bridge.formats import mdm_layout
+
+    def load_motion(*a, **k):
+        m = read(*a, **k)
+        return m if prepare is None else prepare(m)
 
     rest = body.arrays["rest_joints"]
     entries = []
@@ -498,11 +505,12 @@ def check_port(host: str, port: int) -> None:
 
 
 def serve(paths, *, avatar, body: BodyModel, host: str = "127.0.0.1", port: int = 8080, ready=None,
-          **options) -> None:
-    """Load the motions, start the server, print its URL and serve until Ctrl-C."""
+          prepare=None, **options) -> None:
+    """Load the motions (each through `prepare`, a Motion -> Motion, when given), start the
+    server, print its URL and serve until Ctrl-C."""
     import viser
 
-    entries = load_entries(paths, body, **options)
+    entries = load_entries(paths, body, prepare=prepare, **options)
     check_port(host, port)
     server = viser.ViserServer(host=host, port=port, verbose=False)
     viewer = Viewer(entries, body, avatar, server)

@@ -34,3 +34,47 @@ def pose_motion(motion: Motion, body: BodyModel, frames=None, betas=None):
             idx = frames[start:start + BATCH]
             b = None if betas is None else torch.as_tensor(betas, dtype=torch.float32).expand(len(idx), -1)
             yield idx, body.forward(torch.from_numpy(poses[idx]), None, b), trans[idx]
+
+
+def sole_heights(body: BodyModel, betas=None) -> np.ndarray:
+    """(4,) how far above the body's lowest point at rest (its soles, standing) each of the
+    feet's joints lies (bridge.editing.quality.FEET: ankles and balls of the feet)."""
+    from bridge.editing.quality import FEET
+
+    v, J = body.rest_shape(betas)
+    return (J[0, list(FEET), 1] - v[0, :, 1].min()).astype(np.float64)
+
+
+def lowest_points(body: BodyModel, betas=None):
+    """A function Motion -> (T,) the height of the posed body's lowest vertex in each frame, by
+    linear blend skinning as renders and .glb files pose it (pose corrective shapes left out):
+    every vertex's height is one row of the skinning transforms times a fixed (96, V) matrix, so
+    a frame costs one matrix product."""
+    v, _ = body.rest_shape(betas)
+    v = v[0].astype(np.float64)
+    W = body.arrays["weights"].astype(np.float64)
+    homogeneous = np.concatenate([v, np.ones((len(v), 1))], 1)
+    M = (W[:, :, None] * homogeneous[:, None, :]).reshape(len(v), -1).T  # (24 * 4, V)
+
+    def lowest(motion: Motion) -> np.ndarray:
+        out = np.empty(motion.num_frames)
+        trans = body_trans(motion, body)
+        for start in range(0, motion.num_frames, 4 * BATCH):
+            frames = slice(start, start + 4 * BATCH)
+            A = body.transforms(motion.poses[frames], betas).astype(np.float64)
+            out[frames] = (A[:, :, 1, :].reshape(len(A), -1) @ M).min(1) + trans[frames, 1]
+        return out
+
+    return lowest
+
+
+def clean_on_body(motion: Motion, body: BodyModel, betas=None, **options):
+    """bridge.editing.clean.clean on this body: on its skeleton (the pelvis kept where the
+    motion puts it), its soles, and its mesh for the floor and for the body above it."""
+    from dataclasses import replace
+
+    from bridge.editing.clean import clean
+
+    on_body = replace(motion, trans=body_trans(motion, body),
+                      rest_joints=np.asarray(body.rest_shape(betas)[1][0], dtype=np.float64))
+    return clean(on_body, sole=sole_heights(body, betas), lowest=lowest_points(body, betas), **options)

@@ -1,4 +1,4 @@
-"""Verbs that change motions: ``edit`` (trim, speed, mirror, loop) and ``join``."""
+"""Verbs that change motions: ``edit`` (trim, speed, mirror, loop), ``join`` and ``clean``."""
 
 from __future__ import annotations
 
@@ -49,6 +49,59 @@ def add_verbs(verbs) -> None:
     opt.motion_options(join)
     opt.body_option(join)
     join.set_defaults(run=cmd_join, fps=None, betas=None, all=False)
+    add_clean(verbs)
+
+
+def _height(text: str) -> float:
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a height in metres like 0.02, got {text!r}") from None
+    if not (math.isfinite(value) and abs(value) <= 100):
+        raise argparse.ArgumentTypeError(f"expected a height in metres within 100 m of 0, got {text!r}")
+    return value
+
+
+def add_clean(verbs) -> None:
+    clean = verbs.add_parser(
+        "clean", help="repair a motion's feet and floor: planted feet that stay put, a body on the floor, less jitter",
+        description="Read any motion this tool reads, repair it on the body and write it by OUT's extension as "
+                    "convert does (.npz, .pkl, .bvh, .glb, .fbx). The steps: the floor found (a low percentile of "
+                    "the body's lowest point over the clip) and put at 0; each foot's contacts found from its "
+                    "height and speed (or read from a HumanML3D file's contact channels); every contact held at "
+                    "one point on the floor by two-bone leg IK, eased in and out, the root moved only where a "
+                    "leg cannot reach; the body raised wherever its mesh would go through the floor; jitter "
+                    "smoothed when the motion is rougher than real mocap. One line on stderr says what was "
+                    "found. 'info --quality' measures the flaws before and after.")
+    clean.add_argument("input", metavar="IN", help="motion file")
+    clean.add_argument("output", metavar="OUT", help="output file: .npz, .pkl, .bvh, .glb or .fbx")
+    clean.add_argument("--floor", dest="floor_height", type=_height, metavar="HEIGHT",
+                       help="the floor's height in the input, metres (default: found from the feet)")
+    clean.add_argument("--keep-floor", action="store_true",
+                       help="take the floor to be at 0 as the file has it (no floor search, no shift)")
+    clean.add_argument("--no-lock", action="store_true", help="do not hold the feet (floor and jitter only)")
+    clean.add_argument("--no-ground", action="store_true", help="do not raise the body where its mesh goes below "
+                                                                 "the floor")
+    clean.add_argument("--smooth", choices=("auto", "on", "off"), default="auto",
+                       help="jitter smoothing: auto (when rougher than real mocap), on or off (default auto)")
+    clean.add_argument("--fps", type=opt.fps, help="resample the output to this frame rate (default: the input's)")
+    clean.add_argument("--all", action="store_true", help=".glb/.fbx of an MDM results file: every sample, one "
+                                                          "animation each")
+    opt.motion_options(clean)
+    opt.body_option(clean)
+    clean.set_defaults(run=cmd_clean, betas=None, clean=True)
+
+
+def cmd_clean(args) -> int:
+    from avatar.cli.motion_files import convert
+
+    if args.floor_height is not None and args.keep_floor:
+        from bridge.errors import UsageError
+
+        raise UsageError("--floor HEIGHT and --keep-floor say different things: give one")
+    return convert(args)
 
 
 def cmd_edit(args) -> int:

@@ -40,6 +40,7 @@ def add_verbs(verbs) -> None:
                            "by their names, --map MAP.json over both; .fbx in or out through Blender)")
     conv.add_argument("--save-map", metavar="MAP.json", help="with --character: write the map of SMPL joints to "
                                                              "the character's bones that was used, for --map")
+    opt.clean_option(conv)
     conv.set_defaults(run=cmd_convert)
 
     mesh = verbs.add_parser(
@@ -95,7 +96,7 @@ def convert(args, edit=None, source=None) -> int:
         raise UsageError("--save-map writes the map of a --character's bones: give --character")
     if animated:
         return _convert_animated(args, edit, source)
-    motion = opt.load(args) if source is None else source(None)
+    motion = opt.load(args, on_body=None if args.body == "default" else opt.body(args)) if source is None else source(None)
     if edit is not None:
         motion = edit(motion)
     if args.fps:
@@ -131,7 +132,7 @@ def _convert_animated(args, edit=None, source=None) -> int:
     motions = []
     for s, r in picks:
         args.sample, args.repetition = s, r
-        m = opt.load(args, rest) if source is None else source(rest)
+        m = opt.load(args, rest, body) if source is None else source(rest)
         if edit is not None:
             m = edit(m)
         if args.fps:

@@ -117,19 +117,53 @@ def load_options(args) -> dict:
     return {k: v for k, v in options.items() if v is not None}
 
 
-def load(args, rest_joints=None):
+def load(args, rest_joints=None, on_body=None):
+    """The motion args name, position-only inputs solved on `rest_joints`; cleaned when args
+    ask for it (--clean), on `on_body` (its skeleton and mesh) or without one on the motion's
+    own skeleton."""
     from bridge.formats import load_motion
 
     options = load_options(args)
     if rest_joints is not None:  # position-only inputs are solved on this skeleton
         options["rest_joints"] = rest_joints
-    return load_motion(args.input, **options)
+    m = load_motion(args.input, **options)
+    if getattr(args, "clean", False):
+        m = cleaned(m, on_body, args)
+    return m
+
+
+def clean_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--clean", action="store_true",
+                   help="repair the motion first as the clean verb does, with its defaults: the floor found and put "
+                        "at 0, feet held where they touch it, the body kept above it, jitter smoothed when rougher "
+                        "than real mocap")
+
+
+def cleaned(m, body, args=None):
+    """`m` cleaned on `body` (avatar.body.motion.clean_on_body), or with None on its own
+    skeleton and the joints' soles (bridge.editing.clean.clean: what an AMASS or AIST++ file
+    keeps, which carries no body), with the clean verb's flags where args has them, its
+    defaults otherwise; says what it found in one line."""
+    import logging
+
+    from avatar.body.motion import clean_on_body
+    from bridge.editing.clean import clean
+
+    flags = dict(floor=getattr(args, "floor_height", None), find_floor=not getattr(args, "keep_floor", False),
+                 lock=not getattr(args, "no_lock", False), ground=not getattr(args, "no_ground", False),
+                 smoothing=getattr(args, "smooth", None) or "auto")
+    m, report = clean(m, contacts=m.contacts, **flags) if body is None else clean_on_body(
+        m, body, contacts=m.contacts, **flags)
+    where = f"{m.text!r}: " if m.text else ""
+    logging.getLogger("motion2avatar").warning(f"{where}{report.describe()}")
+    return m
 
 
 def body(args):
     from avatar.body.model import BodyModel
 
-    return BodyModel.default() if args.body == "default" else BodyModel.from_smpl(args.body)
+    where = getattr(args, "body", "default")
+    return BodyModel.default() if where == "default" else BodyModel.from_smpl(where)
 
 
 # Conservative memory per Gaussian: rendering (the avatar, its posed copy, the rasterizer's

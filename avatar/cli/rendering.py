@@ -25,6 +25,7 @@ def add_verbs(verbs) -> None:
     render.add_argument("--samples", metavar="LIST", help="with --grid: samples to show, e.g. 0,2,5 (default all)")
     render.add_argument("--repetitions", metavar="LIST", help="with --grid: repetitions to show (default all)")
     opt.motion_options(render)
+    opt.clean_option(render)
     render.set_defaults(run=cmd_render)
 
     batch = verbs.add_parser(
@@ -51,6 +52,7 @@ def add_verbs(verbs) -> None:
                        help="run on Ray: auto joins a running cluster or starts a local one; ADDRESS joins "
                             "that cluster (pip install 'motion2avatar[ray]')")
     opt.render_options(batch)
+    opt.clean_option(batch)
     batch.set_defaults(run=cmd_batch)
 
     view = verbs.add_parser(
@@ -67,6 +69,7 @@ def add_verbs(verbs) -> None:
     view.add_argument("--port", type=int, default=8080, help="port (default 8080)")
     view.add_argument("--gaussians", type=int, help="Gaussians on the default avatar (default 30000)")
     opt.reading_options(view)
+    opt.clean_option(view)
     view.set_defaults(run=cmd_view, size=512)
 
     demo = verbs.add_parser(
@@ -97,7 +100,7 @@ def cmd_render(args) -> int:
     avatar = opt.avatar(args)
     if args.grid:
         return _render_grid(args, avatar)
-    return _render_to(args, opt.load(args, avatar.body.arrays["rest_joints"]), avatar)
+    return _render_to(args, opt.load(args, avatar.body.arrays["rest_joints"], avatar.body), avatar)
 
 
 def _index_list(text, flag):
@@ -120,7 +123,8 @@ def _render_grid(args, avatar) -> int:
         raise UsageError("--exr: a grid is written as a video, a contact sheet or PNG frames, without EXR")
     options = {"input_fps": args.input_fps} if args.input_fps else {}
     tiles, columns = mdm_grid(args.input, avatar.body.arrays["rest_joints"], _index_list(args.samples, "--samples"),
-                              _index_list(args.repetitions, "--repetitions"), format=args.format, **options)
+                              _index_list(args.repetitions, "--repetitions"), format=args.format,
+                              prepare=(lambda m: opt.cleaned(m, avatar.body)) if args.clean else None, **options)
     inputs = [args.input, None if args.avatar == "default" else args.avatar]
     frames = render_grid(tiles, avatar, args.out, columns=columns, size=args.size, fps=args.fps, camera=args.camera,
                          background=args.background, floor=args.floor, inputs=inputs, quality=args.quality)
@@ -152,7 +156,7 @@ def cmd_batch(args) -> int:
     jobs = plan(args.inputs, args.out, ext=args.ext, grid=args.grid)
     options = Options(avatar=args.avatar, size=args.size, fps=args.fps, camera=args.camera, floor=args.floor,
                       background=args.background, quality=args.quality, gaussians=args.gaussians,
-                      character=args.character)
+                      character=args.character, clean=args.clean)
     failed = run_batch(jobs, options, args.out, workers=args.workers, ray=args.ray, progress=sys.stderr.isatty())
     summary(failed)
     print(f"{len(jobs) - len(failed)} of {len(jobs)} jobs done in {args.out} (manifest: "
@@ -175,7 +179,8 @@ def cmd_view(args) -> int:
     else:
         avatar = opt.avatar(args)
         body = avatar.body
-    serve(args.inputs, avatar=avatar, body=body, host=args.host, port=args.port, **opt.load_options(args))
+    serve(args.inputs, avatar=avatar, body=body, host=args.host, port=args.port,
+          prepare=(lambda m: opt.cleaned(m, body)) if args.clean else None, **opt.load_options(args))
     return 0
 
 

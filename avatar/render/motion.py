@@ -238,10 +238,11 @@ def caption_mask(lines: list[str], size: int) -> np.ndarray:
     return (mask.astype(np.float32) / 255)[..., None]
 
 
-def mdm_grid(path, rest_joints, samples=None, repetitions=None, **load_options):
+def mdm_grid(path, rest_joints, samples=None, repetitions=None, prepare=None, **load_options):
     """The tiles of a grid of an MDM results file: ([(Motion, caption lines)], columns), every
     sample x repetition or the given indices, laid out by `grid_shape`. `rest_joints`: the
-    skeleton the joint positions are solved on; `load_options` go to `load_motion`."""
+    skeleton the joint positions are solved on; `prepare`: optional Motion -> Motion applied to
+    each (cleaning); `load_options` go to `load_motion`."""
     from bridge.formats import load_motion, mdm_layout
 
     layout = mdm_layout(path)
@@ -256,7 +257,8 @@ def mdm_grid(path, rest_joints, samples=None, repetitions=None, **load_options):
     columns, _, across = grid_shape(len(samples), len(repetitions))
     order = ([(s, r) for r in repetitions for s in samples] if across else
              [(s, r) for s in samples for r in repetitions])
-    tiles = [(load_motion(path, sample=s, repetition=r, rest_joints=rest_joints, **load_options),
+    prepare = prepare or (lambda m: m)
+    tiles = [(prepare(load_motion(path, sample=s, repetition=r, rest_joints=rest_joints, **load_options)),
               [prompts[r * n_samples + s], f"sample {s}, repetition {r}"]) for s, r in order]
     return tiles, columns
 
