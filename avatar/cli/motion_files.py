@@ -34,7 +34,7 @@ def add_verbs(verbs) -> None:
                                                           "(default: the motion's own, else the mean shape)")
     conv.add_argument("--all", action="store_true", help=".glb/.fbx of an MDM results file: one animation per "
                                                          "(sample, repetition), named by its prompt, in one file")
-    conv.add_argument("--character", metavar="CHAR.glb|CHAR.vrm|CHAR.fbx",
+    conv.add_argument("--character", metavar="CHAR.glb|CHAR.gltf|CHAR.vrm|CHAR.fbx",
                       help=".glb/.fbx: your own rigged humanoid animated by the motion instead of the body (its "
                            "mesh, materials, skin and nodes kept; bones mapped by a .vrm's humanoid extension, else "
                            "by their names, --map MAP.json over both; .fbx in or out through Blender)")

@@ -43,7 +43,7 @@ def add_verbs(verbs) -> None:
                             "animated body: .glb, .fbx (with the [fbx] extra) (default .mp4)")
     opt.avatar_option(batch)
     batch.add_argument("--grid", action="store_true", help="one captioned grid per MDM results file")
-    batch.add_argument("--character", metavar="CHAR.glb|CHAR.vrm",
+    batch.add_argument("--character", metavar="CHAR.glb|CHAR.gltf|CHAR.vrm",
                        help="with --ext .glb: your own rigged humanoid animated by each motion (see convert)")
     batch.add_argument("--workers", type=int, metavar="N",
                        help="local processes (default: one per CPU, which measured best); with --ray, actors "

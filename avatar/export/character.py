@@ -34,7 +34,7 @@ from bridge.outputs import atomic_output, check_file_target
 from bridge.rotations import axis_angle_to_matrix, matrix_to_quat, quat_to_matrix
 from bridge.skeleton import forward_kinematics
 
-from avatar.export.gltf import _Buffer, accessor, add_animation, glb_bytes, read_glb
+from avatar.export.gltf import _Buffer, accessor, add_animation, glb_bytes, read_glb, read_gltf
 
 __all__ = ["Character", "load_character", "retarget", "save_on_character"]
 
@@ -117,12 +117,13 @@ def load_character(path) -> Character:
             char = load_character(glb)
         char.path = path
         return char
-    if path.suffix.lower() not in (".glb", ".vrm"):
-        raise UsageError(f"--character {path}: expected a .glb, .vrm or .fbx character; .gltf is not read yet")
+    suffix = path.suffix.lower()
+    if suffix not in (".glb", ".gltf", ".vrm"):
+        raise UsageError(f"--character {path}: expected a .glb, .gltf, .vrm or .fbx character")
     try:
-        doc, binary = read_glb(path)
-    except (OSError, ValueError) as e:
-        raise UsageError(f"--character {path}: cannot be read as .glb ({e})") from None
+        doc, binary = read_gltf(path) if suffix == ".gltf" else read_glb(path)
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise UsageError(f"--character {path}: cannot be read as {suffix} ({e})") from None
     if not doc.get("skins"):
         raise UsageError(f"--character {path}: has no skin (a rigged character has one)")
     nodes = doc.get("nodes", [])

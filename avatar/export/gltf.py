@@ -199,6 +199,54 @@ def read_glb(path) -> tuple[dict, bytes]:
     return doc, binary
 
 
+def _uri_bytes(uri: str, folder: Path) -> bytes:
+    if uri.startswith("data:"):
+        import base64
+
+        head, _, data = uri.partition(",")
+        return base64.b64decode(data) if head.endswith(";base64") else data.encode()
+    from urllib.parse import unquote
+
+    return (folder / unquote(uri)).read_bytes()
+
+
+def read_gltf(path) -> tuple[dict, bytes]:
+    """(JSON, one binary chunk) of a .gltf, as read_glb gives a .glb's: its buffers (external
+    files beside it or data: URIs) laid end to end in one, and its images' files (or data:
+    URIs) moved into it as buffer views, so that it is written back as one self-contained .glb.
+    ValueError (or OSError for a missing file) when it cannot be read."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: not glTF JSON ({e})") from None
+    if not isinstance(doc, dict) or str(doc.get("asset", {}).get("version", "")).split(".")[0] != "2":
+        raise ValueError(f"{path}: not a glTF 2.0 document (asset.version is not 2.x)")
+    chunk, starts = bytearray(), []
+    for b in doc.get("buffers", []):
+        starts.append(len(chunk))
+        chunk += _uri_bytes(b["uri"], path.parent)[:b["byteLength"]] if "uri" in b else b""
+        chunk += b"\0" * (-len(chunk) % 4)
+    views = doc.setdefault("bufferViews", [])
+    for v in views:
+        v["byteOffset"] = v.get("byteOffset", 0) + starts[v.get("buffer", 0)]
+        v["buffer"] = 0
+    for image in doc.get("images", []):
+        if "uri" not in image:
+            continue
+        uri = image.pop("uri")
+        data = _uri_bytes(uri, path.parent)
+        if uri.startswith("data:"):
+            image.setdefault("mimeType", uri[5:].split(";")[0].split(",")[0])
+        else:
+            image.setdefault("mimeType", "image/jpeg" if uri.lower().endswith((".jpg", ".jpeg")) else "image/png")
+        image["bufferView"] = len(views)
+        views.append({"buffer": 0, "byteOffset": len(chunk), "byteLength": len(data)})
+        chunk += data + b"\0" * (-len(data) % 4)
+    doc["buffers"] = [{"byteLength": len(chunk)}] if chunk else []
+    return doc, bytes(chunk)
+
+
 def accessor(doc: dict, binary: bytes, index: int) -> np.ndarray:
     """An accessor's data as a numpy array (count, components)."""
     a = doc["accessors"][index]

@@ -302,3 +302,30 @@ def test_save_map_and_map_for_a_character_no_rule_can_read(tmp_path, capsys):
     out, out_bin = read_glb(tmp_path / "b.glb")
     ref, ref_bin = read_glb(tmp_path / "a.glb")
     np.testing.assert_allclose(evaluate(out, out_bin, 0, 10)[5], evaluate(ref, ref_bin, 0, 10)[5], atol=1e-5)
+
+
+def test_a_gltf_with_external_buffer_and_image_is_read_and_written_as_one_glb(tmp_path, capsys):
+    import base64
+
+    mixamo_character(tmp_path / "char.glb")
+    doc, binary = read_glb(tmp_path / "char.glb")
+    (tmp_path / "char data.bin").write_bytes(binary)
+    doc["buffers"] = [{"byteLength": len(binary), "uri": "char%20data.bin"}]
+    png = base64.b64decode("iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAIAAACQd1PeAAAADElEQVR4nGP4z8AAAAMBAQDJ/pLvAAAAAElFTkSuQmCC")
+    (tmp_path / "skin.png").write_bytes(png)
+    doc["images"] = [{"uri": "skin.png"}]
+    doc["textures"] = [{"source": 0}]
+    (tmp_path / "char.gltf").write_text(json.dumps(doc))
+    _motion().save(tmp_path / "m.npz")
+    assert main(["convert", str(tmp_path / "m.npz"), str(tmp_path / "o.glb"), "--character", str(tmp_path / "char.gltf")]) == 0
+    out, out_bin = read_glb(tmp_path / "o.glb")
+    assert out["nodes"] == doc["nodes"] and out["skins"] == doc["skins"] and "uri" not in out["buffers"][0]
+    view = out["bufferViews"][out["images"][0]["bufferView"]]
+    assert out_bin[view["byteOffset"]:view["byteOffset"] + view["byteLength"]] == png  # the texture inside
+    pos = doc["meshes"][0]["primitives"][0]["attributes"]["POSITION"]
+    np.testing.assert_array_equal(accessor(out, out_bin, pos), accessor(*read_glb(tmp_path / "char.glb"), pos))
+    assert limb_errors(out, out_bin, _motion().joints()).mean() <= 3.0
+    (tmp_path / "char data.bin").unlink()
+    assert main(["convert", str(tmp_path / "m.npz"), str(tmp_path / "p.glb"), "--character", str(tmp_path / "char.gltf")]) == 2
+    err = capsys.readouterr().err
+    assert "char.gltf" in err and "char data.bin" in err
