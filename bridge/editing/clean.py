@@ -39,7 +39,8 @@ from bridge.motion import Motion
 from bridge.rotations import axis_angle_to_matrix, axis_angle_to_quat, matrix_to_axis_angle, quat_to_axis_angle
 from bridge.skeleton import NUM_JOINTS, PARENTS, forward_kinematics
 
-__all__ = ["CleanReport", "clean", "detect_contacts", "split_slides", "lock_feet", "smooth", "roughness", "ROUGH"]
+__all__ = ["CleanReport", "clean", "detect_contacts", "split_slides", "held_positions", "lock_feet", "reach_shift",
+           "two_bone_ik", "smooth", "roughness", "ROUGH"]
 
 LEGS = ((1, 4, 7), (2, 5, 8))  # hip, knee, ankle
 # Contacts: (enter height, stay height, enter speed, stay speed) of a sole above the floor (m)
@@ -161,7 +162,7 @@ def _min_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return axis_angle_to_matrix(axis / np.maximum(s, 1e-300)[:, None] * np.arctan2(s, c)[:, None])
 
 
-def _held(J: np.ndarray, on: np.ndarray, height: float, fade: int, carried=None) -> np.ndarray:
+def held_positions(J: np.ndarray, on: np.ndarray, height: float, fade: int, carried=None) -> np.ndarray:
     """Where a joint (T, 3) is held: over each run of `on`, one point, its mean position over
     the run on the floor (`height` above 0).
 
@@ -204,7 +205,7 @@ def lock_feet(m: Motion, contacts: np.ndarray, *, sole=SOLE) -> Motion:
     """Hold each foot where its contacts (T, 4) of FEET put it, on a floor at 0, by analytic
     two-bone IK on the skeleton (only rotations change: bone lengths stay the skeleton's).
 
-    Each contact run of an ankle or a ball of the foot holds it at one point (:func:`_held`):
+    Each contact run of an ankle or a ball of the foot holds it at one point (:func:`held_positions`):
     its mean position over the run, on the floor (its sole's height above 0); between runs the
     correction moves linearly from one run's to the next's while the foot is in the air. With
     the heel up and the ball down, the ankle goes where the ball's pin puts it, the foot as it
@@ -219,15 +220,14 @@ def lock_feet(m: Motion, contacts: np.ndarray, *, sole=SOLE) -> Motion:
     R = axis_angle_to_matrix(m.poses)
     rest = m.skeleton
     G, J = forward_kinematics(R, rest, m.trans)
-    T = len(J)
     legs = []
     for side, (hip, knee, ankle) in enumerate(LEGS):
         toe = FEET[2 * side + 1]
         fade = max(1, round(0.15 * m.fps))
-        toe_target = _held(J[:, toe], contacts[:, 2 * side + 1], sole[2 * side + 1], fade)
+        toe_target = held_positions(J[:, toe], contacts[:, 2 * side + 1], sole[2 * side + 1], fade)
         # the heel up, the toe down: the ankle goes where the toe's pin puts it, the foot as it is
         carried = np.where(contacts[:, 2 * side + 1, None], toe_target - J[:, toe], np.nan)
-        target = _held(J[:, ankle], contacts[:, 2 * side], sole[2 * side], fade, carried)
+        target = held_positions(J[:, ankle], contacts[:, 2 * side], sole[2 * side], fade, carried)
         # both down: the ball of the foot holds its pin, and the ankle's goes round it to the
         # foot's own length (a foot pivots on its ball), so that the foot turned onto the toe's
         # pin puts the toe exactly there, neither into the floor nor off its pin
@@ -240,58 +240,68 @@ def lock_feet(m: Motion, contacts: np.ndarray, *, sole=SOLE) -> Motion:
         ok = both & (n[:, 0] > 1e-9)
         target[np.ix_(ok, [0, 2])] = toe_target[np.ix_(ok, [0, 2])] + across[ok] / n[ok] * flat[ok, None]
         legs.append((hip, knee, ankle, toe, target, toe_target))
-    # 1. The root: moved only where a leg cannot reach its target, by the shortfall, across the
-    #    floor first: a leg whose target is too far below the hip (no straight leg reaches it)
-    #    lowers the root too, and nothing else changes the body's height.
-    def shortfall(J):
-        """The smallest root shift (T, 3) that brings every target within its leg's reach:
-        projections onto each leg's ball of reach in turn (they converge to the nearest point
-        of their intersection)."""
-        shift = np.zeros((T, 3))
-        for _ in range(8):
-            for hip, knee, ankle, _, target, _ in legs:
-                reach = 0.999 * (np.linalg.norm(rest[knee] - rest[hip]) + np.linalg.norm(rest[ankle] - rest[knee]))
-                d = target - (J[:, hip] + shift)
-                n = np.linalg.norm(d, axis=-1, keepdims=True)
-                shift += d * (np.maximum(n - reach, 0.0) / np.maximum(n, 1e-12))
-        return shift
-
-    shift = shortfall(J)
+    # 1. The root: moved only where a leg cannot reach its target, by the smallest shift.
+    reaches = [np.linalg.norm(rest[knee] - rest[hip]) + np.linalg.norm(rest[ankle] - rest[knee])
+               for hip, knee, ankle, *_ in legs]
+    targets = [leg[4] for leg in legs]
+    shift = reach_shift([J[:, leg[0]] for leg in legs], targets, reaches)
     if np.abs(shift).max() > 0:
         from scipy.ndimage import gaussian_filter1d
 
         m = replace(m, trans=m.trans + gaussian_filter1d(shift, max(0.05 * m.fps, 1.0), axis=0, mode="nearest"))
         G, J = forward_kinematics(R, rest, m.trans)
-        rest_of_it = shortfall(J)  # what smoothing left short, added as it is (small)
+        rest_of_it = reach_shift([J[:, leg[0]] for leg in legs], targets, reaches)  # what smoothing left short
         if np.abs(rest_of_it).max() > 0:
             m = replace(m, trans=m.trans + rest_of_it * 1.001)
             G, J = forward_kinematics(R, rest, m.trans)
     poses = m.poses.copy()
-    # 2. Each leg: the knee from the law of cosines, in the current bend plane.
+    # 2. Each leg by two-bone IK; the foot as it was in the world, turned to point at the toe's target.
     for hip, knee, ankle, toe, target, toe_target in legs:
-        live = np.ones(T, bool)
-        H, K, A = J[live, hip], J[live, knee], J[live, ankle]
-        tgt = target[live]
-        a, b = np.linalg.norm(rest[knee] - rest[hip]), np.linalg.norm(rest[ankle] - rest[knee])
-        d = np.clip(np.linalg.norm(tgt - H, axis=-1), abs(a - b) + 1e-6, a + b - 1e-6)
-        u = (tgt - H) / np.linalg.norm(tgt - H, axis=-1, keepdims=True)
-        bend = (K - H) - ((K - H) * u).sum(-1, keepdims=True) * u  # towards the current knee
-        straight = np.linalg.norm(bend, axis=-1) < 1e-9
-        bend = np.where(straight[:, None], np.cross(u, [1.0, 0.0, 0.0]), bend)
-        v = bend / np.linalg.norm(bend, axis=-1, keepdims=True)
-        cos_hip = np.clip((a * a + d * d - b * b) / (2 * a * d), -1, 1)
-        K_new = H + a * (cos_hip[:, None] * u + np.sqrt(1 - cos_hip**2)[:, None] * v)
-        turn = _min_rotation(K - H, K_new - H)
-        G_hip = turn @ G[live, hip]
-        G_knee = _min_rotation(np.einsum("tij,tj->ti", turn, A - K), tgt - K_new) @ turn @ G[live, knee]
-        # the foot: as it was in the world, turned to point at the toe's target
+        turn_hip, turn_knee, K_new = two_bone_ik(J[:, hip], J[:, knee], J[:, ankle], target)
+        G_hip = turn_hip @ G[:, hip]
+        G_knee = turn_knee @ turn_hip @ G[:, knee]
         A_new = K_new + np.einsum("tij,j->ti", G_knee, rest[ankle] - rest[knee])
-        G_ankle = _min_rotation(J[live, toe] - A, toe_target[live] - A_new) @ G[live, ankle]
-        parent = G[live, PARENTS[hip]]
-        poses[live, hip] = matrix_to_axis_angle(np.swapaxes(parent, -1, -2) @ G_hip)
-        poses[live, knee] = matrix_to_axis_angle(np.swapaxes(G_hip, -1, -2) @ G_knee)
-        poses[live, ankle] = matrix_to_axis_angle(np.swapaxes(G_knee, -1, -2) @ G_ankle)
+        G_ankle = _min_rotation(J[:, toe] - J[:, ankle], toe_target - A_new) @ G[:, ankle]
+        parent = G[:, PARENTS[hip]]
+        poses[:, hip] = matrix_to_axis_angle(np.swapaxes(parent, -1, -2) @ G_hip)
+        poses[:, knee] = matrix_to_axis_angle(np.swapaxes(G_hip, -1, -2) @ G_knee)
+        poses[:, ankle] = matrix_to_axis_angle(np.swapaxes(G_knee, -1, -2) @ G_ankle)
     return replace(m, poses=poses)
+
+
+def reach_shift(hips: list, targets: list, reaches: list, margin: float = 0.999) -> np.ndarray:
+    """The smallest shift (T, 3) of a body that brings each leg's target (T, 3) within `margin`
+    times its reach (m) of its hip (T, 3): projections onto each leg's ball of reach in turn,
+    which converge to the nearest point of their intersection."""
+    shift = np.zeros_like(np.asarray(hips[0], dtype=np.float64))
+    for _ in range(8):
+        for hip, target, reach in zip(hips, targets, reaches):
+            d = target - (hip + shift)
+            n = np.linalg.norm(d, axis=-1, keepdims=True)
+            shift += d * (np.maximum(n - margin * reach, 0.0) / np.maximum(n, 1e-12))
+    return shift
+
+
+def two_bone_ik(H: np.ndarray, K: np.ndarray, A: np.ndarray, target: np.ndarray):
+    """Analytic two-bone IK of legs (or arms) posed with hip H, knee K and ankle A (T, 3):
+    (turn_hip, turn_knee (T, 3, 3), new knee (T, 3)). The thigh turns by turn_hip about H and
+    then the shin by turn_knee about the new knee (world rotations, to be pre-multiplied onto
+    the bones' own) so that the ankle reaches `target`, clamped into the leg's reach; the knee
+    stays in its current bend plane, at the angle the law of cosines gives. Only rotations:
+    the bones keep their lengths."""
+    a = np.linalg.norm(K - H, axis=-1)
+    b = np.linalg.norm(A - K, axis=-1)
+    d = np.clip(np.linalg.norm(target - H, axis=-1), np.abs(a - b) + 1e-6, a + b - 1e-6)
+    u = (target - H) / np.maximum(np.linalg.norm(target - H, axis=-1, keepdims=True), 1e-12)
+    bend = (K - H) - ((K - H) * u).sum(-1, keepdims=True) * u  # towards the current knee
+    straight = np.linalg.norm(bend, axis=-1) < 1e-9
+    bend = np.where(straight[:, None], np.cross(u, [1.0, 0.0, 0.0]), bend)
+    v = bend / np.linalg.norm(bend, axis=-1, keepdims=True)
+    cos_hip = np.clip((a * a + d * d - b * b) / (2 * a * d), -1, 1)
+    K_new = H + a[:, None] * (cos_hip[:, None] * u + np.sqrt(1 - cos_hip**2)[:, None] * v)
+    turn_hip = _min_rotation(K - H, K_new - H)
+    turn_knee = _min_rotation(np.einsum("tij,tj->ti", turn_hip, A - K), target - K_new)
+    return turn_hip, turn_knee, K_new
 
 
 @dataclass

@@ -6,7 +6,6 @@ import json
 
 import numpy as np
 import pytest
-import torch
 
 from avatar.render.cameras import camera_path, load_camera_file, look_at, resolve_camera, standing_fill
 from avatar.cli import main
