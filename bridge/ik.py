@@ -45,7 +45,7 @@ from bridge.rotations import (axis_angle_to_matrix, matrix_to_axis_angle, matrix
                               rot6d_to_matrix)
 from bridge.skeleton import NEUTRAL_REST_JOINTS, NUM_JOINTS, PARENTS, bone_offsets, forward_kinematics
 
-__all__ = ["joints_to_smpl", "estimate_rest_skeleton"]
+__all__ = ["joints_to_smpl", "estimate_rest_skeleton", "rotation_between"]
 
 # Joints with several children, which get the rotation that best fits all of them.
 _MULTI = ((0, (1, 2, 3)), (9, (12, 13, 14)))
@@ -69,8 +69,10 @@ def _unit(v):
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
-def _min_rotation(a, b):
-    """Smallest rotation (..., 3, 3) taking unit vectors a onto b (half-way quaternion)."""
+def rotation_between(a, b):
+    """Smallest rotations (..., 3, 3) taking directions a (..., 3) onto b (..., 3), numpy: the
+    half-way quaternion; a half turn about an axis perpendicular to a where they are opposite."""
+    a, b = _unit(np.asarray(a, dtype=np.float64)), _unit(np.asarray(b, dtype=np.float64))
     c = (a * b).sum(-1, keepdims=True)
     q = np.concatenate([1.0 + c, np.cross(a, b)], -1)
     # Opposite vectors: a half turn about any axis perpendicular to a.
@@ -214,7 +216,7 @@ def _global_rotations(P, rest, fps=20.0):
     def swing(j, c):
         p = PARENTS[j]
         predicted = _mv(G[:, p], np.broadcast_to(_unit(off[c]), (T, 3)))
-        G[:, j] = _min_rotation(predicted, _unit(P[:, c] - P[:, j])) @ G[:, p]
+        G[:, j] = rotation_between(predicted, _unit(P[:, c] - P[:, j])) @ G[:, p]
 
     def limb(a, b, c, h0):
         p = PARENTS[a]
@@ -223,7 +225,7 @@ def _global_rotations(P, rest, fps=20.0):
         h0 = _unit(h0 - (h0 @ d0) * d0)
         d, e = _unit(P[:, b] - P[:, a]), _unit(P[:, c] - P[:, b])
         # Zero-twist candidate: the parent's rotation followed by the bone's swing.
-        G0 = _min_rotation(_mv(G[:, p], np.broadcast_to(d0, (T, 3))), d) @ G[:, p]
+        G0 = rotation_between(_mv(G[:, p], np.broadcast_to(d0, (T, 3))), d) @ G[:, p]
         a0 = _mv(G0, np.broadcast_to(h0, (T, 3)))
         b0 = np.cross(d, a0)
         # Twist phi about d puts the hinge at a(phi) = cos(phi) a0 + sin(phi) b0. A hinge keeps
@@ -256,7 +258,7 @@ def _global_rotations(P, rest, fps=20.0):
         v_perp = e - (e * hinge).sum(-1, keepdims=True) * hinge
         psi = np.arctan2((np.cross(u_perp, v_perp) * hinge).sum(-1), (u_perp * v_perp).sum(-1))
         Gb = _axis_rotation(hinge, psi) @ G[:, a]
-        G[:, b] = _min_rotation(_mv(Gb, np.broadcast_to(e0, (T, 3))), e) @ Gb
+        G[:, b] = rotation_between(_mv(Gb, np.broadcast_to(e0, (T, 3))), e) @ Gb
 
     multi = dict(_MULTI)
     limbs = {l[0]: l for l in _LIMBS}

@@ -15,9 +15,18 @@ skin and nodes kept as they are, with one animation per motion added.
 3. The hips: their way across the floor scaled by the ratio of the two legs' lengths, their
    height above the floor likewise, on the character's own floor (the lowest point of its mesh
    at rest).
+4. The feet: where the motion's feet are down (:func:`motion_contacts`), the character's
+   ankles and balls of the feet are held at one point each on its floor, at their rest
+   heights, by two-bone leg IK (bridge.editing.clean's), the toes bent back rather than into
+   the floor as the heel lifts; the hips move only where a leg cannot reach, and a foot whose
+   mesh would go through the floor is raised by that much.
+5. Nothing below the floor: the hips raised wherever the skinned mesh would go through it.
 
-Characters face +Z with Y up, as glTF's own convention and SMPL's agree (VRM 0.x's -Z: the
-motion is turned half a turn for them).
+The character's own axes come from its rest skeleton (:func:`_frame`: up from the hips to the
+neck, left from hip to hip, snapped to the nearest axes): glTF's and SMPL's Y up, +Z forward,
+a VRM 0.x's -Z, or a Blender rig exported standing on Z; the motion is turned into them, and
+every bone's rest direction is aligned in them, so that its roll is the same whichever way the
+character stands.
 """
 
 from __future__ import annotations
@@ -29,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from bridge.errors import UsageError
+from bridge.ik import rotation_between
 from bridge.motion import Motion
 from bridge.outputs import atomic_output, check_file_target
 from bridge.rotations import axis_angle_to_matrix, matrix_to_quat, quat_to_matrix
@@ -70,9 +80,8 @@ class Character:
     parent: dict  # node -> parent node (every node)
     world: dict  # node -> rest world matrix
     rotation: dict  # node -> rest world rotation (3, 3), scale removed
-    floor: float  # the lowest point of its skinned mesh at rest, world height
+    rest_points: np.ndarray  # (N, 3) its meshes' vertices at rest (skinned), world
     humanoid: dict | None = None  # a VRM file's own map: {SMPL joint name: node}
-    faces_minus_z: bool = False  # VRM 0.x characters face -Z
     bone_map: dict | None = None  # the user's --map: {SMPL joint name: bone name}, over everything
 
 
@@ -87,20 +96,18 @@ for _side in ("left", "right"):
 
 
 def _vrm_humanoid(doc: dict):
-    """({SMPL joint name: node}, faces -Z) from a VRM file's humanoid extension, or (None, False)."""
+    """{SMPL joint name: node} from a VRM file's humanoid extension, or None."""
     ext = doc.get("extensions", {})
-    if "VRMC_vrm" in ext:  # VRM 1.0: {bone: {"node": i}}, facing +Z
+    if "VRMC_vrm" in ext:  # VRM 1.0: {bone: {"node": i}}
         bones = {k: v["node"] for k, v in ext["VRMC_vrm"].get("humanoid", {}).get("humanBones", {}).items()}
-        minus_z = False
-    elif "VRM" in ext:  # VRM 0.x: [{"bone": name, "node": i}], facing -Z
+    elif "VRM" in ext:  # VRM 0.x: [{"bone": name, "node": i}]
         bones = {b["bone"]: b["node"] for b in ext["VRM"].get("humanoid", {}).get("humanBones", [])}
-        minus_z = True
     else:
-        return None, False
+        return None
     out = {VRM_BONES[k]: n for k, n in bones.items() if k in VRM_BONES}
     if all(k in bones for k in ("spine", "chest", "upperChest")):
         out.update(spine1=bones["spine"], spine2=bones["chest"], spine3=bones["upperChest"])
-    return out, minus_z
+    return out
 
 
 def load_character(path) -> Character:
@@ -146,15 +153,58 @@ def load_character(path) -> Character:
         resolve(i)
     joints = list(doc["skins"][0]["joints"])
     names = [nodes[j].get("name", f"node{j}") for j in joints]
-    floor = _rest_floor(doc, binary, world)
-    humanoid, minus_z = _vrm_humanoid(doc)
-    return Character(path, doc, binary, joints, names, parent, world, rotation, floor, humanoid, minus_z)
+    return Character(path, doc, binary, joints, names, parent, world, rotation, _rest_points(doc, binary, world),
+                     _vrm_humanoid(doc))
 
 
-def _rest_floor(doc, binary, world) -> float:
-    """The lowest point of the meshes at rest, in world height: a skinned mesh's vertices taken
-    by its skin at rest (each joint's rest world matrix times its inverse bind matrix), as a
-    viewer shows the character before any animation."""
+def _skins(char: Character) -> list:
+    """Per skinned mesh primitive: (its joints' nodes, their inverse bind matrices (J, 4, 4), a
+    (J * 4, V) matrix whose product with the rows of the joints' skinning matrices gives every
+    vertex's coordinate along that row, the node that weighs most on each vertex (V,)), for
+    the posed mesh's lowest points."""
+    doc, binary, out = char.doc, char.binary, []
+    for node in doc["nodes"]:
+        if "mesh" not in node or "skin" not in node:
+            continue
+        skin = doc["skins"][node["skin"]]
+        ibm = (accessor(doc, binary, skin["inverseBindMatrices"]).reshape(-1, 4, 4).transpose(0, 2, 1)
+               if "inverseBindMatrices" in skin else np.tile(np.eye(4), (len(skin["joints"]), 1, 1)))
+        for prim in doc["meshes"][node["mesh"]]["primitives"]:
+            attrs = prim.get("attributes", {})
+            if not all(k in attrs for k in ("POSITION", "JOINTS_0", "WEIGHTS_0")):
+                continue
+            v = accessor(doc, binary, attrs["POSITION"]).astype(np.float64)
+            idx = accessor(doc, binary, attrs["JOINTS_0"]).astype(np.int64)
+            w = accessor(doc, binary, attrs["WEIGHTS_0"])
+            w = w / np.iinfo(w.dtype).max if np.issubdtype(w.dtype, np.integer) else w.astype(np.float64)
+            w = w / np.maximum(w.sum(1, keepdims=True), 1e-12)
+            dense = np.zeros((len(v), len(skin["joints"])))
+            np.add.at(dense, (np.arange(len(v))[:, None], idx), w)
+            vh = np.c_[v, np.ones(len(v))]
+            M = (dense[:, :, None] * vh[:, None, :]).reshape(len(v), -1).T.astype(np.float32)
+            out.append((list(skin["joints"]), ibm, M, np.array(skin["joints"])[dense.argmax(1)]))
+    return out
+
+
+def _heights(skins: list, W: dict, up: np.ndarray, nodes=None) -> np.ndarray:
+    """(T,) the lowest point along `up` of the skinned meshes posed by node world matrices W
+    (T, 4, 4) (every skin joint's); only of the vertices that `nodes` weigh most on, if given
+    (+inf where there are none)."""
+    lows = []
+    for joints, ibm, M, dominant in skins:
+        pick = slice(None) if nodes is None else np.isin(dominant, list(nodes))
+        if not np.any(np.ones(len(dominant), bool)[pick]):
+            continue
+        A = np.stack([W[j] for j in joints], 1) @ ibm  # (T, J, 4, 4)
+        rows = np.einsum("c,tjcd->tjd", up, A[:, :, :3, :]).reshape(len(A), -1).astype(np.float32)
+        lows.append((rows @ M[:, pick]).min(1))
+    return np.min(lows, 0) if lows else np.full(len(next(iter(W.values()))), np.inf)
+
+
+def _rest_points(doc, binary, world) -> np.ndarray:
+    """The meshes' vertices at rest, in the world: a skinned mesh's taken by its skin at rest
+    (each joint's rest world matrix times its inverse bind matrix), as a viewer shows the
+    character before any animation."""
     lows = []
     for i, node in enumerate(doc["nodes"]):
         if "mesh" not in node:
@@ -174,13 +224,13 @@ def _rest_floor(doc, binary, world) -> float:
                 if np.issubdtype(w.dtype, np.integer):
                     w = w / np.iinfo(w.dtype).max
                 M = np.einsum("vk,vkrc->vrc", w / np.maximum(w.sum(1, keepdims=True), 1e-12), mats[idx])
-                lows.append(float((np.einsum("vrc,vc->vr", M[:, :3, :3], v) + M[:, :3, 3])[:, 1].min()))
+                lows.append(np.einsum("vrc,vc->vr", M[:, :3, :3], v) + M[:, :3, 3])
             else:
                 M = world[i]
-                lows.append(float((v @ M[:3, :3].T + M[:3, 3])[:, 1].min()))
+                lows.append(v @ M[:3, :3].T + M[:3, 3])
     if not lows:
         raise UsageError("--character: has no mesh to put on the floor")
-    return min(lows)
+    return np.concatenate(lows)
 
 
 def _skin_parents(char: Character) -> list:
@@ -192,13 +242,6 @@ def _skin_parents(char: Character) -> list:
             p = char.parent.get(p)
         out.append(-1 if p is None else index[p])
     return out
-
-
-def _min_rotation(a, b) -> np.ndarray:
-    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
-    axis = np.cross(a, b)
-    s = np.linalg.norm(axis)
-    return axis_angle_to_matrix(axis / max(s, 1e-300) * np.arctan2(s, a @ b))
 
 
 def character_map(char: Character):
@@ -227,71 +270,263 @@ def map_json(char: Character) -> dict:
     return {JOINT_NAMES[j]: char.names[k] for j, k in sorted(smap.bones.items())}
 
 
+def _frame(char: Character, b: dict) -> np.ndarray:
+    """The character's own axes in its world (3, 3), columns left, up, forward (SMPL's +X, +Y,
+    +Z): up from the hips to the neck (or head), left from the right hip to the left, snapped to
+    the nearest axes, as characters are authored (a VRM 0.x faces -Z, a Blender rig exported
+    without its axis conversion stands on Z)."""
+    pos = {j: char.world[n][:3, 3] for j, n in b.items()}
+    up = pos[12 if 12 in pos else 15] - pos[0]
+    left = pos[1] - pos[2]
+    up /= np.linalg.norm(up)
+    left -= (left @ up) * up
+    left /= np.linalg.norm(left)
+    raw = np.stack([left, up, np.cross(left, up)], 1)
+    snapped = np.zeros((3, 3))
+    for c in np.argsort(-np.abs(raw).max(0)):  # the clearest column first
+        free = [r for r in range(3) if not snapped[r].any()]
+        r = free[int(np.argmax(np.abs(raw[free, c])))]
+        snapped[r, c] = np.sign(raw[r, c])
+    return snapped if np.linalg.det(snapped) > 0 else raw
+
+
+def _pose(char: Character, local: dict, hips: int, translation: np.ndarray, nodes) -> dict:
+    """World matrices (T, 4, 4) of `nodes` and their ancestors with the skin joints' local
+    rotations `local` and the hips' local translations."""
+    T = len(translation)
+    out = {}
+
+    def world(n):
+        if n in out:
+            return out[n]
+        t, R, S = _trs(char.doc["nodes"][n])
+        M = np.broadcast_to(np.eye(4), (T, 4, 4)).copy()
+        M[:, :3, :3] = (local[n] if n in local else R) * S
+        M[:, :3, 3] = translation if n == hips else t
+        p = char.parent.get(n)
+        out[n] = M if p is None else world(p) @ M
+        return out[n]
+
+    for n in nodes:
+        world(n)
+    return out
+
+
+def motion_contacts(motion: Motion) -> np.ndarray:
+    """(T, 4) the motion's foot contacts (bridge.editing.quality.FEET) that the character holds:
+    found from its joints over their floor; with a HumanML3D file's own, where both agree."""
+    from bridge.editing.clean import detect_contacts
+    from bridge.editing.quality import floor_height
+
+    P = motion.joints()
+    contacts = detect_contacts(P - [0.0, floor_height(P), 0.0], motion.fps)
+    return contacts if motion.contacts is None else motion.contacts & contacts
+
+
+def _hold_feet(motion: Motion, char: Character, b: dict, world_rot: dict, local_of, hips: int, world_hips, frame,
+               floor: float) -> tuple[dict, np.ndarray]:
+    """The motion's foot contacts held on the character (step 4): each contact run of an ankle
+    or a ball of the foot pins the character's bone at one point on its floor, its legs solved
+    by two-bone IK, the hips moved only where a leg cannot reach (bridge.editing.clean's
+    held_positions, two_bone_ik, reach_shift, in the character's axes). Returns the world
+    rotations and the hips' world positions."""
+    from bridge.editing.clean import held_positions, reach_shift
+
+    if not all(j in b for j in (1, 2, 4, 5, 7, 8)):
+        return world_rot, world_hips
+    contacts = motion_contacts(motion)
+    if not contacts.any():
+        return world_rot, world_hips
+    C = frame.T  # world -> the character's axes (Y up there)
+    fade = max(1, round(0.15 * motion.fps))
+
+    def positions(world_rot, world_hips):
+        W = _pose(char, local_of(world_rot), hips, _hips_translation(char, hips, world_hips),
+                  [b[j] for j in (7, 8, 10, 11) if j in b])
+        return {j: W[b[j]][:, :3, 3] @ C.T - [0.0, floor, 0.0] for j in (1, 2, 4, 5, 7, 8, 10, 11) if j in b}, W
+
+    X, W = positions(world_rot, world_hips)
+    rest = {j: char.world[b[j]][:3, 3] @ C.T - [0.0, floor, 0.0] for j in X}
+    legs = []
+    for side, (hip, knee, ankle, toe) in enumerate(((1, 4, 7, 10), (2, 5, 8, 11))):
+        k = 2 * side
+        if toe in X:
+            toe_target = held_positions(X[toe], contacts[:, k + 1], rest[toe][1], fade)
+            carried = np.where(contacts[:, k + 1, None], toe_target - X[toe], np.nan)
+        else:
+            toe_target, carried = None, None
+        target = held_positions(X[ankle], contacts[:, k] | (contacts[:, k + 1] if toe not in X else False),
+                                rest[ankle][1], fade, carried)
+        legs.append((hip, knee, ankle, toe, target, toe_target))
+    reaches = [np.linalg.norm(rest[knee] - rest[hip]) + np.linalg.norm(rest[ankle] - rest[knee])
+               for hip, knee, ankle, *_ in legs]
+    shift = reach_shift([X[leg[0]] for leg in legs], [leg[4] for leg in legs], reaches)
+    if np.abs(shift).max() > 0:
+        from scipy.ndimage import gaussian_filter1d
+
+        smooth = gaussian_filter1d(shift, max(0.05 * motion.fps, 1.0), axis=0, mode="nearest")
+        world_hips = world_hips + smooth @ frame.T
+        X, W = positions(world_rot, world_hips)
+        rest_of_it = reach_shift([X[leg[0]] for leg in legs], [leg[4] for leg in legs], reaches)
+        world_hips = world_hips + 1.001 * rest_of_it @ frame.T
+        X, W = positions(world_rot, world_hips)
+    solved = _solve_legs(char, b, world_rot, legs, X, contacts, frame, fade)
+    # A foot whose mesh would go through the floor (a toe as the heel lifts) is raised by that much.
+    skins = _skins(char)
+    if skins:
+        from bridge.editing.clean import ground_lift
+
+        W = _pose(char, local_of(solved), hips, _hips_translation(char, hips, world_hips),
+                  {j for s in skins for j in s[0]})
+        raised = []
+        for hip, knee, ankle, toe, target, toe_target in legs:
+            foot = {n for n in char.joints if _descends(char, n, b[ankle])}
+            lift = ground_lift(floor - _heights(skins, W, frame[:, 1], foot), motion.fps)[:, None] * [0.0, 1.0, 0.0]
+            raised.append((hip, knee, ankle, toe, target + lift, None if toe_target is None else toe_target + lift))
+        solved = _solve_legs(char, b, world_rot, raised, X, contacts, frame, fade)
+    return solved, world_hips
+
+
+def _descends(char: Character, node: int, root: int) -> bool:
+    while node is not None:
+        if node == root:
+            return True
+        node = char.parent.get(node)
+    return False
+
+
+def _solve_legs(char: Character, b: dict, world_rot: dict, legs, X: dict, contacts, frame, fade) -> dict:
+    """World rotations with each leg's ankle on its target by two-bone IK (in the character's
+    axes, X its joints' positions there), the foot turned to point at the toe's target and
+    the toes kept flat while held."""
+    from bridge.editing.clean import two_bone_ik
+
+    world_rot = dict(world_rot)
+    to_world = lambda R: frame @ R @ frame.T  # noqa: E731  a rotation in the character's axes, in the world
+    for hip, knee, ankle, toe, target, toe_target in legs:
+        turn_hip, turn_knee, K_new = two_bone_ik(X[hip], X[knee], X[ankle], target)
+        world_rot[b[hip]] = to_world(turn_hip) @ world_rot[b[hip]]
+        world_rot[b[knee]] = to_world(turn_knee @ turn_hip) @ world_rot[b[knee]]
+        if toe_target is not None:  # the foot as it was in the world, turned to point at the toe's target
+            A_new = K_new + np.einsum("tij,tj->ti", turn_knee @ turn_hip, X[ankle] - X[knee])
+            turn = to_world(rotation_between(X[toe] - X[ankle], toe_target - A_new))
+            world_rot[b[ankle]] = turn @ world_rot[b[ankle]]
+            world_rot[b[toe]] = _flat_toes(char, b[toe], turn @ world_rot[b[toe]], contacts[:, 2 * (toe - 10) + 1],
+                                           frame, fade)
+    return world_rot
+
+
+def _flat_toes(char: Character, node: int, world: np.ndarray, held: np.ndarray, frame, fade: int) -> np.ndarray:
+    """The toes' world rotations (T, 3, 3) bent back, while the ball of the foot is held, to
+    point no further down than at rest (they bend as the heel lifts, rather than dig into the
+    floor), eased in and out over `fade` frames."""
+    from bridge.editing.clean import eased
+    from bridge.rotations import matrix_to_axis_angle
+
+    kids = [c for c in char.joints if char.parent.get(c) == node]
+    p = char.parent.get(node)
+    end = char.world[kids[0]][:3, 3] if kids else 2 * char.world[node][:3, 3] - char.world[p][:3, 3]
+    along = char.rotation[node].T @ (end - char.world[node][:3, 3])  # the toes' direction, their own axes
+    rest = frame.T @ (end - char.world[node][:3, 3])
+    lowest = rest[1] / np.linalg.norm(rest)  # the sine of their rest pitch, in the character's axes
+    d = np.einsum("tij,j->ti", world, along) @ frame  # now, in the character's axes
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    flat = d * [1.0, 0.0, 1.0]
+    n = np.linalg.norm(flat, axis=-1, keepdims=True)
+    want = flat / np.maximum(n, 1e-12) * np.sqrt(1 - lowest**2) + [0.0, lowest, 0.0]
+    weight = eased(held, fade) * ((d[:, 1] < lowest) & (n[:, 0] > 1e-6))
+    turn = matrix_to_axis_angle(rotation_between(d, want)) * weight[:, None]
+    return frame @ axis_angle_to_matrix(turn) @ frame.T @ world
+
+
 def retarget(motion: Motion, char: Character):
     """({node: local rotations (T, 3, 3)} for every skin joint, the hips' node, its local
     translations (T, 3), and a sentence on the mapping), as the module docstring describes."""
     from bridge.editing.quality import floor_height
+    from bridge.motion import change_frame
 
     smap = character_map(char)
-    if char.faces_minus_z:  # turn the motion to face the character's way
-        from bridge.motion import change_frame
-
-        motion = change_frame(motion, np.diag([-1.0, 1.0, -1.0]))
     b = {j: char.joints[k] for j, k in smap.bones.items()}
+    frame = _frame(char, b)
+    turned = change_frame(motion, frame) if not np.allclose(frame, np.eye(3)) else motion
     spread, next_in_chain = {}, {}
     if smap.spine:  # SMPL's spine joints spread over the character's own chain
         chain = [char.joints[k] for k in smap.spine]
         inner = chain[1:-1]
         spread = {node: (3, 6, 9)[min(2, i * 3 // max(len(inner), 1))] for i, node in enumerate(inner)}
         next_in_chain = dict(zip(chain[:-1], chain[1:]))
-    R = axis_angle_to_matrix(motion.poses)
-    G, P = forward_kinematics(R, motion.skeleton, motion.trans)
+    G = forward_kinematics(axis_angle_to_matrix(turned.poses), turned.skeleton, turned.trans)[0]
+    P = motion.joints()  # in SMPL's axes, for the hips' way and height
     rest_pos = {n: char.world[n][:3, 3] for n in char.joints}
-    smpl = motion.skeleton  # the rest the motion's rotations are relative to
+    smpl = turned.skeleton  # the rest the motion's rotations are relative to (SMPL's axes: the turn is in G)
     driven = {node: j for j, node in b.items()}
     driven.update(spread)
 
     def align(node, j):
-        """The smallest rotation taking the bone's rest direction onto SMPL's for joint j."""
+        """The smallest rotation taking the bone's rest direction onto SMPL's for joint j, in
+        the character's axes (so that a Z-up character's bones keep the roll a Y-up one's do),
+        after the turn into them."""
         kids = [c for c in char.joints if char.parent.get(c) == node]
         if j in _CHILD:
             child = next_in_chain.get(node, b.get(_CHILD[j]))
             child = child if child is not None else (kids[0] if kids else None)
             if child is not None and np.linalg.norm(rest_pos[child] - rest_pos[node]) > 1e-9:
-                return _min_rotation(rest_pos[child] - rest_pos[node], smpl[_CHILD[j]] - smpl[j])
+                return rotation_between((rest_pos[child] - rest_pos[node]) @ frame, smpl[_CHILD[j]] - smpl[j]) @ frame.T
         if j in _INCOMING and char.parent.get(node) is not None:
             p = char.parent[node]
             if np.linalg.norm(rest_pos[node] - char.world[p][:3, 3]) > 1e-9:
-                return _min_rotation(rest_pos[node] - char.world[p][:3, 3], smpl[j] - smpl[_INCOMING[j]])
-        return np.eye(3)
+                return rotation_between((rest_pos[node] - char.world[p][:3, 3]) @ frame,
+                                        smpl[j] - smpl[_INCOMING[j]]) @ frame.T
+        return frame.T
 
     T = motion.num_frames
-    world_rot, local = {}, {}
-    for node in sorted(char.joints, key=lambda n: _depth(char, n)):
-        p = char.parent.get(node)
-        parent_world = world_rot[p] if p in world_rot else np.broadcast_to(
-            char.rotation[p] if p is not None else np.eye(3), (T, 3, 3))
-        if node in driven:
-            j = driven[node]
-            world_rot[node] = G[:, j] @ (align(node, j) @ char.rotation[node])
-        else:
-            _, Rl, _ = _trs(char.doc["nodes"][node])
-            world_rot[node] = parent_world @ Rl
-        local[node] = np.swapaxes(parent_world, -1, -2) @ world_rot[node]
-    # 3. The hips.
+    order = sorted(char.joints, key=lambda n: _depth(char, n))
+    world_rot = {node: G[:, driven[node]] @ (align(node, driven[node]) @ char.rotation[node])
+                 for node in order if node in driven}
+
+    def local_of(world_rot):
+        """Local rotations of every skin joint: the driven ones' from their world rotations, the
+        others' as they are at rest relative to their parents."""
+        full, local = {}, {}
+        for node in order:
+            p = char.parent.get(node)
+            parent_world = full[p] if p in full else np.broadcast_to(
+                char.rotation[p] if p is not None else np.eye(3), (T, 3, 3))
+            full[node] = world_rot[node] if node in world_rot else parent_world @ _trs(char.doc["nodes"][node])[1]
+            local[node] = np.swapaxes(parent_world, -1, -2) @ full[node]
+        return local
+
+    # 3. The hips, in the character's axes: across its floor, and up from it.
     hips = b[0]
+    up = frame[:, 1]
+    floor = float((char.rest_points @ up).min())
     char_leg = sum(np.linalg.norm(rest_pos[b[c]] - rest_pos[b[a]]) for a, c in ((1, 4), (4, 7)))
     smpl_leg = sum(np.linalg.norm(motion.skeleton[c] - motion.skeleton[a]) for a, c in ((1, 4), (4, 7)))
     ratio = char_leg / smpl_leg
-    world_hips = np.empty((T, 3))
-    world_hips[:, [0, 2]] = rest_pos[hips][[0, 2]] + ratio * (P[:, 0, [0, 2]] - P[0, 0, [0, 2]])
-    world_hips[:, 1] = char.floor + ratio * (P[:, 0, 1] - floor_height(P))
-    hp = char.parent.get(hips)
-    M = char.world[hp] if hp is not None else np.eye(4)
-    translation = (np.c_[world_hips, np.ones(T)] @ np.linalg.inv(M).T)[:, :3]
+    across = ratio * (P[:, 0] - P[0, 0]) * [1.0, 0.0, 1.0]
+    height = floor + ratio * (P[:, 0, 1] - floor_height(P))
+    world_hips = rest_pos[hips] - (rest_pos[hips] @ up) * up + across @ frame.T + height[:, None] * up
+    # 4. The feet held where the motion's are down.
+    world_rot, world_hips = _hold_feet(motion, char, b, world_rot, local_of, hips, world_hips, frame, floor)
+    # 5. No part of the mesh below the floor: the hips raised wherever it would go through.
+    skins = _skins(char)
+    local = local_of(world_rot)
+    if skins:
+        from bridge.editing.clean import ground_lift
+
+        W = _pose(char, local, hips, _hips_translation(char, hips, world_hips), {j for s in skins for j in s[0]})
+        world_hips = world_hips + ground_lift(floor - _heights(skins, W, up), motion.fps)[:, None] * up
+    translation = _hips_translation(char, hips, world_hips)
     placed = sum(1 for n in char.joints if n in driven)
     note = f"{smap.describe()}; {placed} of the character's {len(char.joints)} joints animated"
     return local, hips, translation, note
+
+
+def _hips_translation(char: Character, hips: int, world_hips: np.ndarray) -> np.ndarray:
+    """The hips' local translations (T, 3) that put them at world_hips (T, 3)."""
+    hp = char.parent.get(hips)
+    M = char.world[hp] if hp is not None else np.eye(4)
+    return (np.c_[world_hips, np.ones(len(world_hips))] @ np.linalg.inv(M).T)[:, :3]
 
 
 def _depth(char: Character, node: int) -> int:

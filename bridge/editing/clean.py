@@ -35,12 +35,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from bridge.editing.quality import FEET, SOLE, floor_height
+from bridge.ik import rotation_between
 from bridge.motion import Motion
 from bridge.rotations import axis_angle_to_matrix, axis_angle_to_quat, matrix_to_axis_angle, quat_to_axis_angle
 from bridge.skeleton import NUM_JOINTS, PARENTS, forward_kinematics
 
 __all__ = ["CleanReport", "clean", "detect_contacts", "split_slides", "held_positions", "lock_feet", "reach_shift",
-           "two_bone_ik", "smooth", "roughness", "ROUGH"]
+           "two_bone_ik", "ground_lift", "eased", "smooth", "roughness", "ROUGH"]
 
 LEGS = ((1, 4, 7), (2, 5, 8))  # hip, knee, ankle
 # Contacts: (enter height, stay height, enter speed, stay speed) of a sole above the floor (m)
@@ -153,13 +154,14 @@ def smooth(m: Motion, seconds: float = 0.25) -> Motion:
     return replace(m, poses=quat_to_axis_angle(q), trans=savgol_filter(m.trans, window, 3, axis=0, mode="interp"))
 
 
-def _min_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(T, 3, 3) smallest rotations taking directions a (T, 3) onto b (T, 3)."""
-    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
-    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
-    axis = np.cross(a, b)
-    s, c = np.linalg.norm(axis, axis=-1), (a * b).sum(-1)
-    return axis_angle_to_matrix(axis / np.maximum(s, 1e-300)[:, None] * np.arctan2(s, c)[:, None])
+def eased(on: np.ndarray, fade: int) -> np.ndarray:
+    """Weights (T,) of a mask's runs: 1 inside, eased in over a run's first `fade` frames and
+    out over its last (smoothstep), 0 outside."""
+    w = np.zeros(len(on))
+    for a, b in _runs(on):
+        x = np.clip(np.minimum(np.arange(1, b - a + 1), np.arange(b - a, 0, -1)) / (fade + 1), 0, 1)
+        w[a:b] = x * x * (3 - 2 * x)
+    return w
 
 
 def held_positions(J: np.ndarray, on: np.ndarray, height: float, fade: int, carried=None) -> np.ndarray:
@@ -191,10 +193,8 @@ def held_positions(J: np.ndarray, on: np.ndarray, height: float, fade: int, carr
     out = J.copy()
     for k in (0, 2):
         out[:, k] += np.interp(np.arange(T), known, offset[known, k])
-    for a, b in runs:
-        x = np.clip(np.minimum(np.arange(1, b - a + 1), np.arange(b - a, 0, -1)) / (fade + 1), 0, 1)
-        out[a:b, 1] += offset[a:b, 1] * x * x * (3 - 2 * x)
-    out[~on, 1] += np.nan_to_num(offset[~on, 1])
+    out[:, 1] += np.nan_to_num(offset[:, 1]) * np.where(on, eased(on, fade), 0.0)
+    out[~on, 1] += np.nan_to_num(offset[~on, 1])  # carried, as it is
     for (_, b), (a, _) in zip(runs[:-1], runs[1:]):
         extra = np.linalg.norm(offset[a, [0, 2]] - offset[b - 1, [0, 2]])
         out[b:a, 1] += min(LIFT, extra) * np.sin(np.pi * np.arange(1, a - b + 1) / (a - b + 1))
@@ -261,7 +261,7 @@ def lock_feet(m: Motion, contacts: np.ndarray, *, sole=SOLE) -> Motion:
         G_hip = turn_hip @ G[:, hip]
         G_knee = turn_knee @ turn_hip @ G[:, knee]
         A_new = K_new + np.einsum("tij,j->ti", G_knee, rest[ankle] - rest[knee])
-        G_ankle = _min_rotation(J[:, toe] - J[:, ankle], toe_target - A_new) @ G[:, ankle]
+        G_ankle = rotation_between(J[:, toe] - J[:, ankle], toe_target - A_new) @ G[:, ankle]
         parent = G[:, PARENTS[hip]]
         poses[:, hip] = matrix_to_axis_angle(np.swapaxes(parent, -1, -2) @ G_hip)
         poses[:, knee] = matrix_to_axis_angle(np.swapaxes(G_hip, -1, -2) @ G_knee)
@@ -299,8 +299,8 @@ def two_bone_ik(H: np.ndarray, K: np.ndarray, A: np.ndarray, target: np.ndarray)
     v = bend / np.linalg.norm(bend, axis=-1, keepdims=True)
     cos_hip = np.clip((a * a + d * d - b * b) / (2 * a * d), -1, 1)
     K_new = H + a[:, None] * (cos_hip[:, None] * u + np.sqrt(1 - cos_hip**2)[:, None] * v)
-    turn_hip = _min_rotation(K - H, K_new - H)
-    turn_knee = _min_rotation(np.einsum("tij,tj->ti", turn_hip, A - K), target - K_new)
+    turn_hip = rotation_between(K - H, K_new - H)
+    turn_knee = rotation_between(np.einsum("tij,tj->ti", turn_hip, A - K), target - K_new)
     return turn_hip, turn_knee, K_new
 
 
@@ -327,16 +327,21 @@ class CleanReport:
                 + (f"; raised up to {1000 * self.raised:.0f} mm above the floor" if self.raised > 5e-4 else ""))
 
 
-def _raise(m: Motion, lowest) -> tuple[Motion, float]:
-    """The body raised, where its lowest point is below the floor, by that depth (eased over
-    0.1 s on either side, never less than the depth)."""
+def ground_lift(depth: np.ndarray, fps: float) -> np.ndarray:
+    """How far (T,) to raise a body whose lowest point is `depth` (T,) below the floor (<= 0
+    where it is not): that depth, eased over 0.1 s on either side, never less."""
     from scipy.ndimage import gaussian_filter1d, maximum_filter1d
 
-    depth = np.maximum(-np.asarray(lowest(m), dtype=np.float64), 0.0)
+    depth = np.maximum(np.asarray(depth, dtype=np.float64), 0.0)
     if depth.max() <= 0:
-        return m, 0.0
-    n = max(1, round(0.1 * m.fps))
-    up = np.maximum(gaussian_filter1d(maximum_filter1d(depth, 2 * n + 1), n / 2, mode="nearest"), depth)
+        return depth
+    n = max(1, round(0.1 * fps))
+    return np.maximum(gaussian_filter1d(maximum_filter1d(depth, 2 * n + 1), n / 2, mode="nearest"), depth)
+
+
+def _raise(m: Motion, lowest) -> tuple[Motion, float]:
+    """The body raised where its lowest point is below the floor (ground_lift)."""
+    up = ground_lift(-np.asarray(lowest(m), dtype=np.float64), m.fps)
     return replace(m, trans=m.trans + up[:, None] * [0.0, 1.0, 0.0]), float(up.max())
 
 

@@ -16,13 +16,21 @@ MIXAMO = {0: "Hips", 1: "LeftUpLeg", 2: "RightUpLeg", 3: "Spine", 4: "LeftLeg", 
 
 
 def mixamo_character(path, *, prefix="mixamorig:", a_pose_degrees=40.0, scale=1.1, roll_seed=0, centimetres=True,
-                     fingers=0):
+                     fingers=0, legs=(1.0, 1.0), z_up=False):
     """Write a Mixamo-named character: SMPL's skeleton `scale`d, the arms lowered into an A-pose,
     every bone rolled about itself by a random angle (its rest rotation), under an Armature node
     of scale 0.01 with the skeleton in centimetres (as Mixamo's exports are), and a box per bone
-    skinned to it; `fingers` chains of 3 bones under each hand, which no SMPL joint drives.
-    Returns the joints' rest world positions (22, 3), metres."""
+    skinned to it; `fingers` chains of 3 bones under each hand, which no SMPL joint drives;
+    `legs`: the thighs' and shins' lengths scaled by these beyond `scale` (other proportions);
+    `z_up`: the Armature turned a quarter about X, so that the character stands on +Z (a
+    Blender rig exported without its axis conversion). Returns the joints' rest world
+    positions (22, 3), metres, before that turn."""
     P = NEUTRAL_REST_JOINTS[:22] * scale
+    for hip, knee, ankle, toe in ((1, 4, 7, 10), (2, 5, 8, 11)):
+        shin, foot = P[ankle] - P[knee], P[toe] - P[ankle]
+        P[knee] = P[hip] + legs[0] * (P[knee] - P[hip])
+        P[ankle] = P[knee] + legs[1] * shin
+        P[toe] = P[ankle] + foot
     for side, chain in ((1, (16, 18, 20)), (-1, (17, 19, 21))):
         turn = axis_angle_to_matrix(np.array([0.0, 0.0, -side * np.radians(a_pose_degrees)]))
         for j in chain[1:]:
@@ -35,6 +43,8 @@ def mixamo_character(path, *, prefix="mixamorig:", a_pose_degrees=40.0, scale=1.
         W.append(axis_angle_to_matrix(d / np.linalg.norm(d) * rng.uniform(-1.0, 1.0)))
     unit = 100.0 if centimetres else 1.0
     nodes = [{"name": "Armature", "scale": [1 / unit] * 3, "children": [1]}]  # node j + 1 is joint j
+    if z_up:
+        nodes[0]["rotation"] = [float(np.sin(np.pi / 4)), 0.0, 0.0, float(np.cos(np.pi / 4))]
     for j in range(22):
         p = PARENTS[j]
         Wp = W[p] if p >= 0 else np.eye(3)
@@ -74,6 +84,8 @@ def mixamo_character(path, *, prefix="mixamorig:", a_pose_degrees=40.0, scale=1.
         joints4 += [[j, 0, 0, 0]] * 8
         weights4 += [[1.0, 0, 0, 0]] * 8
     verts = np.array(verts)
+    if z_up:  # the mesh stands on Z with its skeleton
+        verts = verts @ axis_angle_to_matrix(np.array([np.pi / 2, 0.0, 0.0])).T
     buf = _Buffer()
     attributes = {"POSITION": buf.add(verts.astype(np.float32), "VEC3", FLOAT, 34962, bounds=True),
                   "JOINTS_0": buf.add(np.array(joints4, np.uint8), "VEC4", UBYTE, 34962),
@@ -82,6 +94,8 @@ def mixamo_character(path, *, prefix="mixamorig:", a_pose_degrees=40.0, scale=1.
     skin_joints = list(range(1, len(nodes)))
     # inverse bind matrices: each joint's rest world matrix (the Armature's scale included), inverted
     world = {0: np.diag([1 / unit] * 3 + [1.0])}
+    if z_up:
+        world[0][:3, :3] = axis_angle_to_matrix(np.array([np.pi / 2, 0.0, 0.0])) / unit
     parent = {c: i for i, n in enumerate(nodes) for c in n.get("children", [])}
     for i in range(1, len(nodes)):
         n = nodes[i]
@@ -138,6 +152,23 @@ def evaluate(doc: dict, binary: bytes, animation: int, frame: int) -> dict:
     for i in range(len(nodes)):
         resolve(i)
     return world
+
+
+def skinned_vertices(doc: dict, binary: bytes, world: dict) -> np.ndarray:
+    """The first mesh's vertices (V, 3) posed by its skin with node world matrices `world`
+    (:func:`evaluate`'s), by glTF's rule: joint world matrix times inverse bind matrix."""
+    from avatar.export.gltf import accessor
+
+    node = next(n for n in doc["nodes"] if "skin" in n)
+    prim = doc["meshes"][node["mesh"]]["primitives"][0]
+    skin = doc["skins"][node["skin"]]
+    ibm = accessor(doc, binary, skin["inverseBindMatrices"]).reshape(-1, 4, 4).transpose(0, 2, 1)
+    mats = np.stack([world[j] for j in skin["joints"]]) @ ibm
+    v = accessor(doc, binary, prim["attributes"]["POSITION"]).astype(np.float64)
+    idx = accessor(doc, binary, prim["attributes"]["JOINTS_0"]).astype(np.int64)
+    w = accessor(doc, binary, prim["attributes"]["WEIGHTS_0"]).astype(np.float64)
+    M = np.einsum("vk,vkrc->vrc", w, mats[idx])
+    return np.einsum("vrc,vc->vr", M[:, :3, :3], v) + M[:, :3, 3]
 
 
 # the limb bones whose directions the retargeting tests and benchmark compare: SMPL joint pairs

@@ -329,3 +329,47 @@ def test_a_gltf_with_external_buffer_and_image_is_read_and_written_as_one_glb(tm
     assert main(["convert", str(tmp_path / "m.npz"), str(tmp_path / "p.glb"), "--character", str(tmp_path / "char.gltf")]) == 2
     err = capsys.readouterr().err
     assert "char.gltf" in err and "char data.bin" in err
+
+
+@pytest.mark.parametrize("z_up", [False, True])
+def test_feet_stay_where_the_motion_plants_them_on_other_legs_and_on_z(tmp_path, z_up):
+    """A motion whose feet are planted (a sliding march, cleaned) onto a character with longer
+    thighs and shorter shins, standing on Y or on Z: its ankles hold still on its own floor
+    while the motion's do, and its mesh never goes through that floor."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parents[1] / "bridge"))
+    from test_clean import march
+
+    from avatar.export.character import motion_contacts
+    from bridge.editing.clean import _runs, clean
+    from bridge.rotations import axis_angle_to_matrix
+    from characters import skinned_vertices
+
+    m = clean(march(drift=0.05))[0]
+    mixamo_character(tmp_path / "c.glb", legs=(1.25, 0.85), z_up=z_up)
+    char = load_character(tmp_path / "c.glb")
+    save_on_character([("march", m)], char, tmp_path / "out.glb")
+    doc, binary = read_glb(tmp_path / "out.glb")
+    up = np.array([0.0, 0.0, 1.0]) if z_up else np.array([0.0, 1.0, 0.0])
+    floor = (char.rest_points @ up).min()
+    W = [evaluate(doc, binary, 0, t) for t in range(m.num_frames)]
+    contacts = motion_contacts(m)
+    fade = round(0.15 * m.fps) + 1
+    checked = 0
+    for k, node in ((0, 8), (2, 9)):  # the ankles: joint j is node j + 1
+        A = np.array([w[node][:3, 3] for w in W])
+        for a, b in _runs(contacts[:, k]):
+            if b - a <= 2 * fade:
+                continue
+            flat = A[a + fade:b - fade] - np.outer(A[a + fade:b - fade] @ up, up)
+            assert np.linalg.norm(flat - flat.mean(0), axis=-1).max() < 0.002
+            np.testing.assert_allclose(A[a + fade:b - fade] @ up - floor, char.world[node][:3, 3] @ up - floor, atol=0.005)
+            checked += 1
+    assert checked >= 3
+    lowest = min((skinned_vertices(doc, binary, w) @ up).min() for w in W)
+    assert lowest >= floor - 1e-4
+    J = m.joints() @ (axis_angle_to_matrix(np.array([np.pi / 2, 0.0, 0.0])).T if z_up else np.eye(3))
+    err = limb_errors(doc, binary, J)
+    assert np.mean(err) <= 3.0  # the legs bend to the character's own proportions; the rest as the motion's
