@@ -49,19 +49,26 @@ CAPTION_HEIGHT = 0.7  # metres at most: a figure's number on a stage of several;
 
 @dataclass
 class Clip:
-    """One motion, posed for the browser: per frame each joint's world rotation (w, x, y, z)
-    and position, and the SMPL translation on the viewer's body (for the avatar view)."""
+    """One motion, posed for the browser: per frame each bone's world rotation (w, x, y, z) and
+    position (the body's 24 joints, or a --character's skin joints), and the SMPL translation
+    on the viewer's body (for the avatar view)."""
 
     name: str
     motion: Motion
-    wxyz: np.ndarray  # (T, 24, 4)
-    positions: np.ndarray  # (T, 24, 3)
+    wxyz: np.ndarray  # (T, bones, 4)
+    positions: np.ndarray  # (T, bones, 3)
     trans: np.ndarray  # (T, 3)
+    root: int = 0  # the bone whose way the path draws
 
     @classmethod
-    def of(cls, name: str, motion: Motion, body: BodyModel) -> "Clip":
-        R = axis_angle_to_matrix(np.asarray(motion.poses, np.float64))
+    def of(cls, name: str, motion: Motion, body: BodyModel, character=None) -> "Clip":
         trans = body_trans(motion, body)
+        if character is not None:
+            from avatar.export.character import posed
+
+            R, P, root = posed(motion, character)
+            return cls(name, motion, matrix_to_quat(R), P, trans, root)
+        R = axis_angle_to_matrix(np.asarray(motion.poses, np.float64))
         G, P = forward_kinematics(R, body.arrays["rest_joints"].astype(np.float64), trans)
         return cls(name, motion, matrix_to_quat(G), P, trans)
 
@@ -80,9 +87,10 @@ class Entry:
     repetitions: int = 1
 
 
-def load_entries(paths, body: BodyModel, prepare=None, **options) -> list[Entry]:
+def load_entries(paths, body: BodyModel, prepare=None, character=None, **options) -> list[Entry]:
     """Read and pose every motion before a server starts: a bad file is a UserError here.
-    `prepare`: optional Motion -> Motion applied to each (cleaning)."""
+    `prepare`: optional Motion -> Motion applied to each (cleaning); `character`: a
+    :class:`avatar.export.character.Character` to pose instead of the body."""
     from bridge.formats import load_motion as read
 
     from bridge.formats import mdm_layout
@@ -97,14 +105,14 @@ def load_entries(paths, body: BodyModel, prepare=None, **options) -> list[Entry]
         layout = mdm_layout(p)
         if layout is None:
             m = load_motion(p, rest_joints=rest, **options)
-            entries.append(Entry(Path(p), {(0, 0): Clip.of(m.text or Path(p).stem, m, body)}))
+            entries.append(Entry(Path(p), {(0, 0): Clip.of(m.text or Path(p).stem, m, body, character)}))
             continue
         samples, reps, prompts = layout
         clips = {}
         for r in range(reps):
             for s in range(samples):
                 m = load_motion(p, sample=s, repetition=r, rest_joints=rest, **options)
-                clips[(s, r)] = Clip.of(f"{m.text} (sample {s}, repetition {r})", m, body)
+                clips[(s, r)] = Clip.of(f"{m.text} (sample {s}, repetition {r})", m, body, character)
         entries.append(Entry(Path(p), clips, samples, reps))
     return entries
 
@@ -168,8 +176,9 @@ class Viewer:
     avatar view and the videos (the default avatar, or a fitted one), or is a function that
     makes it, called the first time it is needed (the page opens without waiting for it)."""
 
-    def __init__(self, entries: list[Entry], body: BodyModel, avatar, server):
+    def __init__(self, entries: list[Entry], body: BodyModel, avatar, server, character=None):
         self.entries, self.body, self._avatar, self.server = entries, body, avatar, server
+        self.character = character
         self.frame, self.playing, self.lock = 0, True, threading.Lock()
         self.figures = []  # (clip, [mesh handles, then the path's and caption's], offset)
         # skinned meshes by (figure number, segmented?), hidden when not on stage and reused:
@@ -182,6 +191,14 @@ class Viewer:
         self.stop = threading.Event()
         self._meshes = _segment_meshes(body)
         self._crowd = None  # made when a crowd is first on stage
+        self._bones = np.tile([1.0, 0, 0, 0], (24, 1)), body.arrays["rest_joints"]  # the skin's rest, viser's way
+        if character is not None:  # the character's own skinned mesh, in one colour, on stage at any count
+            from avatar.export.character import display
+
+            v, f, w, R, P, colour = display(character)
+            self._meshes = self._crowd = [("character", v.astype(np.float32), f, w.astype(np.float32),
+                                           tuple(int(round(255 * c)) for c in colour))]
+            self._bones = matrix_to_quat(R), P
         self._hidden = False
         sc = server.scene
         sc.set_up_direction("+y")
@@ -193,8 +210,9 @@ class Viewer:
         # the floor under the feet: the lowest ankle of the first figure's first frame, less the
         # body's ankle height at rest
         first = entries[0].clips[next(iter(entries[0].clips))]
-        self.floor_y = float(first.positions[:, [7, 8], 1].min() + body.arrays["v_template"][:, 1].min()
-                             - body.arrays["rest_joints"][[7, 8], 1].min())
+        self.floor_y = 0.0 if character is not None else float(
+            first.positions[:, [7, 8], 1].min() + body.arrays["v_template"][:, 1].min()
+            - body.arrays["rest_joints"][[7, 8], 1].min())
         widest = sum(len(e.clips) for e in entries) * SPACING + 6.0  # every sample side by side
         sc.add_grid("/floor", width=max(20.0, widest), height=20, plane="xz", cell_size=0.5, section_size=1.0,
                     position=(0.0, self.floor_y, 0.0))
@@ -236,10 +254,9 @@ class Viewer:
                 h.remove()
         self.figures = []
         clips = self.selection()
-        rest = self.body.arrays["rest_joints"]
         # every mesh costs 48 bone messages a frame, every triangle a software WebGL's time: with
         # many figures on stage, one lighter mesh each
-        segmented = len(clips) <= SEGMENTED_UP_TO
+        segmented = len(clips) <= SEGMENTED_UP_TO or self.character is not None
         if not segmented and self._crowd is None:
             self._crowd = _crowd_mesh(self.body)
         meshes = self._meshes if segmented else [self._crowd]
@@ -249,13 +266,13 @@ class Viewer:
             if handles is None:
                 handles = self._pool[(k, segmented)] = [sc.add_mesh_skinned(
                     f"/figure{k}/{'segments' if segmented else 'whole'}/{name}", v, f,
-                    bone_wxyzs=np.tile([1.0, 0, 0, 0], (24, 1)), bone_positions=rest, skin_weights=w, color=colour)
+                    bone_wxyzs=self._bones[0], bone_positions=self._bones[1], skin_weights=w, color=colour)
                     for name, v, f, w, colour in meshes]
             for h in handles:
                 h.position = (dx, 0.0, 0.0)
                 h.visible = True
             handles = list(handles)
-            path = clip.positions[:, 0].copy()
+            path = clip.positions[:, clip.root].copy()
             path[:, 1] = self.floor_y + 0.01
             if len(path) > 1:
                 handles.append(sc.add_spline_catmull_rom(f"/figure{k}/path", path, thickness=0.01,
@@ -370,7 +387,7 @@ class Viewer:
         """(look-at point, camera position) for a preset: front and side frame every figure at
         the current frame; follow stands behind-front of the first figure's root."""
         clips = self.figures if preset != "follow" else self.figures[:1]
-        centre = np.mean([c.positions[min(self.frame, c.num_frames - 1), 0] + [dx, 0, 0] for c, _, dx in clips], 0)
+        centre = np.mean([c.positions[min(self.frame, c.num_frames - 1), c.root] + [dx, 0, 0] for c, _, dx in clips], 0)
         dist = _distance(len(clips))
         if preset == "front" and len(clips) > SEGMENTED_UP_TO:
             # a long row: look right of its middle, so that it stands clear of the panel on the right
@@ -505,15 +522,15 @@ def check_port(host: str, port: int) -> None:
 
 
 def serve(paths, *, avatar, body: BodyModel, host: str = "127.0.0.1", port: int = 8080, ready=None,
-          prepare=None, **options) -> None:
-    """Load the motions (each through `prepare`, a Motion -> Motion, when given), start the
-    server, print its URL and serve until Ctrl-C."""
+          prepare=None, character=None, **options) -> None:
+    """Load the motions (each through `prepare`, a Motion -> Motion, when given; posed on
+    `character` when given), start the server, print its URL and serve until Ctrl-C."""
     import viser
 
-    entries = load_entries(paths, body, prepare=prepare, **options)
+    entries = load_entries(paths, body, prepare=prepare, character=character, **options)
     check_port(host, port)
     server = viser.ViserServer(host=host, port=port, verbose=False)
-    viewer = Viewer(entries, body, avatar, server)
+    viewer = Viewer(entries, body, avatar, server, character)
     print(f"motion2avatar view: http://{host}:{port} (Ctrl-C to stop)", flush=True)
     if ready is not None:
         ready(viewer)

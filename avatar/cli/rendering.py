@@ -68,6 +68,9 @@ def add_verbs(verbs) -> None:
     view.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1: this machine only)")
     view.add_argument("--port", type=int, default=8080, help="port (default 8080)")
     view.add_argument("--gaussians", type=int, help="Gaussians on the default avatar (default 30000)")
+    view.add_argument("--character", metavar="CHAR.glb|CHAR.gltf|CHAR.vrm|CHAR.fbx",
+                      help="show your own rigged humanoid's skinned mesh (in one colour, no textures) animated by "
+                           "each motion, as convert --character writes it; 'Avatar view' still shows the avatar")
     opt.reading_options(view)
     opt.clean_option(view)
     view.set_defaults(run=cmd_view, size=512)
@@ -179,7 +182,12 @@ def cmd_view(args) -> int:
     else:
         avatar = opt.avatar(args)
         body = avatar.body
-    serve(args.inputs, avatar=avatar, body=body, host=args.host, port=args.port,
+    character = None
+    if args.character:
+        from avatar.export.character import load_character
+
+        character = load_character(args.character)
+    serve(args.inputs, avatar=avatar, body=body, host=args.host, port=args.port, character=character,
           prepare=(lambda m: opt.cleaned(m, body)) if args.clean else None, **opt.load_options(args))
     return 0
 

@@ -580,3 +580,64 @@ def save_on_character(motions: list[tuple[str, Motion]], char: Character, out, i
     with atomic_output(out, [*inputs, str(char.path)]) as tmp:
         tmp.write_bytes(glb_bytes(doc, b"".join(buf.parts)))
     return out
+
+
+def display(char: Character):
+    """The character as a viewer draws it, in its own axes (Y up, facing +Z) with its floor at
+    0: (vertices (V, 3), faces (F, 3), skin weights (V, J) over its skin's joints, the joints'
+    rest rotations (J, 3, 3) and positions (J, 3), an RGB colour in [0, 1]), from the meshes its
+    first skin deforms (their textures are not drawn)."""
+    b = {j: char.joints[k] for j, k in character_map(char).bones.items()}
+    frame = _frame(char, b)
+    floor = float((char.rest_points @ frame[:, 1]).min())
+    doc, binary = char.doc, char.binary
+    verts, faces, weights, colour = [], [], [], None
+    index = {n: k for k, n in enumerate(char.joints)}
+    for node in doc["nodes"]:
+        if "mesh" not in node or node.get("skin") != 0:
+            continue
+        skin = doc["skins"][0]
+        ibm = (accessor(doc, binary, skin["inverseBindMatrices"]).reshape(-1, 4, 4).transpose(0, 2, 1)
+               if "inverseBindMatrices" in skin else np.tile(np.eye(4), (len(skin["joints"]), 1, 1)))
+        mats = np.stack([char.world[j] for j in skin["joints"]]) @ ibm
+        for prim in doc["meshes"][node["mesh"]]["primitives"]:
+            attrs = prim.get("attributes", {})
+            if prim.get("mode", 4) != 4 or not all(k in attrs for k in ("POSITION", "JOINTS_0", "WEIGHTS_0")):
+                continue
+            v = accessor(doc, binary, attrs["POSITION"]).astype(np.float64)
+            idx = accessor(doc, binary, attrs["JOINTS_0"]).astype(np.int64)
+            w = accessor(doc, binary, attrs["WEIGHTS_0"])
+            w = w / np.iinfo(w.dtype).max if np.issubdtype(w.dtype, np.integer) else w.astype(np.float64)
+            w = w / np.maximum(w.sum(1, keepdims=True), 1e-12)
+            M = np.einsum("vk,vkrc->vrc", w, mats[idx])
+            rest = np.einsum("vrc,vc->vr", M[:, :3, :3], v) + M[:, :3, 3]
+            f = (accessor(doc, binary, prim["indices"]).reshape(-1, 3) if "indices" in prim
+                 else np.arange(len(v)).reshape(-1, 3))
+            dense = np.zeros((len(v), len(char.joints)))
+            np.add.at(dense, (np.arange(len(v))[:, None], [[index[skin["joints"][i]] for i in row] for row in idx]), w)
+            faces.append(f.astype(np.int64) + sum(len(x) for x in verts))
+            verts.append(rest @ frame - [0.0, floor, 0.0])
+            weights.append(dense)
+            if colour is None and "material" in prim:
+                pbr = doc.get("materials", [])[prim["material"]].get("pbrMetallicRoughness", {})
+                colour = tuple(pbr.get("baseColorFactor", (0.7, 0.7, 0.7, 1.0))[:3])
+    if not verts:
+        raise UsageError(f"--character {char.path}: has no mesh its skin deforms, nothing to show")
+    rotations = np.stack([frame.T @ char.rotation[n] for n in char.joints])
+    positions = np.stack([char.world[n][:3, 3] @ frame for n in char.joints]) - [0.0, floor, 0.0]
+    return (np.concatenate(verts), np.concatenate(faces), np.concatenate(weights), rotations, positions,
+            colour or (0.7, 0.7, 0.7))
+
+
+def posed(motion: Motion, char: Character):
+    """The character's skin joints posed by the motion, as :func:`display` draws them: world
+    rotations (T, J, 3, 3) and positions (T, J, 3) in its own axes, its floor at 0, and the
+    index of its hips among them."""
+    local, hips, translation, _ = retarget(motion, char)
+    b = {j: char.joints[k] for j, k in character_map(char).bones.items()}
+    frame = _frame(char, b)
+    floor = float((char.rest_points @ frame[:, 1]).min())
+    W = _pose(char, local, hips, translation, char.joints)
+    M = np.stack([W[n] for n in char.joints], 1)  # (T, J, 4, 4)
+    R = M[..., :3, :3] / np.linalg.norm(M[..., :3, :3], axis=-2, keepdims=True)
+    return frame.T @ R, M[..., :3, 3] @ frame - [0.0, floor, 0.0], char.joints.index(hips)

@@ -411,3 +411,31 @@ def test_with_no_page_open_the_timeline_waits(tmp_path):
         viewer.stop.set()
     finally:
         server.stop()
+
+
+def test_a_character_in_the_viewer(tmp_path):
+    """`view --character`: the user's own character (here one standing on Z, as a Blender rig
+    exported without its axis conversion) drawn upright on the floor and animated by the
+    motion, in a real browser."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from characters import mixamo_character
+
+    mixamo_character(tmp_path / "char.glb", z_up=True)
+    with _view_in_browser(_results(tmp_path), "--character", str(tmp_path / "char.glb")) as (driver, proc):
+        deadline = time.time() + 90
+        while time.time() < deadline and _colourful(_figure(_shot(driver))) < 400:
+            time.sleep(0.5)
+        first = _shot(driver)
+        assert _colourful(_figure(first)) >= 400, "no character on the page"
+        rows = np.flatnonzero(((_figure(first).max(-1) - _figure(first).min(-1)) > 60).sum(1))
+        assert rows[-1] - rows[0] > 0.25 * first.shape[0]  # standing, taller than it is wide: not lying on Z
+        time.sleep(1.0)
+        assert np.abs(_figure(_shot(driver)) - _figure(first)).mean() > 0.05  # it moves
+        errors = [e["message"] for e in driver.get_log("browser") if e["level"] == "SEVERE"]
+        assert not errors, errors
+        if os.environ.get("M2A_CHARACTER_SCREENSHOT"):
+            import cv2
+
+            cv2.imwrite(os.environ["M2A_CHARACTER_SCREENSHOT"], first[..., ::-1])
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=10) == 0
