@@ -29,6 +29,21 @@ hard (issue #17):
   - both camera layouts: training cameras evenly spaced (1,3,5,7 of 8: `even`) and on one half
     of the ring (1-4: `half`, evaluated on 5-8).
 
+real (issue #32): what a real rig gives. The hard protocol's subject, light and poses, with
+  white Blinn-Phong highlights (REAL_SPECULAR) in every render, and a training copy of the
+  capture (`real_capture`) that has
+  - a colour response per camera (gain 0.85-1.15 and gamma 0.9-1.1 per channel) and sensor
+    noise (sigma 2/255), saved again as JPEG;
+  - masks off by 1-2 px at the boundary (eroded or dilated, per image), a hole in one mask in
+    eight and a blob beside the body in one in eight;
+  - the poses given to the fit off by about 3 degrees per joint, smoothly over time, the root
+    by about 1.5 cm and 1 degree;
+  - cameras off by about 0.3 degrees and 5 mm.
+  The fit is judged on exact renders: held-out views and frames of the clean capture (exact
+  poses, cameras and images) and unseen motion. `--protocol real` fits both the clean capture
+  ("real-clean") and its corrupted copy ("real") and prints `real_gap` lines, clean minus
+  corrupted, for every split.
+
 Prints JSON lines: per fit its wall time and it/s; per (protocol, layout, split) the metrics;
 then `gap` lines, easy minus hard for each split of the `even` layout.
 
@@ -51,7 +66,8 @@ SHARED = ROOT.parent / "shared" / "fixtures" / "mdm_humanml3d_results.npy"
 HARD_PHENOTYPE = {"gender": 0.1, "age": 0.6, "weight": 0.75, "height": 0.45, "muscle": 0.35, "proportions": 0.35}
 HARD_LIGHT, HARD_AMBIENT = (-0.75, 0.45, 0.35), 0.25
 LAYOUTS = {"even": ([0, 2, 4, 6], [1, 3, 5, 7]), "half": ([0, 1, 2, 3], [4, 5, 6, 7])}
-UNSEEN = {"easy": [(0, 0)], "hard": [(0, 0), (5, 1)]}  # MDM (sample, repetition)
+UNSEEN = {"easy": [(0, 0)], "hard": [(0, 0), (5, 1)], "real": [(0, 0), (5, 1)]}  # MDM (sample, repetition)
+REAL_SPECULAR = 0.35
 
 
 def hard_body(folder: Path):
@@ -77,8 +93,10 @@ def protocol_data(folder: Path, protocol: str, body):
     from avatar.demo import procedural_walk
     from bridge.formats import load_motion
 
-    hard = protocol == "hard"
+    hard = protocol in ("hard", "real")
     look = dict(light=HARD_LIGHT, ambient=HARD_AMBIENT, quality=90) if hard else {}
+    if protocol == "real":
+        look["specular"] = REAL_SPECULAR
     root = folder / protocol
     root.mkdir(parents=True, exist_ok=True)
     subject = root / "subject"
@@ -96,6 +114,78 @@ def protocol_data(folder: Path, protocol: str, body):
                 write_synthetic(out, m, size=512, frames=10, progress=False, body=body, **cams, **look)
             unseen.append(out)
     return subject, unseen
+
+
+def _smooth_noise(rng, shape, sigma_frames: float, scale: float) -> np.ndarray:
+    """Noise over frames (axis 0) low-passed by a Gaussian of `sigma_frames`, rescaled to a
+    standard deviation of `scale`: an error that drifts over time, as a per-frame fit's does."""
+    from scipy.ndimage import gaussian_filter1d
+
+    x = gaussian_filter1d(rng.normal(size=shape), sigma_frames, axis=0, mode="nearest")
+    return x * (scale / max(float(x.std()), 1e-12))
+
+
+def real_capture(clean: Path, out: Path, seed: int = 0) -> Path:
+    """A copy of the ZJU-layout capture `clean` with what a real rig gives (the module
+    docstring's list): colour per camera and noise, wrong masks, poses and cameras a little off.
+    Written once; the exact capture is left as it is, to judge on."""
+    import shutil
+
+    import cv2
+
+    from bridge.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+
+    if out.exists():
+        return out
+    rng = np.random.default_rng(seed)
+    tmp = out.with_name(out.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    shutil.copytree(clean, tmp)
+    annots = np.load(tmp / "annots.npy", allow_pickle=True).item()
+    cams = annots["cams"]
+    for c in range(len(cams["K"])):
+        gain, gamma = rng.uniform(0.85, 1.15, 3), rng.uniform(0.9, 1.1, 3)
+        for path in sorted((tmp / f"Camera_B{c + 1}").glob("*.jpg")):
+            rgb = cv2.cvtColor(cv2.imread(str(path)), cv2.COLOR_BGR2RGB).astype(np.float64) / 255
+            rgb = np.clip(gain * rgb**gamma + rng.normal(0, 2 / 255, rgb.shape), 0, 1)
+            cv2.imwrite(str(path), cv2.cvtColor((rgb * 255 + 0.5).astype(np.uint8), cv2.COLOR_RGB2BGR),
+                        [cv2.IMWRITE_JPEG_QUALITY, 90])
+        for path in sorted((tmp / "mask_cihp" / f"Camera_B{c + 1}").glob("*.png")):
+            m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+            k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * int(rng.integers(1, 3)) + 1,) * 2)
+            m = cv2.dilate(m, k) if rng.random() < 0.5 else cv2.erode(m, k)
+            ys, xs = np.nonzero(m)
+            if len(xs) and rng.random() < 1 / 8:  # a hole inside the body
+                i = rng.integers(len(xs))
+                cv2.ellipse(m, (int(xs[i]), int(ys[i])), (int(rng.integers(4, 10)), int(rng.integers(4, 10))),
+                            float(rng.uniform(0, 180)), 0, 360, 0, -1)
+            if len(xs) and rng.random() < 1 / 8:  # a blob beside it
+                i = rng.integers(len(xs))
+                cx, cy = int(xs[i] + rng.integers(-25, 26)), int(ys[i] + rng.integers(-25, 26))
+                cv2.ellipse(m, (cx, cy), (int(rng.integers(6, 16)), int(rng.integers(6, 16))),
+                            float(rng.uniform(0, 180)), 0, 360, 255, -1)
+            cv2.imwrite(str(path), m)
+        axis = rng.normal(size=3)
+        turn = axis_angle_to_matrix(axis / np.linalg.norm(axis) * np.radians(0.3))
+        move = rng.normal(size=3)
+        cams["R"][c] = turn @ np.asarray(cams["R"][c])
+        cams["T"][c] = np.asarray(cams["T"][c]) + (move / np.linalg.norm(move) * 5.0).reshape(-1, 1)  # mm
+    np.save(tmp / "annots.npy", annots, allow_pickle=True)
+    params = sorted((tmp / "params").glob("*.npy"), key=lambda p: int(p.stem))
+    T = len(params)
+    joints = _smooth_noise(rng, (T, 23, 3), 5.0, np.radians(3.0) / np.sqrt(3))  # about 3 degrees a joint
+    root_turn = _smooth_noise(rng, (T, 3), 5.0, np.radians(1.0) / np.sqrt(3))
+    root_move = _smooth_noise(rng, (T, 3), 5.0, 0.015 / np.sqrt(3))
+    for t, path in enumerate(params):
+        p = np.load(path, allow_pickle=True).item()
+        poses = p["poses"].reshape(24, 3).copy()
+        poses[1:] += joints[t]
+        p["poses"] = poses.reshape(1, 72)
+        p["Rh"] = matrix_to_axis_angle(axis_angle_to_matrix(root_turn[t]) @ axis_angle_to_matrix(p["Rh"][0]))[None]
+        p["Th"] = p["Th"] + root_move[t]
+        np.save(path, p, allow_pickle=True)
+    tmp.rename(out)
+    return out
 
 
 def synthetic_split(folder, body):
@@ -116,7 +206,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", help="keep captures and fitted avatars here and reuse the captures (default: a "
                                    "temporary folder)")
-    ap.add_argument("--protocol", nargs="+", default=["easy", "hard"], choices=["easy", "hard"])
+    ap.add_argument("--protocol", nargs="+", default=["easy", "hard"], choices=["easy", "hard", "real"])
     ap.add_argument("--layout", nargs="+", default=["even", "half"], choices=list(LAYOUTS),
                     help="hard protocol's camera layouts (easy: even only)")
     ap.add_argument("--model", nargs="+", default=["lean"])
@@ -144,26 +234,31 @@ def main():
         folder.mkdir(exist_ok=True)
         results = {}
         for protocol in args.protocol:
-            body, source = hard_body(folder) if protocol == "hard" else (BodyModel.default(), "default")
+            body, source = hard_body(folder) if protocol in ("hard", "real") else (BodyModel.default(), "default")
             t = time.perf_counter()
             subject, unseen = protocol_data(folder, protocol, body)
             print(json.dumps({"bench": "fit_data", "protocol": protocol, "synth_s": round(time.perf_counter() - t, 1)}),
                   flush=True)
             pelvis = body.arrays["rest_joints"][0]
-            for layout in (args.layout if protocol == "hard" else ["even"]):
+            # the real protocol fits the exact capture and its corrupted copy, judged alike
+            variants = [("real-clean", subject), ("real", real_capture(subject, folder / "real" / "subject_real"))] \
+                if protocol == "real" else [(protocol, subject)]
+            for (variant, source_root), layout in ((v, lay) for v in variants
+                                                   for lay in (args.layout if protocol == "hard" else ["even"])):
                 train_cams, test_cams = LAYOUTS[layout]
-                train = load_zju(subject, pelvis=pelvis, cameras=train_cams[:args.train_cams], frames=list(range(30)))
+                train = load_zju(source_root, pelvis=pelvis, cameras=train_cams[:args.train_cams],
+                                 frames=list(range(30)))
                 splits = {"held-out views": load_zju(subject, pelvis=pelvis, cameras=test_cams, frames=list(range(0, 30, 3))),
                           "held-out frames": load_zju(subject, pelvis=pelvis, cameras=test_cams, frames=list(range(30, 40)))}
                 for u in unseen:
                     splits[f"unseen motion {u.name[7:]}"] = load_zju(u, pelvis=pelvis,
-                                                                     cameras=None if protocol == "hard" else test_cams)
+                                                                     cameras=None if protocol != "easy" else test_cams)
                 for kind in args.model:
-                    name = "_".join(x for x in (protocol, layout, f"{args.train_cams}cam", kind, args.tag) if x)
+                    name = "_".join(x for x in (variant, layout, f"{args.train_cams}cam", kind, args.tag) if x)
                     timings = {}
                     t0 = time.perf_counter()
                     out = folder / f"{name}.pt"
-                    common = {"protocol": protocol, "layout": layout, "train_cams": args.train_cams, "model": kind,
+                    common = {"protocol": variant, "layout": layout, "train_cams": args.train_cams, "model": kind,
                               "tag": args.tag}
                     if args.reuse and out.exists():
                         model = load_avatar(out, body)
@@ -183,14 +278,14 @@ def main():
                     unseen_all = []
                     for split, ds in splits.items():
                         r = evaluate(model, ds, frame_latent=None)
-                        results[(protocol, layout, kind, split)] = r
+                        results[(variant, layout, kind, split)] = r
                         if split.startswith("unseen"):
                             unseen_all.append(r)
                         print(json.dumps({"bench": "fit_eval", **common, "split": split, **r}), flush=True)
                     if unseen_all:
                         mean = {k: round(float(np.mean([r[k] for r in unseen_all])), 3)
                                 for k in ("psnr_masked", "ssim_masked")}
-                        results[(protocol, layout, kind, "unseen motion")] = mean
+                        results[(variant, layout, kind, "unseen motion")] = mean
                         print(json.dumps({"bench": "fit_eval", **common, "split": "unseen motion (mean)", **mean}),
                               flush=True)
         for kind in args.model:
@@ -199,6 +294,11 @@ def main():
                 if easy and hard:
                     print(json.dumps({"bench": "gap", "model": kind, "split": split, "easy_minus_hard_psnr_masked":
                                       round(easy["psnr_masked"] - hard["psnr_masked"], 2)}), flush=True)
+                clean, real = results.get(("real-clean", "even", kind, split)), results.get(("real", "even", kind, split))
+                if clean and real:
+                    print(json.dumps({"bench": "real_gap", "model": kind, "split": split,
+                                      "clean_minus_real_psnr_masked": round(clean["psnr_masked"] - real["psnr_masked"], 2)}),
+                          flush=True)
 
 
 if __name__ == "__main__":

@@ -83,6 +83,8 @@ def ray_cast(
     fx: float, fy: float, cx: float, cy: float,
     light: wp.vec3,
     ambient: float,
+    specular: float,
+    shininess: float,
     image: wp.array2d(dtype=wp.vec3),
     mask: wp.array2d(dtype=wp.uint8),
 ):
@@ -101,8 +103,12 @@ def ray_cast(
                 n = q.normal
                 if wp.dot(n, d) > 0.0:
                     n = -n
-                shade = ambient + (1.0 - ambient) * wp.max(wp.dot(n, light), 0.0)
+                lit = wp.dot(n, light)
+                shade = ambient + (1.0 - ambient) * wp.max(lit, 0.0)
                 total += colors[q.face] * (texture(p_rest, segments[q.face]) * shade)
+                if lit > 0.0 and specular > 0.0:  # Blinn-Phong: a white highlight where the half vector meets n
+                    h = wp.normalize(light - d)
+                    total += wp.vec3(1.0, 1.0, 1.0) * (specular * wp.pow(wp.max(wp.dot(n, h), 0.0), shininess))
                 hits += 1
             else:
                 total += background
@@ -152,11 +158,12 @@ LIGHT = (0.4, 0.8, 0.45)  # world direction towards the light: above, in front, 
 def write_synthetic(out, motion: Motion, *, cameras: int = 8, size: int = 512, frames: int | None = None,
                     clothing: bool = True, progress: bool = True, body: BodyModel | None = None,
                     light=LIGHT, ambient: float = 0.35, azimuth: float = 0.0, camera_height: float = 0.3,
-                    quality: int = 95) -> Path:
+                    quality: int = 95, specular: float = 0.0, shininess: float = 40.0) -> Path:
     """Render `motion` (its first `frames` frames) on `body` (default: the default body; it needs
     segments, for the texture) into `out` in the ZJU raw layout (see the module docstring).
     Lambert shading under a light fixed in the world (`light`, a direction; `ambient` the share
-    of unlit brightness); the ring's first camera at `azimuth` degrees, `camera_height` above
+    of unlit brightness), with white Blinn-Phong highlights of strength `specular` (0: none)
+    and exponent `shininess`; the ring's first camera at `azimuth` degrees, `camera_height` above
     the subject's middle; JPEG `quality`. Written to a temporary folder, renamed at the end."""
     import cv2
     from tqdm import tqdm
@@ -216,7 +223,7 @@ def write_synthetic(out, motion: Motion, *, cameras: int = 8, size: int = 512, f
                 wp.launch(ray_cast, (size, size), device=DEVICE, inputs=[
                     posed_mesh.id, rest_mesh.id, face_colors, face_segments, wp.mat33(*R[c].ravel()),
                     wp.vec3(*centres[c]), float(K[c, 0, 0]), float(K[c, 1, 1]), float(K[c, 0, 2]),
-                    float(K[c, 1, 2]), light, float(ambient)], outputs=[image, mask])
+                    float(K[c, 1, 2]), light, float(ambient), float(specular), float(shininess)], outputs=[image, mask])
                 rgb = (np.clip(image.numpy(), 0, 1) * 255 + 0.5).astype(np.uint8)
                 name = f"Camera_B{c + 1}/{t:06d}.jpg"
                 cv2.imwrite(str(tmp / name), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
