@@ -188,6 +188,24 @@ def real_capture(clean: Path, out: Path, seed: int = 0) -> Path:
     return out
 
 
+def pose_errors(truth, given, model) -> dict:
+    """How far the given poses and the refined ones are from the truth over the training
+    frames: the mean angle of each joint's rotation error (degrees, the root's apart) and the
+    mean root translation error (cm)."""
+    from bridge.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+
+    def angles(a, b):
+        R = np.swapaxes(axis_angle_to_matrix(a), -1, -2) @ axis_angle_to_matrix(b)
+        return np.degrees(np.linalg.norm(matrix_to_axis_angle(R), axis=-1))
+
+    out = {}
+    for name, poses, trans in (("given", given.poses, given.trans), ("refined", model.refined_poses, model.refined_trans)):
+        e = angles(truth.poses, poses)
+        out.update({f"{name}_joint_deg": round(float(e[:, 1:].mean()), 3), f"{name}_root_deg": round(float(e[:, 0].mean()), 3),
+                    f"{name}_trans_cm": round(100 * float(np.linalg.norm(truth.trans - trans, axis=-1).mean()), 3)})
+    return out
+
+
 def synthetic_split(folder, body):
     """The easy protocol's datasets (train, held-out views, held-out frames, unseen motion or
     None without ../shared), for ablations.py and encodings.py."""
@@ -275,6 +293,10 @@ def main():
                                           "gaussians_end": model.num_gaussians, "wall_s": round(wall, 1),
                                           "it_per_s": round(args.iters / wall, 2),
                                           "phase_s": {k: round(v, 1) for k, v in timings.items()}}), flush=True)
+                    if variant == "real" and getattr(model, "refined_poses", None) is not None:
+                        print(json.dumps({"bench": "pose_refinement", **common,
+                                          **pose_errors(load_zju(subject, pelvis=pelvis, frames=list(range(30))),
+                                                        train, model)}), flush=True)
                     unseen_all = []
                     for split, ds in splits.items():
                         r = evaluate(model, ds, frame_latent=None)

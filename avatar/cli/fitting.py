@@ -1,7 +1,8 @@
-"""Verbs of the fitted avatar: ``synth``, ``fit``, ``eval`` and ``export-ply``."""
+"""Verbs of the fitted avatar: ``synth``, ``fit``, ``eval``, ``export-ply`` and ``export-poses``."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -47,6 +48,16 @@ def add_verbs(verbs) -> None:
     fit.add_argument("--train-cams", metavar="LIST", help="cameras to fit on, e.g. 1,7,13,19 (default all)")
     fit.add_argument("--frames", metavar="A:B:C", help="frames to fit on, a Python slice (default all)")
     fit.add_argument("--dssim", type=opt.weight, default=0.2, help="weight of the D-SSIM loss term (default 0.2)")
+    fit.add_argument("--refine-poses", action=argparse.BooleanOptionalAction, default=True,
+                     help="learn per-frame corrections of the given SMPL poses and root, held to them by a prior; "
+                          "export-poses writes the refined ones (default on)")
+    fit.add_argument("--camera-colours", action=argparse.BooleanOptionalAction, default=None,
+                     help="learn a gain and bias per camera and channel, neutral over the cameras (default: on "
+                          "with two cameras or more)")
+    fit.add_argument("--refine-cameras", action=argparse.BooleanOptionalAction, default=None,
+                     help="learn a small rotation and translation per camera (default: on with four cameras or more)")
+    fit.add_argument("--robust-masks", action=argparse.BooleanOptionalAction, default=True,
+                     help="trust a mask's boundary band less, and its holes and stray pieces not at all (default on)")
     fit.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
     fit.set_defaults(run=cmd_fit)
 
@@ -73,6 +84,16 @@ def add_verbs(verbs) -> None:
     ply.add_argument("output", metavar="OUT.ply")
     ply.add_argument("--frame", type=int, help="training frame to pose it in (default: canonical)")
     ply.set_defaults(run=cmd_export_ply)
+
+    poses = verbs.add_parser(
+        "export-poses", help="write the poses a fit refined as an AMASS .npz",
+        description="Write the training frames' SMPL poses and root as the fit refined them (fit "
+                    "--refine-poses, the default) as an AMASS .npz that convert, render and Blender's "
+                    "importers read.")
+    poses.add_argument("avatar", metavar="AVATAR")
+    poses.add_argument("output", metavar="OUT.npz")
+    poses.add_argument("--fps", type=opt.fps, default=30.0, help="the capture's frame rate (default 30)")
+    poses.set_defaults(run=cmd_export_poses)
 
 
 def cmd_synth(args) -> int:
@@ -128,7 +149,9 @@ def cmd_fit(args) -> int:
     body = BodyModel.default() if args.body == "default" else BodyModel.from_smpl(args.body)
     ds = _dataset(args.data, _cam_list(args.train_cams), args.frames, args.size, body, max_size=FIT_MAX_SIZE)
     model = fit(ds, body, args.out, iterations=args.iters, num_gaussians=args.gaussians, resume=args.resume,
-                dssim=args.dssim, model=args.model,
+                dssim=args.dssim, model=args.model, refine_poses=args.refine_poses,
+                camera_colours=args.camera_colours, refine_cameras=args.refine_cameras,
+                robust_masks=args.robust_masks,
                 body_source=args.body if args.body == "default" else str(Path(args.body).resolve()))
     curve = Path(str(args.out) + ".curve.png")
     save_curve_png(model.curve, curve)
@@ -159,4 +182,22 @@ def cmd_export_ply(args) -> int:
         raise MotionFormatError(f"--frame {args.frame}: the avatar has training frames 0..{len(model.training_poses) - 1}")
     export_ply(model, args.output, args.frame)
     print(f"wrote {args.output}: {model.num_gaussians} Gaussians")
+    return 0
+
+
+def cmd_export_poses(args) -> int:
+    from avatar.fit.train import load_avatar
+    from bridge.errors import UsageError
+    from bridge.motion import Motion
+    from bridge.outputs import check_file_target
+
+    check_file_target(args.output, [args.avatar])
+    model = load_avatar(args.avatar)
+    if model.refined_poses is None:
+        raise UsageError(f"{args.avatar}: holds no refined poses (it was fitted with --no-refine-poses, or by an "
+                         "older version)")
+    motion = Motion(poses=model.refined_poses, trans=model.refined_trans, fps=args.fps,
+                    rest_joints=model.body.arrays["rest_joints"])
+    motion.save(args.output)
+    print(f"wrote {args.output}: {motion.num_frames} refined frames at {args.fps:g} fps")
     return 0

@@ -12,14 +12,18 @@ import torch
 import torch.nn.functional as F
 
 
-def rgb_l1(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
-    """Mean absolute difference of images (H, W, 3)."""
-    return (pred - target).abs().mean()
+def rgb_l1(pred: torch.Tensor, target: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean absolute difference of images (..., H, W, 3), each pixel by `weights` (..., H, W)
+    if given."""
+    d = (pred - target).abs()
+    return d.mean() if weights is None else (d * weights[..., None]).mean()
 
 
-def mask_l1(alpha: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Mean absolute difference between the rendered alpha and the (0/1) mask, (H, W)."""
-    return (alpha - mask.to(alpha.dtype)).abs().mean()
+def mask_l1(alpha: torch.Tensor, mask: torch.Tensor, weights: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean absolute difference between the rendered alpha and the (0/1) mask, (..., H, W),
+    each pixel by `weights` if given."""
+    d = (alpha - mask.to(alpha.dtype)).abs()
+    return d.mean() if weights is None else (d * weights).mean()
 
 
 def skinning_mse(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:

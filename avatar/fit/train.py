@@ -52,7 +52,7 @@ from avatar.body.surface import face_areas
 MODELS = {LeanAvatarModel.KIND: LeanAvatarModel, GaussianAvatarModel.KIND: GaussianAvatarModel}
 KNN_EVERY = 100
 VIEWS_PER_ITERATION = 4
-WEIGHTS = {"rgb": 1.0, "mask": 0.1, "isopos": 1.0, "isocov": 100.0}
+WEIGHTS = {"rgb": 1.0, "mask": 0.1, "isopos": 1.0, "isocov": 100.0, "pose_prior": 0.01}
 CROP_MARGIN = 0.08  # of the subject box's larger side, on each side
 
 
@@ -106,38 +106,49 @@ def render(model, dataset: MultiViewDataset, cam: int, frame: int, non_rigid: bo
 
 
 class TrainingViews:
-    """The training images, loaded once, with each view's subject box; `batch` cuts one frame's
-    views to a common box size and shifts each camera's principal point to its box."""
+    """The training images, loaded once, with each view's subject box and its mask's trust
+    (`avatar.fit.refine.mask_weights`, or 1 everywhere without `robust_masks`); `batch` cuts
+    one frame's views to a common box size and shifts each camera's principal point to its box."""
 
-    def __init__(self, dataset: MultiViewDataset):
+    def __init__(self, dataset: MultiViewDataset, robust_masks: bool = False):
         self.dataset = dataset
+        self.robust = robust_masks
         self.cache = {}
+        self.weights = {}
 
     def get(self, cam: int, frame: int):
         if (cam, frame) not in self.cache:
             image, mask = self.dataset.load(cam, frame)
             self.cache[(cam, frame)] = (torch.from_numpy(image), torch.from_numpy(mask), subject_box(mask))
+            if self.robust:
+                from avatar.fit.refine import mask_weights
+
+                self.weights[(cam, frame)] = torch.from_numpy(mask_weights(mask))
         return self.cache[(cam, frame)]
 
     def batch(self, cams, frame: int):
-        """(targets (C, H, W, 3), masks (C, H, W), viewmats (C, 4, 4), Ks (C, 3, 3), W, H)."""
+        """(targets (C, H, W, 3), masks (C, H, W), viewmats (C, 4, 4), Ks (C, 3, 3), W, H,
+        mask weights (C, H, W) or None)."""
         views = [self.get(c, frame) for c in cams]
         W = max(b[2] - b[0] for _, _, b in views)
         H = max(b[3] - b[1] for _, _, b in views)
-        targets, masks, Vs, Ks = [], [], [], []
+        targets, masks, Vs, Ks, weights = [], [], [], [], []
         for c, (image, mask, (x0, y0, x1, y1)) in zip(cams, views):
             h, w = mask.shape
             x0 = min(max(x0 - (W - (x1 - x0)) // 2, 0), w - W)  # grow to the common size, inside the image
             y0 = min(max(y0 - (H - (y1 - y0)) // 2, 0), h - H)
             targets.append(image[y0:y0 + H, x0:x0 + W])
             masks.append(mask[y0:y0 + H, x0:x0 + W])
+            if self.robust:
+                weights.append(self.weights[(c, frame)][y0:y0 + H, x0:x0 + W])
             cam = self.dataset.cameras[c]
             K = cam.K.copy()
             K[0, 2] -= x0
             K[1, 2] -= y0
             Vs.append(torch.from_numpy(cam.viewmat).float())
             Ks.append(torch.from_numpy(K).float())
-        return torch.stack(targets), torch.stack(masks), torch.stack(Vs), torch.stack(Ks), W, H
+        return (torch.stack(targets), torch.stack(masks), torch.stack(Vs), torch.stack(Ks), W, H,
+                torch.stack(weights) if weights else None)
 
 
 def initial_colors(model, dataset: MultiViewDataset, views: TrainingViews, frames: int = 4) -> torch.Tensor:
@@ -177,7 +188,8 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         body_source: str = "default", densify: bool = True, model: str = "lean",
         timings: dict | None = None, encoding: str = "frequency", dssim: float = 0.2,
         views_per_iteration: int = VIEWS_PER_ITERATION, loss_weights: dict | None = None,
-        model_options: dict | None = None):
+        model_options: dict | None = None, refine_poses: bool = True, camera_colours: bool | None = None,
+        refine_cameras: bool | None = None, robust_masks: bool = True):
     """Fit and save to `out` (a .pt file holding the model's kind, state and configuration, the
     body it was fitted on (`body_source`: "default" or an SMPL file's path), the training poses
     and the training curve). Returns the model. `timings`, if given, accumulates seconds spent
@@ -185,7 +197,13 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     optimiser step, neighbours and densification. `log`, if given, is called after every
     iteration as log(iteration, {loss name: value}, masked PSNR of the crops, model).
     `loss_weights` overrides entries of WEIGHTS and `model_options` are passed to the model's
-    constructor (for ablations, e.g. {"pose_dropout": 0.0})."""
+    constructor (for ablations, e.g. {"pose_dropout": 0.0}). What a real capture gets a little
+    wrong (`avatar.fit.refine`): `refine_poses` learns per-frame corrections of the given poses
+    (saved in the avatar's config as "refined_poses" / "refined_trans"); `camera_colours` a
+    gain and bias per camera (default: with two cameras or more); `refine_cameras` a small
+    rotation and translation per camera (default: with four cameras or more; each view is then
+    rasterized on its own); `robust_masks` trusts a mask's boundary band less and its holes and
+    stray pieces not at all."""
     from tqdm import tqdm
 
     if model not in MODELS:
@@ -199,14 +217,32 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     net = MODELS[model](body, n_now, len(dataset.frames), seed,
                         betas=None if betas is None else betas[: body.num_betas], encoding=encoding,
                         **(model_options or {}))
-    views = TrainingViews(dataset)
+    from avatar.fit.refine import CameraColours, CameraPoses, PoseCorrections
+
+    views = TrainingViews(dataset, robust_masks)
+    corrections = PoseCorrections(len(dataset.frames)) if refine_poses else None
+    colours = CameraColours(len(dataset.cameras)) if (
+        camera_colours if camera_colours is not None else len(dataset.cameras) >= 2) else None
+    camera_poses = CameraPoses(len(dataset.cameras)) if (
+        refine_cameras if refine_cameras is not None else len(dataset.cameras) >= 4) else None
     if state is not None:
         net.load_state_dict(state["model"])
+        for part, key in ((corrections, "corrections"), (colours, "colours"), (camera_poses, "camera_poses")):
+            if part is not None and key in state:
+                part.load_state_dict(state[key])
     elif model == "lean":
         net.set_base_colors(initial_colors(net, dataset, views))
+    groups = net.param_groups(lr)
+    if corrections is not None:
+        groups += [{"params": [corrections.rotations], "lr": 3e-3, "name": "pose_rotations"},
+                   {"params": [corrections.shifts], "lr": 1e-3, "name": "pose_shifts"}]
+    if colours is not None:
+        groups += [{"params": list(colours.parameters()), "lr": 1e-3, "name": "camera_colours"}]
+    if camera_poses is not None:
+        groups += [{"params": list(camera_poses.parameters()), "lr": 1e-4, "name": "camera_poses"}]
     # fused: one kernel per parameter for the whole update, 4-5x faster a step than the
     # default per-tensor loop on CPU (same maths)
-    opt = torch.optim.Adam(net.param_groups(lr), eps=1e-15, fused=True)
+    opt = torch.optim.Adam(groups, eps=1e-15, fused=True)
     xyz_group = next(g for g in opt.param_groups if g.get("name") == "xyz")
     xyz_lr = xyz_group["lr"]
     start, curve = 0, []
@@ -230,10 +266,14 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     k_views = max(1, min(views_per_iteration, n_cams))
 
     def config():
-        return {"model": model, "num_gaussians": num_gaussians, "num_frames": n_frames, "seed": seed,
-                "betas": None if net.betas is None else net.betas.tolist(), "body": body_source,
-                "poses": dataset.poses.tolist(), "trans": dataset.trans.tolist(), "iterations": iterations,
-                "encoding": encoding, "model_options": dict(model_options or {})}
+        out = {"model": model, "num_gaussians": num_gaussians, "num_frames": n_frames, "seed": seed,
+               "betas": None if net.betas is None else net.betas.tolist(), "body": body_source,
+               "poses": dataset.poses.tolist(), "trans": dataset.trans.tolist(), "iterations": iterations,
+               "encoding": encoding, "model_options": dict(model_options or {})}
+        if corrections is not None:
+            poses, trans = corrections.refined(dataset.poses, dataset.trans)
+            out.update(refined_poses=poses.tolist(), refined_trans=trans.tolist())
+        return out
 
     bar = tqdm(range(start, iterations), initial=start, total=iterations, desc="fit", unit="it",
                disable=not progress)
@@ -250,20 +290,34 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         t = time.perf_counter()
         frame = int(rng.integers(n_frames))
         cams = sorted(rng.choice(n_cams, size=k_views, replace=False).tolist())
-        target, mask, Vs, Ks, W, H = views.batch(cams, frame)
+        target, mask, Vs, Ks, W, H, trust = views.batch(cams, frame)
         xyz_group["lr"] = xyz_lr * 0.01 ** (it / max(iterations - 1, 1))
         t = tick("data", t)
         if it % KNN_EVERY == 0 and it > start:
             neighbours = knn(net.xyz, 5)
         t = tick("neighbours", t)
-        posed = _pose(net, dataset, frame, -1, non_rigid=it >= warmup)
+        poses = torch.from_numpy(dataset.poses[frame]).float()
+        trans = torch.from_numpy(dataset.trans[frame]).float()
+        if corrections is not None:
+            poses, trans = corrections.apply(poses, trans, frame)
+        posed = net.pose(poses, trans, frame, it >= warmup)
         t = tick("pose", t)
-        img, alpha, meta = rasterize(net, posed, Vs, Ks, W, H, dataset.background)
-        meta["means2d"].retain_grad()
+        if camera_poses is None:
+            img, alpha, meta = rasterize(net, posed, Vs, Ks, W, H, dataset.background)
+            metas = [meta]
+        else:  # each view as its corrected camera sees it
+            views_ = [rasterize(net, camera_poses.apply(posed, c), Vs[v:v + 1], Ks[v:v + 1], W, H, dataset.background)
+                      for v, c in enumerate(cams)]
+            img, alpha = torch.cat([x[0] for x in views_]), torch.cat([x[1] for x in views_])
+            metas = [x[2] for x in views_]
+        for meta in metas:
+            meta["means2d"].retain_grad()
+        if colours is not None:
+            img = colours.apply(img, alpha, cams, dataset.background)
         t = tick("raster", t)
         losses = {
-            "rgb": rgb_l1(img, target),
-            "mask": mask_l1(alpha, mask),
+            "rgb": rgb_l1(img, target, trust),
+            "mask": mask_l1(alpha, mask, trust),
             "isopos": as_isometric_as_possible(posed["xyz_canonical"], posed["xyz_deformed"], neighbours),
             "isocov": as_isometric_as_possible(cov6(posed["cov_canonical"]), cov6(posed["cov_deformed"]),
                                                neighbours),
@@ -271,6 +325,8 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         if skin_prior:
             pts, w_target = surface_samples(v, faces, body_weights, 1024, rng, areas)
             losses["skinning"] = skinning_mse(net.skinning(pts), w_target)
+        if corrections is not None:
+            losses["pose_prior"] = corrections.prior(frame)
         if dssim > 0:  # on one of the views: SSIM's image-sized autograd on all would lead the cost
             k = int(rng.integers(len(cams)))
             losses["dssim"] = 1.0 - ssim(img[k], target[k])
@@ -282,7 +338,8 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         t = tick("backward", t)
         if density is not None:
             # the loss is a mean over the views: scale by their count as gsplat does
-            density.observe(meta["means2d"], meta["radii"], W * len(cams))
+            for meta in metas:
+                density.observe(meta["means2d"], meta["radii"], W * len(cams))
         opt.step()
         with torch.no_grad():
             net.quats.data /= net.quats.data.norm(dim=-1, keepdim=True)
@@ -299,8 +356,10 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
 
     def save(done: int) -> None:
         with atomic_output(out) as tmp:  # an interrupted save leaves the last checkpoint intact
+            extra = {k: part.state_dict() for k, part in (("corrections", corrections), ("colours", colours),
+                                                          ("camera_poses", camera_poses)) if part is not None}
             torch.save({"model": net.state_dict(), "optimizer": opt.state_dict(), "iteration": done,
-                        "curve": curve, "config": config(),
+                        "curve": curve, "config": config(), **extra,
                         "seconds": time.perf_counter() - t0}, tmp)
 
     with _signals_between_iterations() as caught:
@@ -428,6 +487,8 @@ def load_avatar(path, body: BodyModel | None = None):
             raise UserError(f"{path}: the avatar's {name!r} holds NaN or infinite values")
     model.training_poses = np.asarray(cfg.get("poses", np.zeros((1, 24, 3))))
     model.training_trans = np.asarray(cfg.get("trans", np.zeros((1, 3))))
+    model.refined_poses = np.asarray(cfg["refined_poses"]) if "refined_poses" in cfg else None
+    model.refined_trans = np.asarray(cfg["refined_trans"]) if "refined_trans" in cfg else None
     model.curve = state.get("curve", [])
     return model
 

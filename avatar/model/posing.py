@@ -318,12 +318,12 @@ def _autograd():
                                        _vec(log_scales, wp.vec3), _vec(A, wp.mat33), _vec(At, wp.vec3),
                                        wp.vec3(*trans.tolist()), _vec(means, wp.vec3), _vec(covs, wp.mat33),
                                        _vec(covc, wp.mat33), _vec(Ms, wp.mat33)])
-            ctx.save_for_backward(w, xyz, quats, log_scales, A, At, Ms)
+            ctx.save_for_backward(w, xyz, quats, log_scales, A, At, Ms, covc)
             return means, covs, Ms, covc
 
         @staticmethod
         def backward(ctx, g_means, g_covs, g_Ms, g_covc):
-            w, xyz, quats, log_scales, A, At, Ms = ctx.saved_tensors
+            w, xyz, quats, log_scales, A, At, Ms, covc = ctx.saved_tensors
             n = xyz.shape[0]
             zero = (lambda g, *shape: torch.zeros(n, *shape) if g is None else g.contiguous())
             g_w, g_xyz, g_q, g_s = (torch.empty_like(x) for x in (w, xyz, quats, log_scales))
@@ -333,7 +333,18 @@ def _autograd():
                                         _vec(zero(g_covc, 3, 3), wp.mat33), _vec(zero(g_Ms, 3, 3), wp.mat33),
                                         _vec(g_w, wp.float32), _vec(g_xyz, wp.vec3), _vec(g_q, wp.vec4),
                                         _vec(g_s, wp.vec3)])
-            return g_w, g_xyz, g_q, g_s, None, None
+            g_T = g_t = None
+            if ctx.needs_input_grad[4] or ctx.needs_input_grad[5]:  # the pose's: a refined pose, in torch
+                gm = zero(g_means, 3)
+                # means = sum_j w_j (A_j x + t_j) + trans; M = sum_j w_j A_j; covs = M covc M^T
+                G = gm[:, :, None] * xyz[:, None, :] + zero(g_Ms, 3, 3)
+                gc = zero(g_covs, 3, 3)
+                G = G + (gc + gc.transpose(1, 2)) @ Ms @ covc
+                g_T = torch.zeros(A.shape[0], 4, 4)
+                g_T[:, :3, :3] = torch.einsum("nj,nab->jab", w, G)
+                g_T[:, :3, 3] = w.T @ gm
+                g_t = gm.sum(0)
+            return g_w, g_xyz, g_q, g_s, g_T, g_t
 
 
     class ViewColors(torch.autograd.Function):
@@ -364,13 +375,14 @@ def _autograd():
 
 def skin_gaussians(weights, xyz, quats, log_scales, transforms, trans):
     """`model.common.blend_skinning` in one kernel each way: weights (N, 24), xyz (N, 3), quats
-    (N, 4) (any norm), log_scales (N, 3), transforms (24, 4, 4) and trans (3,) (no gradients
-    for these two) -> posed means (N, 3), covariances (N, 3, 3), the blended linear parts M
-    (N, 3, 3) and the canonical covariances (N, 3, 3)."""
+    (N, 4) (any norm), log_scales (N, 3), transforms (24, 4, 4) and trans (3,) -> posed means
+    (N, 3), covariances (N, 3, 3), the blended linear parts M (N, 3, 3) and the canonical
+    covariances (N, 3, 3). Gradients reach the transforms and trans too (summed over the
+    Gaussians in torch), when they need them: a fit that refines its poses."""
     from splat_cpu import init_warp
 
     init_warp()
-    return _autograd()[0].apply(weights, xyz, quats, log_scales, transforms.detach().float(), trans.detach().float())
+    return _autograd()[0].apply(weights, xyz, quats, log_scales, transforms.float(), trans.float())
 
 
 def view_colors(sh, means, Ms, centres):

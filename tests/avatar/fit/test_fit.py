@@ -94,7 +94,8 @@ def test_subject_box_and_crop_batch(data):
     assert subject_box(np.zeros((4, 5), bool)) == (0, 0, 5, 4)
     _, ds = data
     views = TrainingViews(ds)
-    targets, masks, Vs, Ks, W, H = views.batch([0, 1], 0)
+    targets, masks, Vs, Ks, W, H, trust = views.batch([0, 1], 0)
+    assert trust is None  # trust maps only with robust_masks
     assert targets.shape == (2, H, W, 3) and masks.shape == (2, H, W)
     for k, c in enumerate([0, 1]):
         full, fmask = ds.load(c, 0)

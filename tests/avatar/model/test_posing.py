@@ -150,7 +150,8 @@ def test_floor_behind_a_figure_of_any_width():
 
 def test_fitting_kernels_match_torch_values_and_gradients():
     """skin_gaussians and view_colors against blend_skinning and sh_view_colors: the same outputs
-    and the same gradients for every input fitting learns, through a loss on every output."""
+    and the same gradients for every input fitting learns, through a loss on every output: the
+    Gaussians' and, for a fit that refines its poses, the skinning transforms' and trans'."""
     from avatar.model.common import blend_skinning, sh_view_colors
     from avatar.model.posing import skin_gaussians, view_colors
 
@@ -162,8 +163,8 @@ def test_fitting_kernels_match_torch_values_and_gradients():
     log_scales = (torch.randn(n, 3, generator=g) * 0.3 - 4).requires_grad_()
     sh = (torch.randn(n, 4, 3, generator=g) * 0.4).requires_grad_()
     body = BodyModel.default()
-    A = body.transforms(random_poses(6))[0]
-    trans = torch.tensor([0.2, 0.1, -0.3])
+    A = body.transforms(random_poses(6))[0].clone().requires_grad_()
+    trans = torch.tensor([0.2, 0.1, -0.3], requires_grad=True)
     centres = torch.tensor([[0.0, 1.0, 3.0], [2.5, 0.5, -1.0], [-1.0, 2.0, 1.0]])
     weights = [torch.randn(s, generator=g) for s in ((n, 3), (n, 3, 3), (n, 3, 3), (3, n, 3))]
 
@@ -176,13 +177,13 @@ def test_fitting_kernels_match_torch_values_and_gradients():
             colors = sh_view_colors(sh, means, M, centres)
         outs = (means, cov * 1e4, cov_can * 1e4, colors)
         loss = sum((o * k).sum() for o, k in zip(outs, weights))
-        grads = torch.autograd.grad(loss, (w, xyz, quats, log_scales, sh))
+        grads = torch.autograd.grad(loss, (w, xyz, quats, log_scales, sh, A, trans))
         return [o.detach() for o in outs], grads
 
     (got, got_g), (want, want_g) = run(True), run(False)
     for a, b in zip(got, want):
         assert torch.allclose(a, b, rtol=1e-4, atol=1e-5)
-    for name, a, b in zip(("weights", "xyz", "quats", "log_scales", "sh"), got_g, want_g):
+    for name, a, b in zip(("weights", "xyz", "quats", "log_scales", "sh", "transforms", "trans"), got_g, want_g):
         assert torch.allclose(a, b, rtol=1e-3, atol=1e-3 * b.abs().max()), name
 
 

@@ -1,0 +1,118 @@
+"""What a real capture gets a little wrong, learned with the avatar: the given poses, each
+camera's colour, and masks that are off at the boundary or have holes and blobs.
+
+- :class:`PoseCorrections`: per training frame, an axis-angle added to each of the 24 given
+  joint rotations (the root's included) and a root translation, zero at the start and held to
+  the given fit by a Gaussian prior (GauHuman, GART and 3DGS-Avatar refine SMPL poses as they
+  fit, for the same reason). The refined poses are saved with the avatar.
+- :class:`CameraColours`: per camera a gain and a bias per channel, applied to the figure's
+  part of the rendering (the bias scaled by its alpha, the background left as it is), kept neutral over
+  the cameras (gains' geometric mean 1, biases' mean 0), so that the avatar's colours are what
+  an average camera sees. Only with two cameras or more: with one, the avatar's colours and
+  the camera's cannot be told apart.
+- :class:`CameraPoses`: per camera a small rotation and translation of the world it sees
+  (equivalently, of the camera), zero at the start and of mean zero over the cameras, since a
+  motion of all cameras together is the subject's (the pose corrections' root). Applied to the
+  posed Gaussians for that camera's view. On by default with four cameras or more; with one,
+  a camera's error and the pose's cannot be told apart.
+- :func:`mask_weights`: how far to trust each pixel of a mask: a band of `BAND` pixels on both
+  sides of its boundary counts `BAND_WEIGHT`; holes (background that a closing of the mask
+  fills, or enclosed by it and smaller than HOLE_AREA of it) and pieces apart from the body (mask outside its largest connected region) count 0,
+  in the mask loss and the colour loss alike, so that a hole does not carve the avatar and a
+  blob does not grow it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+BAND, BAND_WEIGHT = 2, 0.25
+HOLE_CLOSING = 9  # pixels: the closing that finds a mask's holes
+HOLE_AREA = 0.02  # of the mask's area: enclosed background smaller than this is a hole
+# The prior's scales: errors of this size cost 1 (before the loss weight)
+POSE_SIGMA, TRANS_SIGMA = 0.05, 0.02  # radians (about 3 degrees), metres
+
+
+class PoseCorrections(torch.nn.Module):
+    """Per-frame corrections (module docstring) of F frames' given poses."""
+
+    def __init__(self, frames: int):
+        super().__init__()
+        self.rotations = torch.nn.Parameter(torch.zeros(frames, 24, 3))
+        self.shifts = torch.nn.Parameter(torch.zeros(frames, 3))
+
+    def apply(self, poses: torch.Tensor, trans: torch.Tensor, frame: int):
+        """(poses (24, 3), trans (3,)) of `frame` corrected."""
+        return poses + self.rotations[frame], trans + self.shifts[frame]
+
+    def prior(self, frame: int) -> torch.Tensor:
+        """The Gaussian prior of `frame`'s corrections: their mean square over the scales."""
+        return ((self.rotations[frame] / POSE_SIGMA) ** 2).mean() + ((self.shifts[frame] / TRANS_SIGMA) ** 2).mean()
+
+    def refined(self, poses: np.ndarray, trans: np.ndarray):
+        """All frames' given (poses (F, 24, 3), trans (F, 3)) corrected, numpy."""
+        with torch.no_grad():
+            return poses + self.rotations.double().numpy(), trans + self.shifts.double().numpy()
+
+
+class CameraColours(torch.nn.Module):
+    """Per-camera gain and bias (module docstring) of C cameras."""
+
+    def __init__(self, cameras: int):
+        super().__init__()
+        self.log_gains = torch.nn.Parameter(torch.zeros(cameras, 3))
+        self.biases = torch.nn.Parameter(torch.zeros(cameras, 3))
+
+    def apply(self, images: torch.Tensor, alpha: torch.Tensor, cams, background=None) -> torch.Tensor:
+        """Renderings (V, H, W, 3) with alpha (V, H, W) over `background` (3,) (default black)
+        as cameras `cams` (V,) see them: the figure's part (the rendering less its background)
+        by the camera's gain, plus its bias times alpha; the background as it is."""
+        gains = torch.exp(self.log_gains - self.log_gains.mean(0))[cams][:, None, None]
+        biases = (self.biases - self.biases.mean(0))[cams][:, None, None]
+        a = alpha[..., None]
+        bg = 0.0 if background is None else torch.as_tensor(background, dtype=images.dtype) * (1 - a)
+        return (images - bg) * gains + a * biases + bg
+
+
+class CameraPoses(torch.nn.Module):
+    """Per-camera corrections (module docstring) of C cameras."""
+
+    def __init__(self, cameras: int):
+        super().__init__()
+        self.rotations = torch.nn.Parameter(torch.zeros(cameras, 3))
+        self.shifts = torch.nn.Parameter(torch.zeros(cameras, 3))
+
+    def apply(self, posed: dict, cam: int) -> dict:
+        """Posed Gaussians (a dict of means (N, 3), covars (N, 3, 3), M (N, 3, 3), ...) as camera
+        `cam` sees them: turned and moved by its correction."""
+        from bridge.rotations import axis_angle_to_matrix
+
+        R = axis_angle_to_matrix(self.rotations[cam] - self.rotations.mean(0))
+        t = self.shifts[cam] - self.shifts.mean(0)
+        return dict(posed, means=posed["means"] @ R.T + t, covars=R @ posed["covars"] @ R.T, M=R @ posed["M"])
+
+
+def mask_weights(mask: np.ndarray) -> np.ndarray:
+    """(H, W) float32 trust of each pixel of a bool mask (module docstring)."""
+    import cv2
+
+    m = mask.astype(np.uint8)
+    if not m.any():
+        return np.ones(mask.shape, np.float32)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * BAND + 1, 2 * BAND + 1))
+    w = np.ones(mask.shape, np.float32)
+    w[cv2.dilate(m, k) != cv2.erode(m, k)] = BAND_WEIGHT
+    closed = cv2.morphologyEx(m, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (HOLE_CLOSING,) * 2))
+    w[(m == 0) & (closed == 1)] = 0.0  # filled by the closing: a hole or a notch a few pixels wide
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(1 - m)  # background regions
+    small = HOLE_AREA * int(m.sum())
+    for k in range(1, count):  # enclosed and small: a hole (a hand on a hip leaves a large one)
+        x, y, bw, bh, area = stats[k]
+        if area < small and x > 0 and y > 0 and x + bw < m.shape[1] and y + bh < m.shape[0]:
+            w[labels == k] = 0.0
+    count, labels, stats, _ = cv2.connectedComponentsWithStats(m)
+    if count > 2:  # pieces apart from the largest one
+        largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        w[(labels > 0) & (labels != largest)] = 0.0
+    return w

@@ -1,0 +1,115 @@
+"""What a real capture gets a little wrong: masks trusted by their evidence, a colour per camera
+kept neutral, pose corrections saved with the avatar and written by export-poses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from avatar.cli import main
+from avatar.fit.refine import BAND_WEIGHT, CameraColours, PoseCorrections, mask_weights
+
+cv2 = pytest.importorskip("cv2")
+
+
+def test_a_masks_hole_and_stray_blob_are_not_trusted_but_a_real_gap_is():
+    m = np.zeros((200, 200), np.uint8)
+    cv2.ellipse(m, (100, 110), (45, 80), 0, 0, 360, 1, -1)  # a body
+    cv2.circle(m, (100, 80), 5, 0, -1)  # a segmentation's hole
+    cv2.circle(m, (185, 20), 6, 1, -1)  # a blob beside it
+    cv2.ellipse(m, (100, 140), (20, 25), 0, 0, 360, 0, -1)  # a large enclosed gap: an arm on the hip leaves one
+    w = mask_weights(m.astype(bool))
+    assert w[80, 100] == 0.0 and w[20, 185] == 0.0
+    assert w[140, 100] == 1.0  # the large gap is background to trust
+    assert w[110, 100 - 45] == BAND_WEIGHT and w[110, 100 - 45 - 2] == BAND_WEIGHT  # the boundary band, both sides
+    assert w[110, 80] == 1.0 and w[5, 5] == 1.0
+    assert (mask_weights(np.zeros((8, 8), bool)) == 1.0).all()
+
+
+def test_camera_colours_are_neutral_over_the_cameras_and_leave_the_background():
+    colours = CameraColours(4)
+    with torch.no_grad():
+        colours.log_gains.copy_(torch.randn(4, 3))
+        colours.biases.copy_(torch.randn(4, 3) * 0.1)
+    alpha = torch.zeros(4, 5, 6)
+    alpha[:, 2:, :] = 1.0
+    bg = torch.tensor([0.2, 0.5, 0.9])
+    img = torch.where(alpha[..., None] > 0, torch.rand(4, 5, 6, 3), bg)  # a figure over the background
+    seen = colours.apply(img, alpha, [0, 1, 2, 3], bg)
+    torch.testing.assert_close(seen[:, :2], img[:, :2])  # the background: untouched
+    assert (seen[:, 2:] - img[:, 2:]).abs().max() > 0.01  # the figure: as each camera sees it
+    gains = torch.exp(colours.log_gains - colours.log_gains.mean(0))
+    torch.testing.assert_close(torch.log(gains).mean(0), torch.zeros(3), atol=1e-6, rtol=0)
+    torch.testing.assert_close((colours.biases - colours.biases.mean(0)).mean(0), torch.zeros(3), atol=1e-7, rtol=0)
+
+
+def test_pose_corrections_start_at_the_given_poses():
+    c = PoseCorrections(3)
+    poses, trans = torch.randn(24, 3), torch.randn(3)
+    p, t = c.apply(poses, trans, 1)
+    torch.testing.assert_close(p, poses)
+    torch.testing.assert_close(t, trans)
+    assert float(c.prior(1).detach()) == 0.0
+    with torch.no_grad():
+        c.shifts[1, 0] = 0.02  # one TRANS_SIGMA on one axis of three
+    assert abs(float(c.prior(1).detach()) - 1 / 3) < 1e-6
+
+
+def test_fit_saves_refined_poses_and_export_poses_writes_them(tmp_path, capsys):
+    from avatar.capture.synth import write_synthetic
+    from avatar.demo import procedural_walk
+    from bridge.formats import load_motion
+
+    root = tmp_path / "subject"
+    write_synthetic(root, procedural_walk(seconds=0.4, fps=15.0), cameras=2, size=64, frames=2, progress=False)
+    out = tmp_path / "a.pt"
+    assert main(["fit", str(root), "--out", str(out), "--iters", "12", "--gaussians", "500"]) == 0
+    assert main(["export-poses", str(out), str(tmp_path / "refined.npz"), "--fps", "15"]) == 0
+    assert "2 refined frames" in capsys.readouterr().out
+    m = load_motion(tmp_path / "refined.npz")
+    assert m.num_frames == 2 and m.fps == 15.0
+    from avatar.fit.train import load_avatar
+
+    model = load_avatar(out)
+    moved = np.abs(model.refined_poses - model.training_poses).max()
+    assert 0 < moved < 0.2  # corrected a little, from where the fit was given
+    plain = tmp_path / "b.pt"
+    assert main(["fit", str(root), "--out", str(plain), "--iters", "2", "--gaussians", "500", "--no-refine-poses",
+                 "--no-camera-colours", "--no-robust-masks"]) == 0
+    assert main(["export-poses", str(plain), str(tmp_path / "none.npz")]) == 2
+    assert "no refined poses" in capsys.readouterr().err
+
+
+def test_camera_poses_move_what_one_camera_sees_and_not_all_together():
+    from avatar.fit.refine import CameraPoses
+
+    poses = CameraPoses(3)
+    posed = {"means": torch.randn(10, 3), "covars": torch.eye(3).expand(10, 3, 3) * 0.01, "M": torch.eye(3).expand(10, 3, 3)}
+    torch.testing.assert_close(poses.apply(posed, 1)["means"], posed["means"])
+    with torch.no_grad():
+        poses.shifts.copy_(torch.tensor([0.01, 0.0, 0.0]).expand(3, 3))  # all cameras alike: nothing
+    torch.testing.assert_close(poses.apply(posed, 2)["means"], posed["means"])
+    with torch.no_grad():
+        poses.shifts.zero_()
+        poses.shifts[0, 2] = 0.006
+    moved = poses.apply(posed, 0)["means"] - posed["means"]
+    torch.testing.assert_close(moved, torch.tensor([0.0, 0.0, 0.004]).expand(10, 3))
+
+
+def test_a_fit_refining_cameras_runs_view_by_view_and_resumes(tmp_path):
+    from avatar.capture.data import load_zju
+    from avatar.capture.synth import write_synthetic
+    from avatar.demo import procedural_walk
+    from avatar.body import BodyModel
+    from avatar.fit.train import fit
+
+    body = BodyModel.default()
+    root = tmp_path / "subject"
+    write_synthetic(root, procedural_walk(seconds=0.4, fps=15.0), cameras=2, size=48, frames=2, progress=False)
+    ds = load_zju(root, pelvis=body.arrays["rest_joints"][0])
+    out = tmp_path / "a.pt"
+    fit(ds, body, out, iterations=4, num_gaussians=400, progress=False, refine_cameras=True, checkpoint_every=2)
+    state = torch.load(out, weights_only=True)
+    assert set(state["camera_poses"]) == {"rotations", "shifts"} and state["camera_poses"]["shifts"].abs().sum() > 0
+    fit(ds, body, out, iterations=6, num_gaussians=400, progress=False, refine_cameras=True, resume=True)
