@@ -46,9 +46,10 @@ __all__ = ["CleanReport", "clean", "detect_contacts", "split_slides", "held_posi
 LEGS = ((1, 4, 7), (2, 5, 8))  # hip, knee, ankle
 # Contacts: (enter height, stay height, enter speed, stay speed) of a sole above the floor (m)
 # and across it (m/s), for the ankles and for the balls of the feet. A foot that slides slower
-# than the stay speed is held: that is the generated slide a contact must catch; real mocap's
-# swing foot, low as it passes (toe clearance is 1-2 cm), moves faster than that.
-ANKLE_CONTACT = BALL_CONTACT = (0.03, 0.05, 0.4, 0.8)
+# than the stay speed is held: that is the generated slide a contact must catch. The stay speed
+# is GMD's skating threshold: faster than that a low foot is a step (real mocap's swing foot,
+# low as it passes, moves faster), or a slide of the kind real dancers make.
+ANKLE_CONTACT = BALL_CONTACT = (0.03, 0.05, 0.3, 0.5)
 # Pins: a contact run holds its joint within SPLIT m of where it began; a foot that slides
 # farther steps (is let go) for STEP s to a new pin, lifted by at most LIFT m.
 SPLIT, STEP, LIFT = 0.10, 0.15, 0.06
