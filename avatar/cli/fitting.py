@@ -51,9 +51,9 @@ def add_verbs(verbs) -> None:
     fit.add_argument("--refine-poses", action=argparse.BooleanOptionalAction, default=True,
                      help="learn per-frame corrections of the given SMPL poses and root, held to them by a prior; "
                           "export-poses writes the refined ones (default on)")
-    fit.add_argument("--camera-colours", action=argparse.BooleanOptionalAction, default=None,
-                     help="learn a gain and bias per camera and channel, neutral over the cameras (default: on "
-                          "with two cameras or more)")
+    fit.add_argument("--camera-colours", action=argparse.BooleanOptionalAction, default=False,
+                     help="learn a gain and bias per camera and channel, neutral over the cameras, with two cameras "
+                          "or more (default off: it measured 0.1-0.3 dB worse, benchmarks/RESULTS.md)")
     fit.add_argument("--refine-cameras", action=argparse.BooleanOptionalAction, default=None,
                      help="learn a small rotation and translation per camera (default: on with four cameras or more)")
     fit.add_argument("--robust-masks", action=argparse.BooleanOptionalAction, default=True,

@@ -9,7 +9,8 @@ camera's colour, and masks that are off at the boundary or have holes and blobs.
   part of the rendering (the bias scaled by its alpha, the background left as it is), kept neutral over
   the cameras (gains' geometric mean 1, biases' mean 0), so that the avatar's colours are what
   an average camera sees. Only with two cameras or more: with one, the avatar's colours and
-  the camera's cannot be told apart.
+  the camera's cannot be told apart. Off by default: on the real-capture protocol it measured
+  0.1-0.3 dB worse (the gains take up view-dependent light as well as the cameras' response).
 - :class:`CameraPoses`: per camera a small rotation and translation of the world it sees
   (equivalently, of the camera), zero at the start and of mean zero over the cameras, since a
   motion of all cameras together is the subject's (the pose corrections' root). Applied to the
@@ -32,6 +33,11 @@ HOLE_CLOSING = 9  # pixels: the closing that finds a mask's holes
 HOLE_AREA = 0.02  # of the mask's area: enclosed background smaller than this is a hole
 # The prior's scales: errors of this size cost 1 (before the loss weight)
 POSE_SIGMA, TRANS_SIGMA = 0.05, 0.02  # radians (about 3 degrees), metres
+# Adam's rates for the corrections, and the share of the fit after which they learn: while the
+# avatar has no shape yet, a pose bends to explain what its colours cannot (from the start and
+# at 10x these rates, the clean protocol lost 3.6 dB; benchmarks/RESULTS.md)
+POSE_LR, SHIFT_LR = 3e-4, 1e-4
+POSE_START = 1 / 3
 
 
 class PoseCorrections(torch.nn.Module):

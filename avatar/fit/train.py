@@ -188,7 +188,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         body_source: str = "default", densify: bool = True, model: str = "lean",
         timings: dict | None = None, encoding: str = "frequency", dssim: float = 0.2,
         views_per_iteration: int = VIEWS_PER_ITERATION, loss_weights: dict | None = None,
-        model_options: dict | None = None, refine_poses: bool = True, camera_colours: bool | None = None,
+        model_options: dict | None = None, refine_poses: bool = True, camera_colours: bool = False,
         refine_cameras: bool | None = None, robust_masks: bool = True):
     """Fit and save to `out` (a .pt file holding the model's kind, state and configuration, the
     body it was fitted on (`body_source`: "default" or an SMPL file's path), the training poses
@@ -200,7 +200,8 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     constructor (for ablations, e.g. {"pose_dropout": 0.0}). What a real capture gets a little
     wrong (`avatar.fit.refine`): `refine_poses` learns per-frame corrections of the given poses
     (saved in the avatar's config as "refined_poses" / "refined_trans"); `camera_colours` a
-    gain and bias per camera (default: with two cameras or more); `refine_cameras` a small
+    gain and bias per camera (off by default: it lost 0.1-0.3 dB on the real-capture protocol
+    and its clean copy; never with one camera); `refine_cameras` a small
     rotation and translation per camera (default: with four cameras or more; each view is then
     rasterized on its own); `robust_masks` trusts a mask's boundary band less and its holes and
     stray pieces not at all."""
@@ -217,12 +218,11 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     net = MODELS[model](body, n_now, len(dataset.frames), seed,
                         betas=None if betas is None else betas[: body.num_betas], encoding=encoding,
                         **(model_options or {}))
-    from avatar.fit.refine import CameraColours, CameraPoses, PoseCorrections
+    from avatar.fit.refine import POSE_LR, POSE_START, SHIFT_LR, CameraColours, CameraPoses, PoseCorrections
 
     views = TrainingViews(dataset, robust_masks)
     corrections = PoseCorrections(len(dataset.frames)) if refine_poses else None
-    colours = CameraColours(len(dataset.cameras)) if (
-        camera_colours if camera_colours is not None else len(dataset.cameras) >= 2) else None
+    colours = CameraColours(len(dataset.cameras)) if camera_colours and len(dataset.cameras) >= 2 else None
     camera_poses = CameraPoses(len(dataset.cameras)) if (
         refine_cameras if refine_cameras is not None else len(dataset.cameras) >= 4) else None
     if state is not None:
@@ -234,8 +234,9 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         net.set_base_colors(initial_colors(net, dataset, views))
     groups = net.param_groups(lr)
     if corrections is not None:
-        groups += [{"params": [corrections.rotations], "lr": 3e-3, "name": "pose_rotations"},
-                   {"params": [corrections.shifts], "lr": 1e-3, "name": "pose_shifts"}]
+        groups += [{"params": [corrections.rotations], "lr": POSE_LR, "name": "pose_rotations"},
+                   {"params": [corrections.shifts], "lr": SHIFT_LR, "name": "pose_shifts"}]
+    refining_from = int(POSE_START * iterations)
     if colours is not None:
         groups += [{"params": list(colours.parameters()), "lr": 1e-3, "name": "camera_colours"}]
     if camera_poses is not None:
@@ -298,7 +299,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         t = tick("neighbours", t)
         poses = torch.from_numpy(dataset.poses[frame]).float()
         trans = torch.from_numpy(dataset.trans[frame]).float()
-        if corrections is not None:
+        if corrections is not None and it >= refining_from:
             poses, trans = corrections.apply(poses, trans, frame)
         posed = net.pose(poses, trans, frame, it >= warmup)
         t = tick("pose", t)
@@ -325,7 +326,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         if skin_prior:
             pts, w_target = surface_samples(v, faces, body_weights, 1024, rng, areas)
             losses["skinning"] = skinning_mse(net.skinning(pts), w_target)
-        if corrections is not None:
+        if corrections is not None and it >= refining_from:
             losses["pose_prior"] = corrections.prior(frame)
         if dssim > 0:  # on one of the views: SSIM's image-sized autograd on all would lead the cost
             k = int(rng.integers(len(cams)))

@@ -64,7 +64,7 @@ def test_fit_saves_refined_poses_and_export_poses_writes_them(tmp_path, capsys):
     root = tmp_path / "subject"
     write_synthetic(root, procedural_walk(seconds=0.4, fps=15.0), cameras=2, size=64, frames=2, progress=False)
     out = tmp_path / "a.pt"
-    assert main(["fit", str(root), "--out", str(out), "--iters", "12", "--gaussians", "500"]) == 0
+    assert main(["fit", str(root), "--out", str(out), "--iters", "12", "--gaussians", "500", "--camera-colours"]) == 0
     assert main(["export-poses", str(out), str(tmp_path / "refined.npz"), "--fps", "15"]) == 0
     assert "2 refined frames" in capsys.readouterr().out
     m = load_motion(tmp_path / "refined.npz")
