@@ -293,10 +293,11 @@ def main():
                                           "gaussians_end": model.num_gaussians, "wall_s": round(wall, 1),
                                           "it_per_s": round(args.iters / wall, 2),
                                           "phase_s": {k: round(v, 1) for k, v in timings.items()}}), flush=True)
-                    if variant == "real" and getattr(model, "refined_poses", None) is not None:
-                        print(json.dumps({"bench": "pose_refinement", **common,
-                                          **pose_errors(load_zju(subject, pelvis=pelvis, frames=list(range(30))),
-                                                        train, model)}), flush=True)
+                    saved = load_avatar(out, body)  # the file holds the refined poses
+                    if variant == "real" and saved.refined_poses is not None:
+                        truth = load_zju(subject, pelvis=pelvis, cameras=train_cams[:args.train_cams], frames=list(range(30)))
+                        print(json.dumps({"bench": "pose_refinement", **common, **pose_errors(truth, train, saved)}),
+                              flush=True)
                     unseen_all = []
                     for split, ds in splits.items():
                         r = evaluate(model, ds, frame_latent=None)
