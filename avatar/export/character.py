@@ -32,7 +32,7 @@ character stands.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -83,6 +83,7 @@ class Character:
     rest_points: np.ndarray  # (N, 3) its meshes' vertices at rest (skinned), world
     humanoid: dict | None = None  # a VRM file's own map: {SMPL joint name: node}
     bone_map: dict | None = None  # the user's --map: {SMPL joint name: bone name}, over everything
+    derived: dict = field(default_factory=dict, repr=False)  # _derived's, for the bone_map it was made with
 
 
 # VRM's humanoid bones (0.x and 1.0 name them alike) as SMPL joints. Its spine, chest and
@@ -157,32 +158,58 @@ def load_character(path) -> Character:
                      _vrm_humanoid(doc))
 
 
+def _primitives(doc: dict, binary: bytes, world: dict):
+    """Every mesh primitive with positions, and its vertices at rest in the world: yields (node,
+    primitive, vertices (V, 3), rest (V, 3), skin or None, its inverse bind matrices (J, 4, 4),
+    joint indices (V, 4), weights (V, 4) normalised). A skinned one's rest is taken by its skin (each joint's rest
+    world matrix times its inverse bind matrix), as a viewer shows the character before any
+    animation; another's by its node's world matrix."""
+    for i, node in enumerate(doc["nodes"]):
+        if "mesh" not in node:
+            continue
+        skin = doc["skins"][node["skin"]] if "skin" in node else None
+        if skin is not None:
+            ibm = (accessor(doc, binary, skin["inverseBindMatrices"]).reshape(-1, 4, 4).transpose(0, 2, 1)
+                   if "inverseBindMatrices" in skin else np.tile(np.eye(4), (len(skin["joints"]), 1, 1)))
+            mats = np.stack([world[j] for j in skin["joints"]]) @ ibm
+        for prim in doc["meshes"][node["mesh"]]["primitives"]:
+            attrs = prim.get("attributes", {})
+            if "POSITION" not in attrs:
+                continue
+            v = accessor(doc, binary, attrs["POSITION"]).astype(np.float64)
+            if skin is None or "JOINTS_0" not in attrs or "WEIGHTS_0" not in attrs:
+                yield node, prim, v, v @ world[i][:3, :3].T + world[i][:3, 3], None, None, None, None
+                continue
+            idx = accessor(doc, binary, attrs["JOINTS_0"]).astype(np.int64)
+            w = accessor(doc, binary, attrs["WEIGHTS_0"])
+            w = w / np.iinfo(w.dtype).max if np.issubdtype(w.dtype, np.integer) else w.astype(np.float64)
+            w = w / np.maximum(w.sum(1, keepdims=True), 1e-12)
+            M = np.einsum("vk,vkrc->vrc", w, mats[idx])
+            yield node, prim, v, np.einsum("vrc,vc->vr", M[:, :3, :3], v) + M[:, :3, 3], skin, ibm, idx, w
+
+
+def _rest_points(doc, binary, world) -> np.ndarray:
+    """The meshes' vertices at rest, in the world (:func:`_primitives`)."""
+    points = [rest for _, _, _, rest, *_ in _primitives(doc, binary, world)]
+    if not points:
+        raise UsageError("--character: has no mesh to put on the floor")
+    return np.concatenate(points)
+
+
 def _skins(char: Character) -> list:
     """Per skinned mesh primitive: (its joints' nodes, their inverse bind matrices (J, 4, 4), a
     (J * 4, V) matrix whose product with the rows of the joints' skinning matrices gives every
     vertex's coordinate along that row, the node that weighs most on each vertex (V,)), for
     the posed mesh's lowest points."""
-    doc, binary, out = char.doc, char.binary, []
-    for node in doc["nodes"]:
-        if "mesh" not in node or "skin" not in node:
+    out = []
+    for _, _, v, _, skin, ibm, idx, w in _primitives(char.doc, char.binary, char.world):
+        if skin is None:
             continue
-        skin = doc["skins"][node["skin"]]
-        ibm = (accessor(doc, binary, skin["inverseBindMatrices"]).reshape(-1, 4, 4).transpose(0, 2, 1)
-               if "inverseBindMatrices" in skin else np.tile(np.eye(4), (len(skin["joints"]), 1, 1)))
-        for prim in doc["meshes"][node["mesh"]]["primitives"]:
-            attrs = prim.get("attributes", {})
-            if not all(k in attrs for k in ("POSITION", "JOINTS_0", "WEIGHTS_0")):
-                continue
-            v = accessor(doc, binary, attrs["POSITION"]).astype(np.float64)
-            idx = accessor(doc, binary, attrs["JOINTS_0"]).astype(np.int64)
-            w = accessor(doc, binary, attrs["WEIGHTS_0"])
-            w = w / np.iinfo(w.dtype).max if np.issubdtype(w.dtype, np.integer) else w.astype(np.float64)
-            w = w / np.maximum(w.sum(1, keepdims=True), 1e-12)
-            dense = np.zeros((len(v), len(skin["joints"])))
-            np.add.at(dense, (np.arange(len(v))[:, None], idx), w)
-            vh = np.c_[v, np.ones(len(v))]
-            M = (dense[:, :, None] * vh[:, None, :]).reshape(len(v), -1).T.astype(np.float32)
-            out.append((list(skin["joints"]), ibm, M, np.array(skin["joints"])[dense.argmax(1)]))
+        dense = np.zeros((len(v), len(skin["joints"])))
+        np.add.at(dense, (np.arange(len(v))[:, None], idx), w)
+        vh = np.c_[v, np.ones(len(v))]
+        M = (dense[:, :, None] * vh[:, None, :]).reshape(len(v), -1).T.astype(np.float32)
+        out.append((list(skin["joints"]), ibm, M, np.array(skin["joints"])[dense.argmax(1)]))
     return out
 
 
@@ -199,38 +226,6 @@ def _heights(skins: list, W: dict, up: np.ndarray, nodes=None) -> np.ndarray:
         rows = np.einsum("c,tjcd->tjd", up, A[:, :, :3, :]).reshape(len(A), -1).astype(np.float32)
         lows.append((rows @ M[:, pick]).min(1))
     return np.min(lows, 0) if lows else np.full(len(next(iter(W.values()))), np.inf)
-
-
-def _rest_points(doc, binary, world) -> np.ndarray:
-    """The meshes' vertices at rest, in the world: a skinned mesh's taken by its skin at rest
-    (each joint's rest world matrix times its inverse bind matrix), as a viewer shows the
-    character before any animation."""
-    lows = []
-    for i, node in enumerate(doc["nodes"]):
-        if "mesh" not in node:
-            continue
-        for prim in doc["meshes"][node["mesh"]]["primitives"]:
-            attrs = prim.get("attributes", {})
-            if "POSITION" not in attrs:
-                continue
-            v = accessor(doc, binary, attrs["POSITION"]).astype(np.float64)
-            if "skin" in node and "JOINTS_0" in attrs and "WEIGHTS_0" in attrs:
-                skin = doc["skins"][node["skin"]]
-                ibm = (accessor(doc, binary, skin["inverseBindMatrices"]).reshape(-1, 4, 4).transpose(0, 2, 1)
-                       if "inverseBindMatrices" in skin else np.tile(np.eye(4), (len(skin["joints"]), 1, 1)))
-                mats = np.stack([world[j] for j in skin["joints"]]) @ ibm
-                idx = accessor(doc, binary, attrs["JOINTS_0"]).astype(np.int64)
-                w = accessor(doc, binary, attrs["WEIGHTS_0"]).astype(np.float64)
-                if np.issubdtype(w.dtype, np.integer):
-                    w = w / np.iinfo(w.dtype).max
-                M = np.einsum("vk,vkrc->vrc", w / np.maximum(w.sum(1, keepdims=True), 1e-12), mats[idx])
-                lows.append(np.einsum("vrc,vc->vr", M[:, :3, :3], v) + M[:, :3, 3])
-            else:
-                M = world[i]
-                lows.append(v @ M[:3, :3].T + M[:3, 3])
-    if not lows:
-        raise UsageError("--character: has no mesh to put on the floor")
-    return np.concatenate(lows)
 
 
 def _skin_parents(char: Character) -> list:
@@ -290,6 +285,20 @@ def _frame(char: Character, b: dict) -> np.ndarray:
     return snapped if np.linalg.det(snapped) > 0 else raw
 
 
+def _derived(char: Character):
+    """(its SkeletonMap, {SMPL joint: node}, its axes (3, 3), its floor along its up, its skins
+    (:func:`_skins`)): what every motion put on the character needs, made once for its --map
+    (the skins' matrices are the costly part: a large character's are tens of megabytes)."""
+    key = repr(char.bone_map)
+    if char.derived.get("key") != key:
+        smap = character_map(char)
+        b = {j: char.joints[k] for j, k in smap.bones.items()}
+        frame = _frame(char, b)
+        char.derived = {"key": key, "value": (smap, b, frame, float((char.rest_points @ frame[:, 1]).min()),
+                                              _skins(char))}
+    return char.derived["value"]
+
+
 def _pose(char: Character, local: dict, hips: int, translation: np.ndarray, nodes) -> dict:
     """World matrices (T, 4, 4) of `nodes` and their ancestors with the skin joints' local
     rotations `local` and the hips' local translations."""
@@ -324,7 +333,7 @@ def motion_contacts(motion: Motion) -> np.ndarray:
 
 
 def _hold_feet(motion: Motion, char: Character, b: dict, world_rot: dict, local_of, hips: int, world_hips, frame,
-               floor: float) -> tuple[dict, np.ndarray]:
+               floor: float, skins: list) -> tuple[dict, np.ndarray]:
     """The motion's foot contacts held on the character (step 4): each contact run of an ankle
     or a ball of the foot pins the character's bone at one point on its floor, its legs solved
     by two-bone IK, the hips moved only where a leg cannot reach (bridge.editing.clean's
@@ -372,7 +381,6 @@ def _hold_feet(motion: Motion, char: Character, b: dict, world_rot: dict, local_
         X, W = positions(world_rot, world_hips)
     solved = _solve_legs(char, b, world_rot, legs, X, contacts, frame, fade)
     # A foot whose mesh would go through the floor (a toe as the heel lifts) is raised by that much.
-    skins = _skins(char)
     if skins:
         from bridge.editing.clean import ground_lift
 
@@ -445,9 +453,7 @@ def retarget(motion: Motion, char: Character):
     from bridge.editing.quality import floor_height
     from bridge.motion import change_frame
 
-    smap = character_map(char)
-    b = {j: char.joints[k] for j, k in smap.bones.items()}
-    frame = _frame(char, b)
+    smap, b, frame, floor, skins = _derived(char)
     turned = change_frame(motion, frame) if not np.allclose(frame, np.eye(3)) else motion
     spread, next_in_chain = {}, {}
     if smap.spine:  # SMPL's spine joints spread over the character's own chain
@@ -499,7 +505,6 @@ def retarget(motion: Motion, char: Character):
     # 3. The hips, in the character's axes: across its floor, and up from it.
     hips = b[0]
     up = frame[:, 1]
-    floor = float((char.rest_points @ up).min())
     char_leg = sum(np.linalg.norm(rest_pos[b[c]] - rest_pos[b[a]]) for a, c in ((1, 4), (4, 7)))
     smpl_leg = sum(np.linalg.norm(motion.skeleton[c] - motion.skeleton[a]) for a, c in ((1, 4), (4, 7)))
     ratio = char_leg / smpl_leg
@@ -507,9 +512,8 @@ def retarget(motion: Motion, char: Character):
     height = floor + ratio * (P[:, 0, 1] - floor_height(P))
     world_hips = rest_pos[hips] - (rest_pos[hips] @ up) * up + across @ frame.T + height[:, None] * up
     # 4. The feet held where the motion's are down.
-    world_rot, world_hips = _hold_feet(motion, char, b, world_rot, local_of, hips, world_hips, frame, floor)
+    world_rot, world_hips = _hold_feet(motion, char, b, world_rot, local_of, hips, world_hips, frame, floor, skins)
     # 5. No part of the mesh below the floor: the hips raised wherever it would go through.
-    skins = _skins(char)
     local = local_of(world_rot)
     if skins:
         from bridge.editing.clean import ground_lift
@@ -587,40 +591,23 @@ def display(char: Character):
     0: (vertices (V, 3), faces (F, 3), skin weights (V, J) over its skin's joints, the joints'
     rest rotations (J, 3, 3) and positions (J, 3), an RGB colour in [0, 1]), from the meshes its
     first skin deforms (their textures are not drawn)."""
-    b = {j: char.joints[k] for j, k in character_map(char).bones.items()}
-    frame = _frame(char, b)
-    floor = float((char.rest_points @ frame[:, 1]).min())
+    _, _, frame, floor, _ = _derived(char)
     doc, binary = char.doc, char.binary
     verts, faces, weights, colour = [], [], [], None
     index = {n: k for k, n in enumerate(char.joints)}
-    for node in doc["nodes"]:
-        if "mesh" not in node or node.get("skin") != 0:
+    for node, prim, v, rest, skin, _, idx, w in _primitives(doc, binary, char.world):
+        if skin is None or node.get("skin") != 0 or prim.get("mode", 4) != 4:
             continue
-        skin = doc["skins"][0]
-        ibm = (accessor(doc, binary, skin["inverseBindMatrices"]).reshape(-1, 4, 4).transpose(0, 2, 1)
-               if "inverseBindMatrices" in skin else np.tile(np.eye(4), (len(skin["joints"]), 1, 1)))
-        mats = np.stack([char.world[j] for j in skin["joints"]]) @ ibm
-        for prim in doc["meshes"][node["mesh"]]["primitives"]:
-            attrs = prim.get("attributes", {})
-            if prim.get("mode", 4) != 4 or not all(k in attrs for k in ("POSITION", "JOINTS_0", "WEIGHTS_0")):
-                continue
-            v = accessor(doc, binary, attrs["POSITION"]).astype(np.float64)
-            idx = accessor(doc, binary, attrs["JOINTS_0"]).astype(np.int64)
-            w = accessor(doc, binary, attrs["WEIGHTS_0"])
-            w = w / np.iinfo(w.dtype).max if np.issubdtype(w.dtype, np.integer) else w.astype(np.float64)
-            w = w / np.maximum(w.sum(1, keepdims=True), 1e-12)
-            M = np.einsum("vk,vkrc->vrc", w, mats[idx])
-            rest = np.einsum("vrc,vc->vr", M[:, :3, :3], v) + M[:, :3, 3]
-            f = (accessor(doc, binary, prim["indices"]).reshape(-1, 3) if "indices" in prim
-                 else np.arange(len(v)).reshape(-1, 3))
-            dense = np.zeros((len(v), len(char.joints)))
-            np.add.at(dense, (np.arange(len(v))[:, None], [[index[skin["joints"][i]] for i in row] for row in idx]), w)
-            faces.append(f.astype(np.int64) + sum(len(x) for x in verts))
-            verts.append(rest @ frame - [0.0, floor, 0.0])
-            weights.append(dense)
-            if colour is None and "material" in prim:
-                pbr = doc.get("materials", [])[prim["material"]].get("pbrMetallicRoughness", {})
-                colour = tuple(pbr.get("baseColorFactor", (0.7, 0.7, 0.7, 1.0))[:3])
+        f = (accessor(doc, binary, prim["indices"]).reshape(-1, 3) if "indices" in prim
+             else np.arange(len(v)).reshape(-1, 3))
+        dense = np.zeros((len(v), len(char.joints)))
+        np.add.at(dense, (np.arange(len(v))[:, None], [[index[skin["joints"][i]] for i in row] for row in idx]), w)
+        faces.append(f.astype(np.int64) + sum(len(x) for x in verts))
+        verts.append(rest @ frame - [0.0, floor, 0.0])
+        weights.append(dense)
+        if colour is None and "material" in prim:
+            pbr = doc.get("materials", [])[prim["material"]].get("pbrMetallicRoughness", {})
+            colour = tuple(pbr.get("baseColorFactor", (0.7, 0.7, 0.7, 1.0))[:3])
     if not verts:
         raise UsageError(f"--character {char.path}: has no mesh its skin deforms, nothing to show")
     rotations = np.stack([frame.T @ char.rotation[n] for n in char.joints])
@@ -634,9 +621,7 @@ def posed(motion: Motion, char: Character):
     rotations (T, J, 3, 3) and positions (T, J, 3) in its own axes, its floor at 0, and the
     index of its hips among them."""
     local, hips, translation, _ = retarget(motion, char)
-    b = {j: char.joints[k] for j, k in character_map(char).bones.items()}
-    frame = _frame(char, b)
-    floor = float((char.rest_points @ frame[:, 1]).min())
+    _, _, frame, floor, _ = _derived(char)
     W = _pose(char, local, hips, translation, char.joints)
     M = np.stack([W[n] for n in char.joints], 1)  # (T, J, 4, 4)
     R = M[..., :3, :3] / np.linalg.norm(M[..., :3, :3], axis=-2, keepdims=True)

@@ -59,10 +59,6 @@ SPLIT, STEP, LIFT = 0.10, 0.15, 0.06
 ROUGH = 0.6
 
 
-def _joints(m: Motion) -> np.ndarray:
-    return forward_kinematics(axis_angle_to_matrix(m.poses), m.skeleton, m.trans)[1]
-
-
 def _runs(mask: np.ndarray):
     """(start, end) of the runs of True in a 1-D mask, end exclusive."""
     d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
@@ -130,7 +126,7 @@ def roughness(m: Motion) -> float:
     """The mean root-relative joint acceleration over the mean speed, per frame at 20 fps: how
     much a motion shakes for how much it moves (a fast dance is not rough for being fast)."""
     r = m.resample(20.0) if m.fps != 20.0 else m
-    J = _joints(r)
+    J = r.joints()
     J = J - J[:, :1]
     if len(J) < 3:
         return 0.0
@@ -364,6 +360,7 @@ def clean(m: Motion, *, floor: float | None = None, sole=SOLE, contacts: np.ndar
     """
     if smoothing not in ("auto", "on", "off"):
         raise ValueError(f"smoothing: expected auto, on or off, got {smoothing!r}")
+    J = m.joints()
     if floor is not None:
         level = float(floor)
     elif not find_floor:
@@ -371,21 +368,23 @@ def clean(m: Motion, *, floor: float | None = None, sole=SOLE, contacts: np.ndar
     elif lowest is not None:
         level = float(np.percentile(lowest(m), 5))
     else:
-        level = floor_height(_joints(m), sole)
+        level = floor_height(J, sole)
     m = replace(m, trans=m.trans - [0.0, level, 0.0])
+    J = J - [0.0, level, 0.0]
     if contacts is None:  # before smoothing, which would blur a planted foot into a slow slide
-        contacts = detect_contacts(_joints(m), m.fps, sole)
+        contacts = detect_contacts(J, m.fps, sole)
     else:  # HumanML3D labels a foot by its speed alone: one slow in the air is not on the floor
         contacts = np.asarray(contacts, dtype=bool)
         if contacts.shape != (m.num_frames, 4):
             raise ValueError(f"contacts: expected shape ({m.num_frames}, 4), got {contacts.shape}")
-        low = _joints(m)[:, list(FEET), 1] - np.asarray(sole) < [ANKLE_CONTACT[1], BALL_CONTACT[1]] * 2
+        low = J[:, list(FEET), 1] - np.asarray(sole) < [ANKLE_CONTACT[1], BALL_CONTACT[1]] * 2
         contacts = _drop_short(contacts & low, max(1, round(0.1 * m.fps)))
     rough = roughness(m)
     smoothed = smoothing == "on" or (smoothing == "auto" and rough > ROUGH)
     if smoothed:
         m = smooth(m)
-    held = split_slides(contacts, _joints(m), m.fps) if lock else np.zeros_like(contacts)
+        J = m.joints()
+    held = split_slides(contacts, J, m.fps) if lock else np.zeros_like(contacts)
     if held.any():
         m = lock_feet(m, held, sole=sole)
     raised = 0.0
