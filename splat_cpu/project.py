@@ -312,10 +312,15 @@ def project_backward(
     v_quats: wp.array(dtype=wp.vec4),
     v_scales: wp.array(dtype=wp.vec3),
     v_covars: wp.array(dtype=wp.mat33),
+    want_views: int,
+    v_views: wp.array2d(dtype=wp.mat44),
 ):
     """A CHUNK of Gaussians per task, from the shared counter next_chunk, as in
-    `project_forward`; each Gaussian's backward for all cameras."""
-    first = next_task(next_chunk) * CHUNK
+    `project_forward`; each Gaussian's backward for all cameras. With want_views, each task
+    also sums its Gaussians' adjoints of every view matrix into its own row of v_views
+    (tasks, cameras): no two tasks write one row, so no atomics contend."""
+    task = next_task(next_chunk)
+    first = task * CHUNK
     for i in range(first, wp.min(first + CHUNK, n)):
         # Σ2d = A Aᵀ, A = J Rv M: dL/dA = 2 dL/dΣ2d · A and dL/dM = Σ_cams (J Rv)ᵀ dL/dA
         qn, R, s, M, cov = shape(i, use_quats, quats, scales, covars)
@@ -343,14 +348,19 @@ def project_backward(
                 v_cov2 = -(inv * Vq * inv)
                 # Σ2d = J Σc Jᵀ (+ eps2d, constant), Σc = Rv Σ Rvᵀ
                 v_J = mat23(0.0)
+                v_Rv = wp.mat33(0.0)  # through the shape; the mean's part is added below
                 if use_quats != 0:
                     B = Rv * M
                     v_A = 2.0 * (v_cov2 * (J * B))
                     v_J = v_A * wp.transpose(B)
-                    v_M += wp.transpose(Rv) * (wp.transpose(J) * v_A)
+                    v_B = wp.transpose(J) * v_A
+                    v_M += wp.transpose(Rv) * v_B
+                    v_Rv = v_B * wp.transpose(M)
                 else:
                     v_J = 2.0 * (v_cov2 * J * (Rv * cov * wp.transpose(Rv)))
-                    v_cov += wp.transpose(Rv) * (wp.transpose(J) * v_cov2 * J) * Rv
+                    v_covc = wp.transpose(J) * v_cov2 * J  # symmetric, as Σ is
+                    v_cov += wp.transpose(Rv) * v_covc * Rv
+                    v_Rv = 2.0 * (v_covc * Rv * cov)
 
                 # μ2d = K μc / z, depth = z
                 vm = v_means2d[cam, i]
@@ -377,6 +387,13 @@ def project_backward(
                     v_mc[2] += fy * wp.clamp(jy, -lim[3], lim[2]) * rz2 * v_J[1, 2]
                 # μc = Rv μ + tv
                 v_mean += wp.transpose(Rv) * v_mc
+                if want_views != 0:
+                    v_Rv += wp.outer(v_mc, means[i])
+                    wp.atomic_add(v_views, task, cam, wp.mat44(
+                        v_Rv[0, 0], v_Rv[0, 1], v_Rv[0, 2], v_mc[0],
+                        v_Rv[1, 0], v_Rv[1, 1], v_Rv[1, 2], v_mc[1],
+                        v_Rv[2, 0], v_Rv[2, 1], v_Rv[2, 2], v_mc[2],
+                        0.0, 0.0, 0.0, 0.0))
         v_means[i] = v_mean
         if use_quats != 0:
             # M = R(q̂) diag(s)
@@ -439,8 +456,9 @@ def project(means, quats, scales, covars, opacities, viewmats, Ks, width, height
 
 
 def project_vjp(means, quats, scales, covars, viewmats, Ks, width, height, eps2d, near, conics,
-                radii, v_means2d, v_conics, v_depths):
-    """Backward projection: returns (v_means, v_quats, v_scales) or (v_means, v_covars)."""
+                radii, v_means2d, v_conics, v_depths, want_views=False):
+    """Backward projection: returns (v_means, v_quats, v_scales) or (v_means, v_covars),
+    followed by v_viewmats [C, 4, 4] (None unless want_views)."""
     N, C = means.shape[0], viewmats.shape[0]
     geo = _arrays(means, quats, scales, covars)
     # every Gaussian's task writes its own rows
@@ -458,12 +476,15 @@ def project_vjp(means, quats, scales, covars, viewmats, Ks, width, height, eps2d
 
     n_chunks = (N + CHUNK - 1) // CHUNK
     counter = np.zeros(1, np.int32)
+    v_views = np.zeros((n_chunks if want_views else 0, C, 4, 4), np.float32)
+    outs += [int(want_views), view(v_views, dtype=wp.mat44)]
 
     def run(_slot):
         wp.launch(project_backward, n_chunks, inputs=[*ins, N, view(counter), *tail],
                   outputs=outs, device=DEVICE)
 
     _share(run, N, n_chunks)
+    v_viewmats = v_views.sum(0) if want_views else None
     if covars is None:
-        return v_means, v_quats, v_scales
-    return v_means, v_covars
+        return v_means, v_quats, v_scales, v_viewmats
+    return v_means, v_covars, v_viewmats

@@ -297,12 +297,15 @@ def _autograd():
             # as long as each row's components are adjacent
             grads = [np.zeros(o.shape, np.float32) if v is None else v.numpy() if v.stride(-1) == 1 else _np(v)
                      for v, o in zip((v_means2d, v_conics, v_depths), (conics[..., :2], conics, conics[..., 0]))]
-            vjp = [tensor(g) for g in _project.project_vjp(*ctx.geo, *ctx.cams, *ctx.args, conics, radii, *grads)]
+            *vjp, v_views = _project.project_vjp(*ctx.geo, *ctx.cams, *ctx.args, conics, radii, *grads,
+                                                 want_views=ctx.needs_input_grad[5])
+            v_views = None if v_views is None else tensor(v_views)
+            vjp = [tensor(g) for g in vjp]
             if ctx.geo[3] is None:
                 v_means, v_quats, v_scales = vjp
-                return v_means, v_quats, v_scales, None, None, None, None, None, None, None, None, None
+                return v_means, v_quats, v_scales, None, None, v_views, None, None, None, None, None, None
             v_means, v_covars = vjp
-            return v_means, None, None, v_covars, None, None, None, None, None, None, None, None
+            return v_means, None, None, v_covars, None, v_views, None, None, None, None, None, None
 
     class Composite(torch.autograd.Function):
         @staticmethod
@@ -365,8 +368,8 @@ def rasterization(
 ):
     """Render 3D Gaussians to C images: gsplat's `rasterization` for classic 3DGS, on the CPU.
 
-    Differentiable with respect to means, quats, scales, covars, opacities, colors and
-    backgrounds (not viewmats or Ks). All tensors float32 on the CPU; or all numpy float32
+    Differentiable with respect to means, quats, scales, covars, opacities, colors,
+    backgrounds and viewmats (not Ks). All tensors float32 on the CPU; or all numpy float32
     arrays, for rendering without torch: then the outputs and meta are numpy arrays too (no
     gradients, and this never imports torch).
 

@@ -14,8 +14,9 @@ camera's colour, and masks that are off at the boundary or have holes and blobs.
 - :class:`CameraPoses`: per camera a small rotation and translation of the world it sees
   (equivalently, of the camera), zero at the start and of mean zero over the cameras, since a
   motion of all cameras together is the subject's (the pose corrections' root). Applied to the
-  posed Gaussians for that camera's view. On by default with four cameras or more; with one,
-  a camera's error and the pose's cannot be told apart.
+  view matrices, so that all views still go through one rasterizer call (its projection gives
+  the view matrices' gradients). On by default with four cameras or more; with one, a
+  camera's error and the pose's cannot be told apart.
 - :func:`mask_weights`: how far to trust each pixel of a mask: a band of `BAND` pixels on both
   sides of its boundary counts `BAND_WEIGHT`; holes (background that a closing of the mask
   fills, or enclosed by it and smaller than HOLE_AREA of it) and pieces apart from the body (mask outside its largest connected region) count 0,
@@ -89,14 +90,15 @@ class CameraPoses(torch.nn.Module):
         self.rotations = torch.nn.Parameter(torch.zeros(cameras, 3))
         self.shifts = torch.nn.Parameter(torch.zeros(cameras, 3))
 
-    def apply(self, posed: dict, cam: int) -> dict:
-        """Posed Gaussians (a dict of means (N, 3), covars (N, 3, 3), M (N, 3, 3), ...) as camera
-        `cam` sees them: turned and moved by its correction."""
+    def apply(self, viewmats: torch.Tensor, cams) -> torch.Tensor:
+        """World-to-camera matrices (V, 4, 4) of cameras `cams` (V,) corrected: each sees the
+        world turned by R and moved by t, its matrix V·[R t; 0 1]."""
         from bridge.rotations import axis_angle_to_matrix
 
-        R = axis_angle_to_matrix(self.rotations[cam] - self.rotations.mean(0))
-        t = self.shifts[cam] - self.shifts.mean(0)
-        return dict(posed, means=posed["means"] @ R.T + t, covars=R @ posed["covars"] @ R.T, M=R @ posed["M"])
+        R = axis_angle_to_matrix(self.rotations[cams] - self.rotations.mean(0))
+        t = self.shifts[cams] - self.shifts.mean(0)
+        bottom = viewmats.new_tensor([0.0, 0.0, 0.0, 1.0]).expand(len(R), 1, 4)
+        return viewmats @ torch.cat([torch.cat([R, t[..., None]], -1), bottom], 1)
 
 
 def mask_weights(mask: np.ndarray) -> np.ndarray:

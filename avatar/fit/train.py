@@ -202,8 +202,8 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     (saved in the avatar's config as "refined_poses" / "refined_trans"); `camera_colours` a
     gain and bias per camera (off by default: it lost 0.1-0.3 dB on the real-capture protocol
     and its clean copy; never with one camera); `refine_cameras` a small
-    rotation and translation per camera (default: with four cameras or more; each view is then
-    rasterized on its own); `robust_masks` trusts a mask's boundary band less and its holes and
+    rotation and translation per camera (default: with four cameras or more), a correction of
+    its view matrix; `robust_masks` trusts a mask's boundary band less and its holes and
     stray pieces not at all."""
     from tqdm import tqdm
 
@@ -303,16 +303,10 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
             poses, trans = corrections.apply(poses, trans, frame)
         posed = net.pose(poses, trans, frame, it >= warmup)
         t = tick("pose", t)
-        if camera_poses is None:
-            img, alpha, meta = rasterize(net, posed, Vs, Ks, W, H, dataset.background)
-            metas = [meta]
-        else:  # each view as its corrected camera sees it
-            views_ = [rasterize(net, camera_poses.apply(posed, c), Vs[v:v + 1], Ks[v:v + 1], W, H, dataset.background)
-                      for v, c in enumerate(cams)]
-            img, alpha = torch.cat([x[0] for x in views_]), torch.cat([x[1] for x in views_])
-            metas = [x[2] for x in views_]
-        for meta in metas:
-            meta["means2d"].retain_grad()
+        if camera_poses is not None:
+            Vs = camera_poses.apply(Vs, cams)
+        img, alpha, meta = rasterize(net, posed, Vs, Ks, W, H, dataset.background)
+        meta["means2d"].retain_grad()
         if colours is not None:
             img = colours.apply(img, alpha, cams, dataset.background)
         t = tick("raster", t)
@@ -339,8 +333,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         t = tick("backward", t)
         if density is not None:
             # the loss is a mean over the views: scale by their count as gsplat does
-            for meta in metas:
-                density.observe(meta["means2d"], meta["radii"], W * len(cams))
+            density.observe(meta["means2d"], meta["radii"], W * len(cams))
         opt.step()
         with torch.no_grad():
             net.quats.data /= net.quats.data.norm(dim=-1, keepdim=True)

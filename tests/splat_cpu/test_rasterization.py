@@ -299,6 +299,20 @@ def test_gradients_with_covariances_and_off_screen_clamping():
     assert_grads_match(ours, ref)
 
 
+@pytest.mark.parametrize("covariances", [False, True])
+def test_viewmat_gradients_match_reference(covariances):
+    """Camera refinement learns a correction of each view matrix through these gradients; the
+    view-dependent part of the loss (SH colours) is left out, so this is the projection's own."""
+    k = kwargs(scene(N=300, C=3, W=40, H=32, seed=11))
+    if covariances:
+        k["covars"] = reference.quat_scale_to_covar(k.pop("quats"), k.pop("scales"))
+        k.update(quats=None, scales=None)
+    params = {"viewmats": k.pop("viewmats"), "means": k.pop("means")}
+    ours, ref = grads_both(params, k)
+    assert_grads_match(ours, ref)
+    assert (ours["viewmats"][:, 3] == 0).all()  # the last row is not a free parameter here either
+
+
 def test_means2d_retain_grad():
     """3DGS densification reads screen-space gradients from meta['means2d'], as with gsplat."""
     args = scene(N=200)

@@ -85,19 +85,24 @@ def test_camera_poses_move_what_one_camera_sees_and_not_all_together():
     from avatar.fit.refine import CameraPoses
 
     poses = CameraPoses(3)
-    posed = {"means": torch.randn(10, 3), "covars": torch.eye(3).expand(10, 3, 3) * 0.01, "M": torch.eye(3).expand(10, 3, 3)}
-    torch.testing.assert_close(poses.apply(posed, 1)["means"], posed["means"])
+    views = torch.eye(4).expand(2, 4, 4).clone()
+    views[:, 2, 3] = 3.0
+    points = torch.cat([torch.randn(10, 3), torch.ones(10, 1)], 1)
+    torch.testing.assert_close(poses.apply(views, [1, 2]), views)
     with torch.no_grad():
         poses.shifts.copy_(torch.tensor([0.01, 0.0, 0.0]).expand(3, 3))  # all cameras alike: nothing
-    torch.testing.assert_close(poses.apply(posed, 2)["means"], posed["means"])
+    torch.testing.assert_close(poses.apply(views, [0, 2]), views)
     with torch.no_grad():
         poses.shifts.zero_()
         poses.shifts[0, 2] = 0.006
-    moved = poses.apply(posed, 0)["means"] - posed["means"]
-    torch.testing.assert_close(moved, torch.tensor([0.0, 0.0, 0.004]).expand(10, 3))
+    corrected = poses.apply(views, [0, 1])
+    moved = points @ corrected[0].T - points @ views[0].T  # camera 0 sees the world 4 mm farther
+    torch.testing.assert_close(moved[:, :3], torch.tensor([0.0, 0.0, 0.004]).expand(10, 3))
+    torch.testing.assert_close((points @ corrected[1].T - points @ views[1].T)[:, :3],
+                               torch.tensor([0.0, 0.0, -0.002]).expand(10, 3))
 
 
-def test_a_fit_refining_cameras_runs_view_by_view_and_resumes(tmp_path):
+def test_a_fit_refining_cameras_learns_them_and_resumes(tmp_path):
     from avatar.capture.data import load_zju
     from avatar.capture.synth import write_synthetic
     from avatar.demo import procedural_walk
