@@ -236,6 +236,8 @@ def main():
     ap.add_argument("--model-option", action="append", default=[], metavar="KEY=VALUE",
                     help="passed to the model (ablations), e.g. shading=0")
     ap.add_argument("--loss-weight", action="append", default=[], metavar="NAME=VALUE")
+    ap.add_argument("--fit-option", action="append", default=[], metavar="KEY=VALUE",
+                    help="passed to fit() (JSON values), e.g. coarse=0.33 or refine_poses=false")
     ap.add_argument("--tag", default="", help="a name for this variant in the output and the avatar files")
     ap.add_argument("--reuse", action="store_true",
                     help="evaluate the avatar files already in --data instead of fitting them again")
@@ -247,6 +249,7 @@ def main():
 
     options = {k: json.loads(v) for k, v in (o.split("=", 1) for o in args.model_option)}
     weights = {k: float(v) for k, v in (o.split("=", 1) for o in args.loss_weight)}
+    fit_options = {k: json.loads(v) for k, v in (o.split("=", 1) for o in args.fit_option)}
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(args.data or tmp)
         folder.mkdir(exist_ok=True)
@@ -286,10 +289,11 @@ def main():
                     if not out.exists():
                         model = fit(train, body, out, iterations=args.iters, num_gaussians=args.gaussians,
                                     progress=False, timings=timings, model=kind, body_source=source,
-                                    model_options=options, loss_weights=weights or None, lr=args.lr)
+                                    model_options=options, loss_weights=weights or None, lr=args.lr,
+                                    **fit_options)
                         wall = time.perf_counter() - t0
                         print(json.dumps({"bench": "fit", **common, "iterations": args.iters, "lr": args.lr,
-                                          "options": options, "loss_weights": weights,
+                                          "options": options, "loss_weights": weights, "fit_options": fit_options,
                                           "gaussians_end": model.num_gaussians, "wall_s": round(wall, 1),
                                           "it_per_s": round(args.iters / wall, 2),
                                           "phase_s": {k: round(v, 1) for k, v in timings.items()}}), flush=True)
