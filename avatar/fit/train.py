@@ -54,7 +54,6 @@ KNN_EVERY = 100
 VIEWS_PER_ITERATION = 4
 WEIGHTS = {"rgb": 1.0, "mask": 0.1, "isopos": 1.0, "isocov": 100.0, "pose_prior": 0.01}
 CROP_MARGIN = 0.08  # of the subject box's larger side, on each side
-COARSE = 0.0  # share of the iterations at half resolution
 
 
 def subject_box(mask: np.ndarray, margin: float = CROP_MARGIN) -> tuple[int, int, int, int]:
@@ -127,16 +126,12 @@ class TrainingViews:
                 self.weights[(cam, frame)] = torch.from_numpy(mask_weights(mask))
         return self.cache[(cam, frame)]
 
-    def batch(self, cams, frame: int, factor: int = 1):
+    def batch(self, cams, frame: int):
         """(targets (C, H, W, 3), masks (C, H, W), viewmats (C, 4, 4), Ks (C, 3, 3), W, H,
-        mask weights (C, H, W) or None). With `factor` > 1 the crops are averaged over
-        factor × factor pixels (masks and weights become fractions) and the intrinsics
-        scaled to match, for the coarse start of a fit."""
+        mask weights (C, H, W) or None)."""
         views = [self.get(c, frame) for c in cams]
-        h, w = views[0][1].shape
-        # the common box size, a multiple of the factor that fits in the image
-        W = min(-(-max(b[2] - b[0] for _, _, b in views) // factor) * factor, w // factor * factor)
-        H = min(-(-max(b[3] - b[1] for _, _, b in views) // factor) * factor, h // factor * factor)
+        W = max(b[2] - b[0] for _, _, b in views)
+        H = max(b[3] - b[1] for _, _, b in views)
         targets, masks, Vs, Ks, weights = [], [], [], [], []
         for c, (image, mask, (x0, y0, x1, y1)) in zip(cams, views):
             h, w = mask.shape
@@ -150,20 +145,10 @@ class TrainingViews:
             K = cam.K.copy()
             K[0, 2] -= x0
             K[1, 2] -= y0
-            K[:2] /= factor  # pixel u of the crop is u / factor of the coarse one
             Vs.append(torch.from_numpy(cam.viewmat).float())
             Ks.append(torch.from_numpy(K).float())
-        targets, masks = torch.stack(targets), torch.stack(masks)
-        weights = torch.stack(weights) if weights else None
-        if factor > 1:
-            def pool(x):  # (C, H, W, k) -> (C, H / f, W / f, k)
-                return torch.nn.functional.avg_pool2d(x.permute(0, 3, 1, 2), factor).permute(0, 2, 3, 1).contiguous()
-
-            targets = pool(targets)
-            masks = pool(masks[..., None].float())[..., 0]
-            weights = None if weights is None else pool(weights[..., None])[..., 0]
-            W, H = W // factor, H // factor
-        return targets, masks, torch.stack(Vs), torch.stack(Ks), W, H, weights
+        return (torch.stack(targets), torch.stack(masks), torch.stack(Vs), torch.stack(Ks), W, H,
+                torch.stack(weights) if weights else None)
 
 
 def initial_colors(model, dataset: MultiViewDataset, views: TrainingViews, frames: int = 4) -> torch.Tensor:
@@ -204,7 +189,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         timings: dict | None = None, encoding: str = "frequency", dssim: float = 0.2,
         views_per_iteration: int = VIEWS_PER_ITERATION, loss_weights: dict | None = None,
         model_options: dict | None = None, refine_poses: bool = True, camera_colours: bool = False,
-        refine_cameras: bool | None = None, robust_masks: bool = True, coarse: float = COARSE):
+        refine_cameras: bool | None = None, robust_masks: bool = True):
     """Fit and save to `out` (a .pt file holding the model's kind, state and configuration, the
     body it was fitted on (`body_source`: "default" or an SMPL file's path), the training poses
     and the training curve). Returns the model. `timings`, if given, accumulates seconds spent
@@ -219,8 +204,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     and its clean copy; never with one camera); `refine_cameras` a small
     rotation and translation per camera (default: with four cameras or more), a correction of
     its view matrix; `robust_masks` trusts a mask's boundary band less and its holes and
-    stray pieces not at all. The first `coarse` share of the iterations sees the crops at
-    half resolution (a quarter of the pixels to composite)."""
+    stray pieces not at all."""
     from tqdm import tqdm
 
     if model not in MODELS:
@@ -253,7 +237,6 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         groups += [{"params": [corrections.rotations], "lr": POSE_LR, "name": "pose_rotations"},
                    {"params": [corrections.shifts], "lr": SHIFT_LR, "name": "pose_shifts"}]
     refining_from = int(POSE_START * iterations)
-    coarse_until = int(coarse * iterations)
     if colours is not None:
         groups += [{"params": list(colours.parameters()), "lr": 1e-3, "name": "camera_colours"}]
     if camera_poses is not None:
@@ -308,7 +291,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         t = time.perf_counter()
         frame = int(rng.integers(n_frames))
         cams = sorted(rng.choice(n_cams, size=k_views, replace=False).tolist())
-        target, mask, Vs, Ks, W, H, trust = views.batch(cams, frame, 2 if it < coarse_until else 1)
+        target, mask, Vs, Ks, W, H, trust = views.batch(cams, frame)
         xyz_group["lr"] = xyz_lr * 0.01 ** (it / max(iterations - 1, 1))
         t = tick("data", t)
         if it % KNN_EVERY == 0 and it > start:

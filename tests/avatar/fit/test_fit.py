@@ -104,30 +104,6 @@ def test_subject_box_and_crop_batch(data):
         assert np.array_equal(full[y0:y0 + H, x0:x0 + W], targets[k].numpy())
 
 
-def test_coarse_batch_averages_pixels_and_scales_the_cameras(data):
-    """The coarse start of a fit sees each crop at half resolution: 2x2 blocks averaged,
-    intrinsics halved, so a world point lands at half its pixel coordinates."""
-    from avatar.fit.train import TrainingViews
-
-    _, ds = data
-    views = TrainingViews(ds, robust_masks=True)
-    fine = views.batch([0, 1], 0, factor=1)
-    coarse = views.batch([0, 1], 0, factor=2)
-    targets, masks, Vs, Ks, W, H, trust = coarse
-    assert targets.shape == (2, H, W, 3) and masks.shape == trust.shape == (2, H, W)
-    for k, c in enumerate([0, 1]):
-        full, fmask = ds.load(c, 0)
-        x0 = int(round(float(ds.cameras[c].K[0, 2] - 2 * Ks[k, 0, 2])))
-        y0 = int(round(float(ds.cameras[c].K[1, 2] - 2 * Ks[k, 1, 2])))
-        block = full[y0:y0 + 2 * H, x0:x0 + 2 * W].reshape(H, 2, W, 2, 3).mean((1, 3))
-        np.testing.assert_allclose(targets[k].numpy(), block, atol=1e-6)
-        assert abs(float(masks[k].sum()) * 4 - fmask.sum()) < 1e-3  # the subject, whole, as fractions
-        point = torch.tensor([0.1, 0.9, 0.05, 1.0])
-        p = (Vs[k] @ point)[:3]
-        in_image = (fine[3][k] @ p)[:2] / p[2] + (torch.from_numpy(ds.cameras[c].K[:2, 2]).float() - fine[3][k][:2, 2])
-        torch.testing.assert_close((Ks[k] @ p)[:2] / p[2], (in_image - torch.tensor([x0, y0]).float()) / 2)
-
-
 @pytest.mark.parametrize("kind", ["lean", "3dgs-avatar"])
 def test_tiny_fit_learns_checkpoints_and_resumes(tmp_path, data, body, kind):
     root, ds = data
