@@ -5,8 +5,9 @@ on a GPU by dropping 3DGS-Avatar's per-Gaussian MLPs. Each canonical Gaussian on
 
 - geometry as 3DGS holds it: centre, log-scales, unit quaternion, opacity logit; initialised
   as discs in the body surface's tangent plane;
-- colour as spherical-harmonic coefficients (degree `SH_DEGREE`), evaluated per camera with
-  the view direction taken back into canonical space;
+- colour as spherical-harmonic coefficients (degree `SH_DEGREE`, or `sh_degree=` up to 3),
+  evaluated per camera with the view direction taken back into canonical space (degrees 2 and
+  3, kept for measuring them, go through torch rather than the posing kernels);
 - skinning as 24 logits, initialised to the log of the body's own weights at the Gaussian's
   surface point, so softmax(logits) starts as the body's LBS and training corrects it.
 
@@ -34,7 +35,7 @@ from torch import nn
 
 from avatar.body.model import BodyModel
 from avatar.model.posing import skin_gaussians, view_colors
-from avatar.model.common import surface_gaussians
+from avatar.model.common import sh_view_colors, surface_gaussians
 
 SH_DEGREE = 1
 LIGHT_DEGREE = 2  # the irradiance's SH degree: 9 coefficients hold a Lambertian's to a few per cent
@@ -45,7 +46,7 @@ class LeanAvatarModel(nn.Module):
     PER_GAUSSIAN = ("xyz", "log_scales", "quats", "opacity_logits", "sh_dc", "sh_rest", "skin_logits")
 
     def __init__(self, body: BodyModel, num_gaussians: int = 20_000, num_frames: int = 1, seed: int = 0,
-                 betas=None, shading: bool = True, **_):
+                 betas=None, shading: bool = True, sh_degree: int = SH_DEGREE, **_):
         super().__init__()
         self.body = body
         self.betas = None if betas is None else torch.as_tensor(betas, dtype=torch.float32)
@@ -57,7 +58,9 @@ class LeanAvatarModel(nn.Module):
         self.opacity_logits = nn.Parameter(torch.full((num_gaussians,), math.log(0.1 / 0.9)))
         # degree 0 and the rest apart: the view-dependent terms learn at a twentieth of the rate
         self.sh_dc = nn.Parameter(torch.zeros(num_gaussians, 1, 3))
-        self.sh_rest = nn.Parameter(torch.zeros(num_gaussians, (SH_DEGREE + 1) ** 2 - 1, 3))
+        if sh_degree not in (0, 1, 2, 3):
+            raise ValueError(f"sh_degree: expected 0 to 3, got {sh_degree!r}")
+        self.sh_rest = nn.Parameter(torch.zeros(num_gaussians, (sh_degree + 1) ** 2 - 1, 3))
         self.skin_logits = nn.Parameter(torch.log(g["weights"].clamp(min=1e-6)))
         self.num_frames = num_frames
         if shading:  # starts as a uniform irradiance of 1: the colours alone, as without shading
@@ -104,7 +107,8 @@ class LeanAvatarModel(nn.Module):
         """(C, N, 3) colours seen from camera centres (C, 3): gsplat's SH rule, Σ basis·coeffs
         + 0.5 clamped at 0, with canonical view directions (`common.sh_view_colors`, in one
         kernel), times the irradiance of each Gaussian's posed normal when shading."""
-        rgb = view_colors(torch.cat([self.sh_dc, self.sh_rest], 1), posed["means"], posed["M"], centres)
+        sh = torch.cat([self.sh_dc, self.sh_rest], 1)
+        rgb = (view_colors if sh.shape[1] <= 4 else sh_view_colors)(sh, posed["means"], posed["M"], centres)
         if self.light_sh is None:
             return rgb
         return rgb * self.irradiance(posed["M"])[None]
@@ -125,8 +129,12 @@ class LeanAvatarModel(nn.Module):
     def poser(self):
         """The Gaussians as they are now, made ready for `avatar.model.posing` (rendering without
         autograd): `poser(self.body_transforms(poses), trans, eye)` gives what `pose` and
-        `colors` give."""
+        `colors` give; None for SH above degree 1, which those kernels do not hold (`pose` and
+        `colors` then render it)."""
         from bridge.rotations import quat_to_matrix
+
+        if self.sh_rest.shape[1] > 3:
+            return None
 
         from avatar.model.posing import GaussianPoser
 

@@ -289,3 +289,29 @@ def test_fit_and_eval_user_errors_exit_2_before_any_work(tmp_path, data, capsys)
             main(argv)
         assert e.value.code == 2, argv
     assert (root / "annots.npy").read_bytes() == annots and not (tmp_path / "a.pt").exists()
+
+
+def test_higher_sh_degrees_fit_save_and_render(tmp_path, data, body):
+    """SH degree 2 (model option sh_degree): view-dependent colours of the SH basis up to
+    degree 2, saved and loaded with the avatar, and rendered through torch (the posing kernel
+    holds degree 1 at most)."""
+    from avatar.fit.train import FittedAvatar
+    from avatar.model.common import sh_view_colors
+
+    _, ds = data
+    out = tmp_path / "sh2.pt"
+    fit(ds, body, out, iterations=4, num_gaussians=500, progress=False, model_options={"sh_degree": 2})
+    model = load_avatar(out)
+    assert model.sh_rest.shape[1:] == (8, 3) and model.poser() is None
+    with torch.no_grad():
+        model.sh_rest.normal_(0.0, 0.3)
+        poses, trans = torch.from_numpy(ds.poses[0]).float(), torch.from_numpy(ds.trans[0]).float()
+        p = model.pose(poses, trans)
+        eye = torch.tensor([[0.5, 1.0, 3.0]])
+        expected = sh_view_colors(torch.cat([model.sh_dc, model.sh_rest], 1), p["means"], p["M"], eye)
+        expected = expected * model.irradiance(p["M"])[None]
+        torch.testing.assert_close(model.colors(p, eye), expected)
+        means, _, colors, _ = FittedAvatar(model).frame(poses, trans, eye[0])
+        torch.testing.assert_close(colors, expected[0])
+    with pytest.raises(ValueError, match="sh_degree"):
+        MODELS["lean"](body, 10, sh_degree=4)
