@@ -238,6 +238,8 @@ def main():
     ap.add_argument("--loss-weight", action="append", default=[], metavar="NAME=VALUE")
     ap.add_argument("--fit-option", action="append", default=[], metavar="KEY=VALUE",
                     help="passed to fit() (JSON values), e.g. coarse=0.33 or refine_poses=false")
+    ap.add_argument("--real-variants", nargs="+", default=["real-clean", "real"], choices=["real-clean", "real"],
+                    help="the real protocol's fits: on the exact capture, on its corrupted copy, or both")
     ap.add_argument("--tag", default="", help="a name for this variant in the output and the avatar files")
     ap.add_argument("--reuse", action="store_true",
                     help="evaluate the avatar files already in --data instead of fitting them again")
@@ -262,8 +264,8 @@ def main():
                   flush=True)
             pelvis = body.arrays["rest_joints"][0]
             # the real protocol fits the exact capture and its corrupted copy, judged alike
-            variants = [("real-clean", subject), ("real", real_capture(subject, folder / "real" / "subject_real"))] \
-                if protocol == "real" else [(protocol, subject)]
+            variants = [(v, subject if v == "real-clean" else real_capture(subject, folder / "real" / "subject_real"))
+                        for v in args.real_variants] if protocol == "real" else [(protocol, subject)]
             for (variant, source_root), layout in ((v, lay) for v in variants
                                                    for lay in (args.layout if protocol == "hard" else ["even"])):
                 train_cams, test_cams = LAYOUTS[layout]
