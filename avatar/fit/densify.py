@@ -4,17 +4,19 @@ Kerbl et al. 2023, as gsplat's default strategy implements it: Gaussians whose s
 position gradient, averaged over the iterations that saw them, exceeds a threshold are
 cloned when small (largest scale ≤ 1 % of the scene extent) or split in two when large
 (samples from the Gaussian, scales divided by 1.6); Gaussians with opacity below 0.005 are
-pruned. The schedule is the fraction of the iteration budget 3DGS-Avatar uses (grow between
-10 % and 50 %, every 1/30 of it) so short CPU fits densify too. 3DGS also resets opacities to
-at most 0.01 every 1/10 of its 30,000 iterations; in our 1,200 each reset cost about 100
-iterations of recovery, and a fit without them was as good on every split of the hard
-protocol (benchmarks/RESULTS.md, 2026-12-20), so there are none. The gradient is measured in NDC units like 3DGS's (pixel
+pruned; opacities are periodically reset to at most 0.01. The schedule is the fraction of the
+iteration budget 3DGS-Avatar uses (grow between 10 % and 50 %, every 1/30 of it; reset every
+1/5) so short CPU fits densify too. Each reset costs about 100 of our 1,200 iterations of
+recovery, and on exact captures a fit without them was as good; on the real-capture protocol
+they pay (+0.19 dB and +0.055 SSIM on held-out views: only what the images support regains
+its opacity; benchmarks/RESULTS.md, 2026-12-20). The gradient is measured in NDC units like 3DGS's (pixel
 gradients × width / 2), threshold 0.0002. (AbsGS's statistic, each pixel's gradient counted
 by its absolute value, did not beat it on the hard protocol: benchmarks/RESULTS.md, 2026-12-17.)
 """
 
 from __future__ import annotations
 
+import math
 
 import torch
 
@@ -22,6 +24,7 @@ from bridge.rotations import quat_to_matrix
 
 GRAD_THRESHOLD = 0.0002
 PRUNE_OPACITY = 0.005
+RESET_OPACITY = 0.01
 PERCENT_DENSE = 0.01
 
 
@@ -31,6 +34,7 @@ class DensityControl:
         self.start = iterations // 10
         self.stop = iterations // 2
         self.every = max(iterations // 30, 10)
+        self.reset_every = max(iterations // 5, 50)
         self.max_gaussians = max_gaussians or 3 * model.num_gaussians
         v = model.xyz.detach()
         self.extent = float((v.max(0).values - v.min(0).values).norm()) / 2
@@ -52,11 +56,21 @@ class DensityControl:
         self.count += visible.sum(0)
 
     def step(self, it: int, optimizer: torch.optim.Optimizer) -> bool:
-        """Densify and prune on schedule; True when the Gaussian set changed."""
+        """Densify / prune / reset on schedule; True when the Gaussian set changed."""
+        changed = False
         if self.start <= it < self.stop and it % self.every == 0 and it > 0:
             self._densify_and_prune(optimizer)
-            return True
-        return False
+            changed = True
+        if it > 0 and it % self.reset_every == 0 and it < self.stop:
+            with torch.no_grad():
+                cap = math.log(RESET_OPACITY / (1 - RESET_OPACITY))
+                self.model.opacity_logits.clamp_(max=cap)
+            for p in (self.model.opacity_logits,):
+                st = optimizer.state.get(p)
+                if st:
+                    st["exp_avg"].zero_()
+                    st["exp_avg_sq"].zero_()
+        return changed
 
     def _densify_and_prune(self, optimizer):
         m = self.model
