@@ -11,7 +11,7 @@ margin, at the image's own resolution) through a shifted principal point. Adam s
 over those crops, with 3DGS-Avatar's weights (rgb 1, mask 0.1, isopos 1, isocov 100; skinning
 10, then 0.1 after the first tenth of the budget) and 3DGS's D-SSIM weight 0.2 (on one of the
 iteration's views, at random: its image-sized autograd on every view cost as much as the rest
-of the iteration). The centres'
+of the iteration; in kernels, `avatar.fit.fast_ssim`). The centres'
 learning rate decays exponentially to a hundredth, as in 3DGS. The 3DGS-Avatar-style model's
 non-rigid deformer is switched on after the first third. Neighbours for the isometry losses
 are recomputed from the canonical centres every KNN_EVERY iterations.
@@ -42,7 +42,8 @@ from bridge.outputs import atomic_output, check_file_target
 
 from avatar.body.model import BodyModel
 from avatar.capture.data import MultiViewDataset
-from avatar.fit.losses import as_isometric_as_possible, cov6, knn, mask_l1, psnr, rgb_l1, skinning_mse, ssim
+from avatar.fit.fast_ssim import fast_ssim
+from avatar.fit.losses import as_isometric_as_possible, cov6, knn, mask_l1, psnr, rgb_l1, skinning_mse
 from avatar.model.avatar import GaussianAvatarModel
 from avatar.fit.densify import DensityControl
 from avatar.model.lean import LeanAvatarModel
@@ -324,7 +325,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
             losses["pose_prior"] = corrections.prior(frame)
         if dssim > 0:  # on one of the views: SSIM's image-sized autograd on all would lead the cost
             k = int(rng.integers(len(cams)))
-            losses["dssim"] = 1.0 - ssim(img[k], target[k])
+            losses["dssim"] = 1.0 - fast_ssim(img[k], target[k])
         weights = {**WEIGHTS, "skinning": 10.0 if it < skin_switch else 0.1, "dssim": dssim, **(loss_weights or {})}
         loss = sum(weights[k] * v_ for k, v_ in losses.items())
         t = tick("losses", t)

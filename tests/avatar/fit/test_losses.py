@@ -112,3 +112,22 @@ def test_aiap_kernel_matches_torch_value_and_gradients(n, threads):
             assert torch.allclose(ga, wa, atol=1e-6) and torch.allclose(gb, wb, atol=1e-6)
     finally:
         _warp.set_threads(before)
+
+
+@pytest.mark.parametrize("shape", [(37, 23, 3), (64, 48, 1), (9, 70, 3)])
+def test_fast_ssim_matches_torch_value_and_gradient(shape):
+    """The fit's D-SSIM term runs in kernels (avatar.fit.fast_ssim); the torch SSIM is its
+    reference, borders (zero padding) and images smaller than the window included."""
+    from avatar.fit.fast_ssim import fast_ssim
+
+    g = torch.Generator().manual_seed(sum(shape))
+    x = torch.rand(shape, generator=g)
+    target = (x + 0.2 * torch.randn(shape, generator=g)).clamp(0, 1)
+    ours, ref = x.clone().requires_grad_(), x.clone().requires_grad_()
+    (1 - fast_ssim(ours, target)).backward()
+    (1 - ssim(ref, target)).backward()
+    with torch.no_grad():
+        assert math.isclose(float(fast_ssim(x, target)), float(ssim(x, target)), rel_tol=1e-5)
+    torch.testing.assert_close(ours.grad, ref.grad, rtol=1e-4, atol=1e-4 * float(ref.grad.abs().max()))
+    with pytest.raises(ValueError, match="fast_ssim"):
+        fast_ssim(x, target[:-1])
