@@ -229,10 +229,12 @@ def _run_local(jobs, options, workers):
     os.environ.setdefault("OMP_WAIT_POLICY", WAIT_POLICY)
     pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
                                initargs=(threads,))
-    pending, queue = set(), iter(jobs)
+    pending, queue, submitted = set(), iter(jobs), {}
     try:
         for job in queue:
-            pending.add(pool.submit(_pool_job, job, options))
+            future = pool.submit(_pool_job, job, options)
+            submitted[future] = job
+            pending.add(future)
             if len(pending) >= 2 * workers:
                 finished, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for f in finished:
@@ -247,6 +249,12 @@ def _run_local(jobs, options, workers):
         for proc in list(getattr(pool, "_processes", {}).values()):  # the executor does not expose them
             proc.terminate()  # SIGTERM
         pool.shutdown(wait=True, cancel_futures=True)
+        # and whatever a worker could not remove (a signal that landed in its own clean-up, say):
+        # the workers have ended, so every temporary of an unfinished job is an orphan now
+        from bridge.outputs import sweep_temporaries
+
+        for future in pending:
+            sweep_temporaries(Path(submitted[future].output))
         raise
 
 
