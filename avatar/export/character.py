@@ -18,8 +18,10 @@ skin and nodes kept as they are, with one animation per motion added.
 4. The feet: where the motion's feet are down (:func:`motion_contacts`), the character's
    ankles and balls of the feet are held at one point each on its floor, at their rest
    heights, by two-bone leg IK (bridge.editing.clean's), the toes bent back rather than into
-   the floor as the heel lifts; the hips move only where a leg cannot reach, and a foot whose
-   mesh would go through the floor is raised by that much.
+   the floor as the heel lifts. The part of the feet's corrections that they share goes to the
+   hips (:func:`_shared_correction`), which turns no bone, so the legs bend only for the rest;
+   the hips also move where a leg cannot reach, and a foot whose mesh would go through the
+   floor is raised by that much.
 5. Nothing below the floor: the hips raised wherever the skinned mesh would go through it.
 
 The character's own axes come from its rest skeleton (:func:`_frame`: up from the hips to the
@@ -336,8 +338,9 @@ def _hold_feet(motion: Motion, char: Character, b: dict, world_rot: dict, local_
                floor: float, skins: list) -> tuple[dict, np.ndarray]:
     """The motion's foot contacts held on the character (step 4): each contact run of an ankle
     or a ball of the foot pins the character's bone at one point on its floor, its legs solved
-    by two-bone IK, the hips moved only where a leg cannot reach (bridge.editing.clean's
-    held_positions, two_bone_ik, reach_shift, in the character's axes). Returns the world
+    by two-bone IK, the hips moved by what the feet's corrections share and where a leg cannot
+    reach (bridge.editing.clean's held_positions, two_bone_ik, reach_shift, in the character's
+    axes). Returns the world
     rotations and the hips' world positions."""
     from bridge.editing.clean import held_positions, reach_shift
 
@@ -367,6 +370,10 @@ def _hold_feet(motion: Motion, char: Character, b: dict, world_rot: dict, local_
         target = held_positions(X[ankle], contacts[:, k] | (contacts[:, k + 1] if toe not in X else False),
                                 rest[ankle][1], fade, carried)
         legs.append((hip, knee, ankle, toe, target, toe_target))
+    shared = _shared_correction(legs, X, contacts, fade, motion.fps)
+    if shared is not None:  # what the held feet ask alike, the hips do: that turns no bone
+        world_hips = world_hips + shared @ frame.T
+        X, W = positions(world_rot, world_hips)
     reaches = [np.linalg.norm(rest[knee] - rest[hip]) + np.linalg.norm(rest[ankle] - rest[knee])
                for hip, knee, ankle, *_ in legs]
     shift = reach_shift([X[leg[0]] for leg in legs], [leg[4] for leg in legs], reaches)
@@ -393,6 +400,30 @@ def _hold_feet(motion: Motion, char: Character, b: dict, world_rot: dict, local_
             raised.append((hip, knee, ankle, toe, target + lift, None if toe_target is None else toe_target + lift))
         solved = _solve_legs(char, b, world_rot, raised, X, contacts, frame, fade)
     return solved, world_hips
+
+
+def _shared_correction(legs, X: dict, contacts: np.ndarray, fade: int, fps: float):
+    """(T, 3) the move of the hips, in the character's axes, that the held feet's corrections
+    (each ankle's target less where the motion puts it) share: their mean weighted by how much
+    each foot is held (eased in and out), carried linearly through frames where neither is,
+    and smoothed over 0.05 s. None when no foot is held. Moving the hips by it leaves the legs'
+    IK only the feet's difference, so a foot held where the motion slid it turns the legs less."""
+    from scipy.ndimage import gaussian_filter1d
+
+    from bridge.editing.clean import eased
+
+    total, weight = 0.0, 0.0
+    for side, (hip, knee, ankle, toe, target, toe_target) in enumerate(legs):
+        w = eased(contacts[:, 2 * side] | contacts[:, 2 * side + 1], fade)[:, None]
+        total = total + w * (target - X[ankle])
+        weight = weight + w
+    held = weight[:, 0] > 1e-6
+    if not held.any():
+        return None
+    mean = total[held] / weight[held]
+    t = np.arange(len(held))
+    shift = np.stack([np.interp(t, t[held], mean[:, k]) for k in range(3)], -1)
+    return gaussian_filter1d(shift, max(0.05 * fps, 1.0), axis=0, mode="nearest")
 
 
 def _descends(char: Character, node: int, root: int) -> bool:

@@ -373,3 +373,26 @@ def test_feet_stay_where_the_motion_plants_them_on_other_legs_and_on_z(tmp_path,
     J = m.joints() @ (axis_angle_to_matrix(np.array([np.pi / 2, 0.0, 0.0])).T if z_up else np.eye(3))
     err = limb_errors(doc, binary, J)
     assert np.mean(err) <= 3.0  # the legs bend to the character's own proportions; the rest as the motion's
+
+
+def test_what_both_held_feet_ask_alike_moves_the_hips_not_the_legs(tmp_path):
+    """A cleaned march onto a character of the motion's own proportions: the feet are held on
+    the character's floor, and the part of their corrections that they share (the motion's
+    ankles a little higher or lower than the character's while planted) is taken by the hips,
+    which turns no bone, so the legs point as the motion's do (before this, the knees bent to
+    reach the floor: the legs were off by 7.4 degrees on average, 14 at the 99th percentile)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parents[1] / "bridge"))
+    from test_clean import march
+
+    from bridge.editing.clean import clean
+
+    m = clean(march(drift=0.05))[0]
+    mixamo_character(tmp_path / "c.glb")
+    save_on_character([("march", m)], load_character(tmp_path / "c.glb"), tmp_path / "out.glb")
+    doc, binary = read_glb(tmp_path / "out.glb")
+    err = limb_errors(doc, binary, m.joints()).reshape(m.num_frames, -1)
+    assert err[:, :4].mean() <= 3.5  # the four leg bones come first in LIMBS
+    assert np.percentile(err, 99) <= 10.0
