@@ -11,7 +11,9 @@
   motion, as the retargeting finds them): the drift of the character's ankle or ball of the
   foot from its run's mean across the floor, and its
   height above the character's floor against its height at rest (runs' middles, beyond the
-  0.15 s eases), in mm; the skinned mesh's lowest point below that floor over every frame;
+  0.15 s eases), and the lowest point of that foot's mesh (the vertices its ankle and ball
+  bones move most) above the floor over the same frames, in mm; the skinned mesh's lowest
+  point below that floor over every frame;
 - command_s: `motion2avatar convert walk.npz out.glb --character CHAR.glb`, a 10 s motion (300
   frames) onto that character with finger chains (52 bones), the whole command, best and
   median of 5.
@@ -43,23 +45,36 @@ def feet(doc, binary, char, m):
     from avatar.export.character import motion_contacts
     from bridge.editing.clean import _runs
 
+    from avatar.export.gltf import accessor
+
     contacts = motion_contacts(m)
     floor = char.rest_points[:, 1].min()
     W = [evaluate(doc, binary, 0, t) for t in range(m.num_frames)]
+    V = np.stack([skinned_vertices(doc, binary, w) for w in W])
+    skin_node = next(n for n in doc["nodes"] if "skin" in n)
+    prim = doc["meshes"][skin_node["mesh"]]["primitives"][0]
+    joints = np.asarray(doc["skins"][skin_node["skin"]]["joints"])
+    idx = accessor(doc, binary, prim["attributes"]["JOINTS_0"]).astype(np.int64)
+    weights = accessor(doc, binary, prim["attributes"]["WEIGHTS_0"])
+    bone_of = joints[idx[np.arange(len(idx)), weights.argmax(1)]]  # each vertex's main node
     fade = round(0.15 * m.fps) + 1
-    drift, height = [], []
+    drift, height, sole = [], [], []
     for k, node in enumerate((8, 11, 9, 12)):  # ankles and balls of the feet: joint j is node j + 1
         A = np.array([w[node][:3, 3] for w in W])
         rest = char.world[node][1, 3] - floor
+        foot = np.isin(bone_of, (8, 11) if k < 2 else (9, 12))
         for a, b in _runs(contacts[:, k]):
             flat = A[a:b][:, [0, 2]]
             drift.append(np.linalg.norm(flat - flat.mean(0), axis=-1).mean())
             if b - a > 2 * fade:
                 height.extend(np.abs(A[a + fade:b - fade, 1] - floor - rest))
-    below = max(0.0, floor - min(skinned_vertices(doc, binary, w)[:, 1].min() for w in W))
+                sole.extend(V[a + fade:b - fade][:, foot, 1].min(1) - floor)
+    below = max(0.0, floor - V[..., 1].min())
     return {"drift_mm_mean": round(1000 * float(np.mean(drift)), 2), "drift_mm_max": round(1000 * float(np.max(drift)), 2),
             "height_err_mm_mean": round(1000 * float(np.mean(height)), 2),
             "height_err_mm_p99": round(1000 * float(np.percentile(height, 99)), 2),
+            "sole_above_floor_mm_mean": round(1000 * float(np.mean(sole)), 2),
+            "sole_above_floor_mm_p99": round(1000 * float(np.percentile(sole, 99)), 2),
             "mesh_below_floor_mm": round(1000 * below, 2)}
 
 
