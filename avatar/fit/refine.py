@@ -36,9 +36,11 @@ HOLE_AREA = 0.02  # of the mask's area: enclosed background smaller than this is
 POSE_SIGMA, TRANS_SIGMA = 0.05, 0.02  # radians (about 3 degrees), metres
 # Adam's rates for the corrections, and the share of the fit after which they learn: while the
 # avatar has no shape yet, a pose bends to explain what its colours cannot (from the start and
-# at 10x these rates, the clean protocol lost 3.6 dB; benchmarks/RESULTS.md)
+# at 10x these rates, the clean protocol lost 3.6 dB). From a fifth rather than a third, the
+# real copy gained 0.3 dB and the hard protocol lost 0.09; from a tenth, +0.6 and -0.16, past
+# the hard protocol's limit (benchmarks/RESULTS.md, 2026-12-20)
 POSE_LR, SHIFT_LR = 3e-4, 1e-4
-POSE_START = 1 / 3
+POSE_START = 0.2
 
 
 class PoseCorrections(torch.nn.Module):

@@ -190,7 +190,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         timings: dict | None = None, encoding: str = "frequency", dssim: float = 0.2,
         views_per_iteration: int = VIEWS_PER_ITERATION, loss_weights: dict | None = None,
         model_options: dict | None = None, refine_poses: bool = True, camera_colours: bool = False,
-        refine_cameras: bool | None = None, robust_masks: bool = True):
+        refine_cameras: bool | None = None, robust_masks: bool = True, pose_start: float | None = None):
     """Fit and save to `out` (a .pt file holding the model's kind, state and configuration, the
     body it was fitted on (`body_source`: "default" or an SMPL file's path), the training poses
     and the training curve). Returns the model. `timings`, if given, accumulates seconds spent
@@ -200,7 +200,8 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     `loss_weights` overrides entries of WEIGHTS and `model_options` are passed to the model's
     constructor (for ablations, e.g. {"pose_dropout": 0.0}). What a real capture gets a little
     wrong (`avatar.fit.refine`): `refine_poses` learns per-frame corrections of the given poses
-    (saved in the avatar's config as "refined_poses" / "refined_trans"); `camera_colours` a
+    (saved in the avatar's config as "refined_poses" / "refined_trans"), from the
+    `pose_start` share of the iterations on (default `refine.POSE_START`); `camera_colours` a
     gain and bias per camera (off by default: it lost 0.1-0.3 dB on the real-capture protocol
     and its clean copy; never with one camera); `refine_cameras` a small
     rotation and translation per camera (default: with four cameras or more), a correction of
@@ -237,7 +238,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     if corrections is not None:
         groups += [{"params": [corrections.rotations], "lr": POSE_LR, "name": "pose_rotations"},
                    {"params": [corrections.shifts], "lr": SHIFT_LR, "name": "pose_shifts"}]
-    refining_from = int(POSE_START * iterations)
+    refining_from = int((POSE_START if pose_start is None else pose_start) * iterations)
     if colours is not None:
         groups += [{"params": list(colours.parameters()), "lr": 1e-3, "name": "camera_colours"}]
     if camera_poses is not None:
