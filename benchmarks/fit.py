@@ -237,7 +237,7 @@ def main():
                     help="passed to the model (ablations), e.g. shading=0")
     ap.add_argument("--loss-weight", action="append", default=[], metavar="NAME=VALUE")
     ap.add_argument("--fit-option", action="append", default=[], metavar="KEY=VALUE",
-                    help="passed to fit() (JSON values), e.g. coarse=0.33 or refine_poses=false")
+                    help="passed to fit() (JSON values), e.g. pose_start=0.1 or refine_poses=false")
     ap.add_argument("--real-variants", nargs="+", default=["real-clean", "real"], choices=["real-clean", "real"],
                     help="the real protocol's fits: on the exact capture, on its corrupted copy, or both")
     ap.add_argument("--tag", default="", help="a name for this variant in the output and the avatar files")
@@ -299,8 +299,8 @@ def main():
                                           "gaussians_end": model.num_gaussians, "wall_s": round(wall, 1),
                                           "it_per_s": round(args.iters / wall, 2),
                                           "phase_s": {k: round(v, 1) for k, v in timings.items()}}), flush=True)
-                    saved = load_avatar(out, body)  # the file holds the refined poses
-                    if variant == "real" and saved.refined_poses is not None:
+                    saved = load_avatar(out, body) if variant == "real" else None  # the file holds the refined poses
+                    if saved is not None and saved.refined_poses is not None:
                         truth = load_zju(subject, pelvis=pelvis, cameras=train_cams[:args.train_cams], frames=list(range(30)))
                         print(json.dumps({"bench": "pose_refinement", **common, **pose_errors(truth, train, saved)}),
                               flush=True)

@@ -20,15 +20,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-RADIUS = 5
-C1, C2 = 0.01**2, 0.03**2
-
-
-def _window() -> np.ndarray:
-    x = np.arange(-RADIUS, RADIUS + 1, dtype=np.float64)
-    g = np.exp(-(x**2) / (2 * 1.5**2))
-    return (g / g.sum()).astype(np.float32)
-
+from avatar.fit.losses import SSIM_C1, SSIM_C2, ssim_window
 
 def _kernels():
     import warp as wp
@@ -79,7 +71,7 @@ def _blur(planes: torch.Tensor) -> torch.Tensor:
     a quarter of the time of torch's two depthwise convolutions here)."""
     import cv2
 
-    g = _window()
+    g = ssim_window().numpy()
     src = planes.numpy()
     out = np.empty_like(src)
     for k in range(len(src)):
@@ -124,7 +116,7 @@ class _Ssim(torch.autograd.Function):
         M = _blur(torch.cat([a, b, a * a, b * b, a * b]))
         s_map = torch.empty(C * H, W)
         partials = torch.empty(3 * C, H, W)
-        _on_rows(_Ssim.kernels[0], C * H, [wp.from_torch(M), C, C1, C2, 1.0 / a.numel(), None,
+        _on_rows(_Ssim.kernels[0], C * H, [wp.from_torch(M), C, SSIM_C1, SSIM_C2, 1.0 / a.numel(), None,
                                            wp.from_torch(s_map), wp.from_torch(partials)])
         ctx.save_for_backward(a, b, partials)
         return s_map.mean()

@@ -171,7 +171,10 @@ class _Aiap(torch.autograd.Function):
         return ga.sum(0), gb.sum(0), None
 
 
-def _window(size: int = 11, sigma: float = 1.5) -> torch.Tensor:
+SSIM_C1, SSIM_C2 = 0.01 ** 2, 0.03 ** 2
+
+
+def ssim_window(size: int = 11, sigma: float = 1.5) -> torch.Tensor:
     """The 1-D Gaussian whose outer product with itself is SSIM's 2-D window."""
     x = torch.arange(size, dtype=torch.float32) - size // 2
     g = torch.exp(-x ** 2 / (2 * sigma ** 2))
@@ -188,14 +191,14 @@ def ssim(a: torch.Tensor, b: torch.Tensor, mask: torch.Tensor | None = None) -> 
     one call instead of five (the fit's SSIM term went from about 40 % of an iteration)."""
     C = a.shape[-1]
     x, y = a.reshape(-1, *a.shape[-3:]).permute(0, 3, 1, 2), b.reshape(-1, *b.shape[-3:]).permute(0, 3, 1, 2)
-    g = _window().to(a.dtype)
+    g = ssim_window().to(a.dtype)
     moments = torch.cat([x, y, x * x, y * y, x * y], 1)  # (B, 5C, H, W)
     k = moments.shape[1]
     blurred = F.conv2d(F.conv2d(moments, g.view(1, 1, 1, 11).expand(k, 1, 1, 11), padding=(0, 5), groups=k),
                        g.view(1, 1, 11, 1).expand(k, 1, 11, 1), padding=(5, 0), groups=k)
     mx, my, exx, eyy, exy = blurred.split(C, 1)
     sxx, syy, sxy = exx - mx ** 2, eyy - my ** 2, exy - mx * my
-    c1, c2 = 0.01 ** 2, 0.03 ** 2
+    c1, c2 = SSIM_C1, SSIM_C2
     s = ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx ** 2 + my ** 2 + c1) * (sxx + syy + c2))
     if mask is not None:
         return s.mean(1)[mask.reshape(-1, *mask.shape[-2:])].mean()
