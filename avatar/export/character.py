@@ -21,7 +21,7 @@ skin and nodes kept as they are, with one animation per motion added.
    the floor as the heel lifts. The part of the feet's corrections that they share goes to the
    hips (:func:`_shared_correction`), which turns no bone, so the legs bend only for the rest;
    the hips also move where a leg cannot reach, and a foot whose mesh would go through the
-   floor is raised by that much.
+   floor is raised by that much (exactly while it is held, so that its sole rests on the floor).
 5. Nothing below the floor: the hips raised wherever the skinned mesh would go through it.
 
 The character's own axes come from its rest skeleton (:func:`_frame`: up from the hips to the
@@ -387,16 +387,20 @@ def _hold_feet(motion: Motion, char: Character, b: dict, world_rot: dict, local_
         world_hips = world_hips + 1.001 * rest_of_it @ frame.T
         X, W = positions(world_rot, world_hips)
     solved = _solve_legs(char, b, world_rot, legs, X, contacts, frame, fade)
-    # A foot whose mesh would go through the floor (a toe as the heel lifts) is raised by that much.
+    # A foot whose mesh would go through the floor (a toe as the heel lifts) is raised by that
+    # much: exactly while it is held, so that its sole rests on the floor, and eased over 0.1 s
+    # (ground_lift) while it moves, blended by how much it is held; both never less than the depth.
     if skins:
-        from bridge.editing.clean import ground_lift
+        from bridge.editing.clean import eased, ground_lift
 
         W = _pose(char, local_of(solved), hips, _hips_translation(char, hips, world_hips),
                   {j for s in skins for j in s[0]})
         raised = []
-        for hip, knee, ankle, toe, target, toe_target in legs:
+        for side, (hip, knee, ankle, toe, target, toe_target) in enumerate(legs):
             foot = {n for n in char.joints if _descends(char, n, b[ankle])}
-            lift = ground_lift(floor - _heights(skins, W, frame[:, 1], foot), motion.fps)[:, None] * [0.0, 1.0, 0.0]
+            depth = np.maximum(floor - _heights(skins, W, frame[:, 1], foot), 0.0)
+            held = eased(contacts[:, 2 * side] | contacts[:, 2 * side + 1], fade)
+            lift = (held * depth + (1 - held) * ground_lift(depth, motion.fps))[:, None] * [0.0, 1.0, 0.0]
             raised.append((hip, knee, ankle, toe, target + lift, None if toe_target is None else toe_target + lift))
         solved = _solve_legs(char, b, world_rot, raised, X, contacts, frame, fade)
     return solved, world_hips

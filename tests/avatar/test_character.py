@@ -396,3 +396,48 @@ def test_what_both_held_feet_ask_alike_moves_the_hips_not_the_legs(tmp_path):
     err = limb_errors(doc, binary, m.joints()).reshape(m.num_frames, -1)
     assert err[:, :4].mean() <= 3.5  # the four leg bones come first in LIMBS
     assert np.percentile(err, 99) <= 10.0
+
+
+def test_a_held_foot_that_rolls_rests_its_sole_on_the_floor(tmp_path):
+    """A planted march whose ankles pitch 20 degrees back and forth: while a foot is held, the
+    lowest point of its mesh stays on the character's floor (it is raised exactly as far as
+    the toe or heel would go through; eased over 0.1 s, it rose up to 14 mm above the floor
+    around such frames), and the mesh never goes below it."""
+    import sys
+    from dataclasses import replace
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parents[1] / "bridge"))
+    from test_clean import march
+
+    from avatar.export.character import motion_contacts
+    from bridge.editing.clean import _runs, clean
+    from characters import skinned_vertices
+
+    m = clean(march(drift=0.05))[0]
+    poses = m.poses.copy()
+    t = np.arange(m.num_frames) / m.fps
+    for j in (7, 8):
+        poses[:, j, 0] += np.radians(20) * np.sin(2 * np.pi * 0.7 * t + j)
+    m = replace(m, poses=poses)
+    mixamo_character(tmp_path / "c.glb")
+    char = load_character(tmp_path / "c.glb")
+    save_on_character([("roll", m)], char, tmp_path / "out.glb")
+    doc, binary = read_glb(tmp_path / "out.glb")
+    V = np.array([skinned_vertices(doc, binary, evaluate(doc, binary, 0, t)) for t in range(m.num_frames)])
+    floor = char.rest_points[:, 1].min()
+    prim = doc["meshes"][0]["primitives"][0]
+    joints = np.array(doc["skins"][0]["joints"])
+    index = accessor(doc, binary, prim["attributes"]["JOINTS_0"]).astype(int)
+    weights = accessor(doc, binary, prim["attributes"]["WEIGHTS_0"])
+    bone_of = joints[index[np.arange(len(index)), weights.argmax(1)]]  # each vertex's main node
+    contacts, fade = motion_contacts(m), round(0.15 * m.fps) + 1
+    soles = []
+    for k, bones in ((0, (8, 11)), (2, (9, 12))):  # ankle and ball of each foot: joint j is node j + 1
+        foot = np.isin(bone_of, bones)
+        for a, b in _runs(contacts[:, k] | contacts[:, k + 1]):
+            if b - a > 2 * fade:
+                soles.extend(V[a + fade:b - fade][:, foot, 1].min(1) - floor)
+    assert len(soles) >= 20
+    assert np.max(soles) <= 0.003
+    assert V[..., 1].min() >= floor - 1e-4
