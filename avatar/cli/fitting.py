@@ -49,7 +49,8 @@ def add_verbs(verbs) -> None:
     fit.add_argument("--frames", metavar="A:B:C", help="frames to fit on, a Python slice (default all)")
     fit.add_argument("--dssim", type=opt.weight, default=0.2, help="weight of the D-SSIM loss term (default 0.2)")
     fit.add_argument("--refine-poses", action=argparse.BooleanOptionalAction, default=True,
-                     help="learn per-frame corrections of the given SMPL poses and root, held to them by a prior; "
+                     help="learn per-frame corrections of the given SMPL poses and root, held to them by a prior and "
+                          "smooth over neighbouring frames; "
                           "export-poses writes the refined ones (default on)")
     fit.add_argument("--camera-colours", action=argparse.BooleanOptionalAction, default=False,
                      help="learn a gain and bias per camera and channel, neutral over the cameras, with two cameras "

@@ -4,7 +4,8 @@ camera's colour, and masks that are off at the boundary or have holes and blobs.
 - :class:`PoseCorrections`: per training frame, an axis-angle added to each of the 24 given
   joint rotations (the root's included) and a root translation, zero at the start and held to
   the given fit by a Gaussian prior (GauHuman, GART and 3DGS-Avatar refine SMPL poses as they
-  fit, for the same reason). The refined poses are saved with the avatar.
+  fit, for the same reason), blurred over neighbouring frames (`SMOOTH`). The refined poses
+  are saved with the avatar.
 - :class:`CameraColours`: per camera a gain and a bias per channel, applied to the figure's
   part of the rendering (the bias scaled by its alpha, the background left as it is), kept neutral over
   the cameras (gains' geometric mean 1, biases' mean 0), so that the avatar's colours are what
@@ -41,28 +42,52 @@ POSE_SIGMA, TRANS_SIGMA = 0.05, 0.02  # radians (about 3 degrees), metres
 # the hard protocol's limit (benchmarks/RESULTS.md, 2026-12-20)
 POSE_LR, SHIFT_LR = 3e-4, 1e-4
 POSE_START = 0.2
+# The pose corrections' blur over neighbouring training frames (sigma, in frames): on the
+# real-capture protocol +0.5 dB, refined joints 2.13 -> 1.91 deg, and 0.17 dB back on the hard
+# one; 4 frames measured a little better on both (+0.14, +0.04), 2 assumes less of the errors'
+# smoothness (benchmarks/RESULTS.md, 2026-12-20)
+SMOOTH = 2.0
 
 
 class PoseCorrections(torch.nn.Module):
-    """Per-frame corrections (module docstring) of F frames' given poses."""
+    """Per-frame corrections (module docstring) of F frames' given poses.
 
-    def __init__(self, frames: int):
+    The corrections are a Gaussian blur over neighbouring training frames (`SMOOTH` of them,
+    in the order of `order`, e.g. the frames' numbers in the capture) of free per-frame
+    parameters, so that an iteration's one frame teaches its neighbours too: a fit's pose
+    errors drift over frames (an EasyMocap-style fit is smoothed over time), and each frame
+    alone is seen in too few iterations to learn its own."""
+
+    def __init__(self, frames: int, order=None):
         super().__init__()
         self.rotations = torch.nn.Parameter(torch.zeros(frames, 24, 3))
         self.shifts = torch.nn.Parameter(torch.zeros(frames, 3))
+        rank = np.empty(frames)
+        rank[np.argsort(np.arange(frames) if order is None else np.asarray(order), kind="stable")] = np.arange(frames)
+        k = np.exp(-0.5 * ((rank[:, None] - rank[None]) / SMOOTH) ** 2) if SMOOTH > 0 else np.eye(frames)
+        self.register_buffer("blur", torch.from_numpy(k / k.sum(1, keepdims=True)).float(), persistent=False)
+
+    def _at(self, frame):
+        """(rotations (..., 24, 3), shifts (..., 3)) of `frame` (an index or a slice)."""
+        w = self.blur[frame]
+        return (torch.tensordot(w, self.rotations, dims=([-1], [0])),
+                torch.tensordot(w, self.shifts, dims=([-1], [0])))
 
     def apply(self, poses: torch.Tensor, trans: torch.Tensor, frame: int):
         """(poses (24, 3), trans (3,)) of `frame` corrected."""
-        return poses + self.rotations[frame], trans + self.shifts[frame]
+        rotations, shifts = self._at(frame)
+        return poses + rotations, trans + shifts
 
     def prior(self, frame: int) -> torch.Tensor:
         """The Gaussian prior of `frame`'s corrections: their mean square over the scales."""
-        return ((self.rotations[frame] / POSE_SIGMA) ** 2).mean() + ((self.shifts[frame] / TRANS_SIGMA) ** 2).mean()
+        rotations, shifts = self._at(frame)
+        return ((rotations / POSE_SIGMA) ** 2).mean() + ((shifts / TRANS_SIGMA) ** 2).mean()
 
     def refined(self, poses: np.ndarray, trans: np.ndarray):
         """All frames' given (poses (F, 24, 3), trans (F, 3)) corrected, numpy."""
         with torch.no_grad():
-            return poses + self.rotations.double().numpy(), trans + self.shifts.double().numpy()
+            rotations, shifts = self._at(slice(None))
+            return poses + rotations.double().numpy(), trans + shifts.double().numpy()
 
 
 class CameraColours(torch.nn.Module):

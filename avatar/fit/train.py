@@ -223,7 +223,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     from avatar.fit.refine import POSE_LR, POSE_START, SHIFT_LR, CameraColours, CameraPoses, PoseCorrections
 
     views = TrainingViews(dataset, robust_masks)
-    corrections = PoseCorrections(len(dataset.frames)) if refine_poses else None
+    corrections = PoseCorrections(len(dataset.frames), dataset.frames) if refine_poses else None
     colours = CameraColours(len(dataset.cameras)) if camera_colours and len(dataset.cameras) >= 2 else None
     camera_poses = CameraPoses(len(dataset.cameras)) if (
         refine_cameras if refine_cameras is not None else len(dataset.cameras) >= 4) else None

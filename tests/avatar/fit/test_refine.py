@@ -52,8 +52,30 @@ def test_pose_corrections_start_at_the_given_poses():
     torch.testing.assert_close(t, trans)
     assert float(c.prior(1).detach()) == 0.0
     with torch.no_grad():
-        c.shifts[1, 0] = 0.02  # one TRANS_SIGMA on one axis of three
+        c.shifts[:, 0] = 0.02  # one TRANS_SIGMA on one axis of three, in every frame
     assert abs(float(c.prior(1).detach()) - 1 / 3) < 1e-6
+
+
+def test_pose_corrections_teach_neighbouring_frames_in_the_captures_order():
+    """A frame's loss moves its own correction most, its neighbours' in the capture's order
+    (frame numbers, not positions in the list) less, and far frames hardly at all; what apply gives
+    is what refined saves."""
+    order = [40, 0, 10, 30, 20, 50, 60, 70, 80, 90]  # the second entry is the capture's first frame
+    c = PoseCorrections(len(order), order)
+    poses, trans = torch.zeros(24, 3), torch.zeros(3)
+    p, t = c.apply(poses, trans, 1)  # frame 0 of the capture
+    (p[5, 0] + t[1]).backward()
+    moved = c.rotations.grad[:, 5, 0]
+    assert moved[1] > moved[2] > moved[4] > 0  # frames 0, 10, 20
+    assert moved[9] < 1e-3 * moved[1]  # frame 90
+    with torch.no_grad():
+        c.rotations.normal_(0.0, 0.05)
+        c.shifts.normal_(0.0, 0.02)
+    refined, shifted = c.refined(np.zeros((10, 24, 3)), np.zeros((10, 3)))
+    for f in range(10):
+        p, t = c.apply(poses, trans, f)
+        np.testing.assert_allclose(refined[f], p.detach().numpy(), atol=1e-6)
+        np.testing.assert_allclose(shifted[f], t.detach().numpy(), atol=1e-6)
 
 
 def test_fit_saves_refined_poses_and_export_poses_writes_them(tmp_path, capsys):
