@@ -237,7 +237,7 @@ def main():
                     help="passed to the model (ablations), e.g. shading=0")
     ap.add_argument("--loss-weight", action="append", default=[], metavar="NAME=VALUE")
     ap.add_argument("--fit-option", action="append", default=[], metavar="KEY=VALUE",
-                    help="passed to fit() (JSON values), e.g. pose_start=0.1 or refine_poses=false")
+                    help="passed to fit() (JSON values), e.g. refine_poses=false or robust_masks=false")
     ap.add_argument("--real-variants", nargs="+", default=["real-clean", "real"], choices=["real-clean", "real"],
                     help="the real protocol's fits: on the exact capture, on its corrupted copy, or both")
     ap.add_argument("--tag", default="", help="a name for this variant in the output and the avatar files")

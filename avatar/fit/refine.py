@@ -35,17 +35,17 @@ HOLE_CLOSING = 9  # pixels: the closing that finds a mask's holes
 HOLE_AREA = 0.02  # of the mask's area: enclosed background smaller than this is a hole
 # The prior's scales: errors of this size cost 1 (before the loss weight)
 POSE_SIGMA, TRANS_SIGMA = 0.05, 0.02  # radians (about 3 degrees), metres
-# Adam's rates for the corrections, and the share of the fit after which they learn: while the
-# avatar has no shape yet, a pose bends to explain what its colours cannot (from the start and
-# at 10x these rates, the clean protocol lost 3.6 dB). From a fifth rather than a third, the
-# real copy gained 0.3 dB and the hard protocol lost 0.09; from a tenth, +0.6 and -0.16, past
-# the hard protocol's limit (benchmarks/RESULTS.md, 2026-12-20)
+# Adam's rates for the corrections: at 3x these, the real copy gained 0.3 dB but exact poses
+# bent (the hard protocol -0.38 dB; benchmarks/RESULTS.md, 2026-12-20). They learn from the
+# first iteration: blurred over frames (SMOOTH), that measured better than from a fifth or a
+# tenth of the fit on, on both protocols (without the blur, from the start at 10x these rates,
+# the clean capture lost 3.6 dB)
 POSE_LR, SHIFT_LR = 3e-4, 1e-4
-POSE_START = 0.2
-# The pose corrections' blur over neighbouring training frames (sigma, in frames): on the
-# real-capture protocol +0.5 dB, refined joints 2.13 -> 1.91 deg, and 0.17 dB back on the hard
-# one; 4 frames measured a little better on both (+0.14, +0.04), 2 assumes less of the errors'
-# smoothness (benchmarks/RESULTS.md, 2026-12-20)
+# The pose corrections' blur over neighbouring training frames (sigma, in frames): with the
+# corrections from a fifth of the fit on, the real-capture protocol +0.5 dB, refined joints
+# 2.13 -> 1.91 deg, and 0.17 dB back on the hard one; 4 frames measured a little better on
+# both (+0.14, +0.04), 2 assumes less of the errors' smoothness (benchmarks/RESULTS.md,
+# 2026-12-20)
 SMOOTH = 2.0
 
 

@@ -190,7 +190,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         timings: dict | None = None, encoding: str = "frequency", dssim: float = 0.2,
         views_per_iteration: int = VIEWS_PER_ITERATION, loss_weights: dict | None = None,
         model_options: dict | None = None, refine_poses: bool = True, camera_colours: bool = False,
-        refine_cameras: bool | None = None, robust_masks: bool = True, pose_start: float | None = None):
+        refine_cameras: bool | None = None, robust_masks: bool = True):
     """Fit and save to `out` (a .pt file holding the model's kind, state and configuration, the
     body it was fitted on (`body_source`: "default" or an SMPL file's path), the training poses
     and the training curve). Returns the model. `timings`, if given, accumulates seconds spent
@@ -200,8 +200,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     `loss_weights` overrides entries of WEIGHTS and `model_options` are passed to the model's
     constructor (for ablations, e.g. {"pose_dropout": 0.0}). What a real capture gets a little
     wrong (`avatar.fit.refine`): `refine_poses` learns per-frame corrections of the given poses
-    (saved in the avatar's config as "refined_poses" / "refined_trans"), from the
-    `pose_start` share of the iterations on (default `refine.POSE_START`); `camera_colours` a
+    (saved in the avatar's config as "refined_poses" / "refined_trans"); `camera_colours` a
     gain and bias per camera (off by default: it lost 0.1-0.3 dB on the real-capture protocol
     and its clean copy; never with one camera); `refine_cameras` a small
     rotation and translation per camera (default: with four cameras or more), a correction of
@@ -220,7 +219,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     net = MODELS[model](body, n_now, len(dataset.frames), seed,
                         betas=None if betas is None else betas[: body.num_betas], encoding=encoding,
                         **(model_options or {}))
-    from avatar.fit.refine import POSE_LR, POSE_START, SHIFT_LR, CameraColours, CameraPoses, PoseCorrections
+    from avatar.fit.refine import POSE_LR, SHIFT_LR, CameraColours, CameraPoses, PoseCorrections
 
     views = TrainingViews(dataset, robust_masks)
     corrections = PoseCorrections(len(dataset.frames), dataset.frames) if refine_poses else None
@@ -238,7 +237,6 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     if corrections is not None:
         groups += [{"params": [corrections.rotations], "lr": POSE_LR, "name": "pose_rotations"},
                    {"params": [corrections.shifts], "lr": SHIFT_LR, "name": "pose_shifts"}]
-    refining_from = int((POSE_START if pose_start is None else pose_start) * iterations)
     if colours is not None:
         groups += [{"params": list(colours.parameters()), "lr": 1e-3, "name": "camera_colours"}]
     if camera_poses is not None:
@@ -301,7 +299,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         t = tick("neighbours", t)
         poses = torch.from_numpy(dataset.poses[frame]).float()
         trans = torch.from_numpy(dataset.trans[frame]).float()
-        if corrections is not None and it >= refining_from:
+        if corrections is not None:
             poses, trans = corrections.apply(poses, trans, frame)
         posed = net.pose(poses, trans, frame, it >= warmup)
         t = tick("pose", t)
@@ -322,7 +320,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         if skin_prior:
             pts, w_target = surface_samples(v, faces, body_weights, 1024, rng, areas)
             losses["skinning"] = skinning_mse(net.skinning(pts), w_target)
-        if corrections is not None and it >= refining_from:
+        if corrections is not None:
             losses["pose_prior"] = corrections.prior(frame)
         if dssim > 0:  # on one of the views: SSIM's image-sized autograd on all would lead the cost
             k = int(rng.integers(len(cams)))

@@ -142,7 +142,7 @@ def test_a_fit_refining_cameras_learns_them_and_resumes(tmp_path):
     fit(ds, body, out, iterations=6, num_gaussians=400, progress=False, refine_cameras=True, resume=True)
 
 
-def test_pose_corrections_learn_from_pose_start_on(tmp_path):
+def test_pose_corrections_learn_only_when_asked(tmp_path):
     from avatar.body import BodyModel
     from avatar.capture.data import load_zju
     from avatar.capture.synth import write_synthetic
@@ -153,10 +153,8 @@ def test_pose_corrections_learn_from_pose_start_on(tmp_path):
     root = tmp_path / "subject"
     write_synthetic(root, procedural_walk(seconds=0.4, fps=15.0), cameras=2, size=48, frames=2, progress=False)
     ds = load_zju(root, pelvis=body.arrays["rest_joints"][0])
-    moved = {}
-    for start in (0.0, 1.0):
-        out = tmp_path / f"start{start}.pt"
-        fit(ds, body, out, iterations=6, num_gaussians=400, progress=False, pose_start=start)
-        model = load_avatar(out)
-        moved[start] = np.abs(model.refined_poses - model.training_poses).max()
-    assert moved[1.0] == 0.0 and moved[0.0] > 0.0
+    fit(ds, body, tmp_path / "on.pt", iterations=6, num_gaussians=400, progress=False)
+    model = load_avatar(tmp_path / "on.pt")
+    assert np.abs(model.refined_poses - model.training_poses).max() > 0.0  # from the first iteration
+    fit(ds, body, tmp_path / "off.pt", iterations=6, num_gaussians=400, progress=False, refine_poses=False)
+    assert load_avatar(tmp_path / "off.pt").refined_poses is None
