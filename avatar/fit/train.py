@@ -53,7 +53,10 @@ from avatar.body.surface import face_areas
 MODELS = {LeanAvatarModel.KIND: LeanAvatarModel, GaussianAvatarModel.KIND: GaussianAvatarModel}
 KNN_EVERY = 100
 VIEWS_PER_ITERATION = 4
-WEIGHTS = {"rgb": 1.0, "mask": 0.1, "isopos": 1.0, "isocov": 100.0, "pose_prior": 0.01}
+# pose_prior: 0.01 held the blurred pose corrections back (the real copy +0.34 dB, refined
+# joints 1.84 -> 1.67 deg, root 1.11 -> 0.63 cm at 0.001; the hard protocol even; 0.0001 gave
+# about the same again: benchmarks/RESULTS.md, 2026-12-20)
+WEIGHTS = {"rgb": 1.0, "mask": 0.1, "isopos": 1.0, "isocov": 100.0, "pose_prior": 0.001}
 CROP_MARGIN = 0.08  # of the subject box's larger side, on each side
 
 
