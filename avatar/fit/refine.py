@@ -35,8 +35,8 @@ HOLE_CLOSING = 9  # pixels: the closing that finds a mask's holes
 HOLE_AREA = 0.02  # of the mask's area: enclosed background smaller than this is a hole
 # The prior's scales: errors of this size cost 1 (before the loss weight)
 POSE_SIGMA, TRANS_SIGMA = 0.05, 0.02  # radians (about 3 degrees), metres
-# Adam's rates for the corrections: at 3x these, the real copy gained 0.3 dB but exact poses
-# bent (the hard protocol -0.38 dB; benchmarks/RESULTS.md, 2026-12-20). They learn from the
+# Adam's rates for the corrections: faster, exact poses bend (at 2x, the real copy +0.37 dB and
+# the hard protocol on its 0.3 dB limit; benchmarks/RESULTS.md, 2026-12-20). They learn from the
 # first iteration: blurred over frames (SMOOTH), that measured better than from a fifth or a
 # tenth of the fit on, on both protocols (without the blur, from the start at 10x these rates,
 # the clean capture lost 3.6 dB)
