@@ -226,6 +226,13 @@ class Viewer:
         for t in self._threads:
             t.start()
 
+    def close(self) -> None:
+        """Stop the playback and avatar threads and wait for them (up to 2 s each), so that none
+        of them sends a GUI update after the server has stopped."""
+        self.stop.set()
+        for t in self._threads:
+            t.join(timeout=2.0)
+
     @property
     def avatar(self):
         if callable(self._avatar):
@@ -540,5 +547,5 @@ def serve(paths, *, avatar, body: BodyModel, host: str = "127.0.0.1", port: int 
     except KeyboardInterrupt:
         pass
     finally:
-        viewer.stop.set()
+        viewer.close()
         server.stop()

@@ -266,7 +266,7 @@ def test_avatar_view_and_render_video_from_a_camera(tmp_path):
         viewer._render_video(client)
         (name, content), = client.sent.items()
         assert name.endswith(".mp4") and content[4:8] == b"ftyp" and len(content) > 10_000
-        viewer.stop.set()
+        viewer.close()
     finally:
         server.stop()
 
@@ -313,7 +313,7 @@ def test_a_new_stage_is_framed_and_a_new_sample_keeps_the_users_camera(tmp_path,
         assert len(viewer.figures) == 2 and client.camera.positions[-1] == viewer._framing("front")[1]
         two = np.array(server.initial_camera.position)  # for pages opened later
         assert np.allclose(two, viewer._framing("front")[1]) and np.linalg.norm(two - one) > 1.0
-        viewer.stop.set()
+        viewer.close()
     finally:
         server.stop()
 
@@ -408,7 +408,7 @@ def test_with_no_page_open_the_timeline_waits(tmp_path):
         clients[1] = object()  # a page opens
         time.sleep(0.5)
         assert viewer.updates > updates and viewer.frame != frame
-        viewer.stop.set()
+        viewer.close()
     finally:
         server.stop()
 
