@@ -229,19 +229,22 @@ def _run_local(jobs, options, workers):
     os.environ.setdefault("OMP_WAIT_POLICY", WAIT_POLICY)
     pool = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
                                initargs=(threads,))
-    pending, queue, submitted = set(), iter(jobs), {}
+    pending = {}  # future: its job
+
+    def done():
+        finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+        for f in finished:
+            del pending[f]
+        return finished
+
     try:
-        for job in queue:
-            future = pool.submit(_pool_job, job, options)
-            submitted[future] = job
-            pending.add(future)
+        for job in jobs:
+            pending[pool.submit(_pool_job, job, options)] = job
             if len(pending) >= 2 * workers:
-                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for f in finished:
+                for f in done():
                     yield f.result()
         while pending:
-            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for f in finished:
+            for f in done():
                 yield f.result()
         pool.shutdown()
     except BaseException:
@@ -253,8 +256,8 @@ def _run_local(jobs, options, workers):
         # the workers have ended, so every temporary of an unfinished job is an orphan now
         from bridge.outputs import sweep_temporaries
 
-        for future in pending:
-            sweep_temporaries(Path(submitted[future].output))
+        for job in pending.values():
+            sweep_temporaries(Path(job.output))
         raise
 
 

@@ -36,7 +36,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "avatar"))
 
-from characters import evaluate, limb_errors, mixamo_character, skinned_vertices  # noqa: E402
+from characters import evaluate, limb_errors, main_bones, mixamo_character, skinned_vertices  # noqa: E402
 
 
 def feet(doc, binary, char, m):
@@ -45,18 +45,11 @@ def feet(doc, binary, char, m):
     from avatar.export.character import motion_contacts
     from bridge.editing.clean import _runs
 
-    from avatar.export.gltf import accessor
-
     contacts = motion_contacts(m)
     floor = char.rest_points[:, 1].min()
     W = [evaluate(doc, binary, 0, t) for t in range(m.num_frames)]
     V = np.stack([skinned_vertices(doc, binary, w) for w in W])
-    skin_node = next(n for n in doc["nodes"] if "skin" in n)
-    prim = doc["meshes"][skin_node["mesh"]]["primitives"][0]
-    joints = np.asarray(doc["skins"][skin_node["skin"]]["joints"])
-    idx = accessor(doc, binary, prim["attributes"]["JOINTS_0"]).astype(np.int64)
-    weights = accessor(doc, binary, prim["attributes"]["WEIGHTS_0"])
-    bone_of = joints[idx[np.arange(len(idx)), weights.argmax(1)]]  # each vertex's main node
+    bone_of = main_bones(doc, binary)
     fade = round(0.15 * m.fps) + 1
     drift, height, sole = [], [], []
     for k, node in enumerate((8, 11, 9, 12)):  # ankles and balls of the feet: joint j is node j + 1

@@ -370,7 +370,10 @@ def _hold_feet(motion: Motion, char: Character, b: dict, world_rot: dict, local_
         target = held_positions(X[ankle], contacts[:, k] | (contacts[:, k + 1] if toe not in X else False),
                                 rest[ankle][1], fade, carried)
         legs.append((hip, knee, ankle, toe, target, toe_target))
-    shared = _shared_correction(legs, X, contacts, fade, motion.fps)
+    from bridge.editing.clean import eased
+
+    held = [eased(contacts[:, 2 * side] | contacts[:, 2 * side + 1], fade) for side in range(2)]  # how much, per foot
+    shared = _shared_correction(legs, X, held, motion.fps)
     if shared is not None:  # what the held feet ask alike, the hips do: that turns no bone
         world_hips = world_hips + shared @ frame.T
         X, W = positions(world_rot, world_hips)
@@ -391,36 +394,33 @@ def _hold_feet(motion: Motion, char: Character, b: dict, world_rot: dict, local_
     # much: exactly while it is held, so that its sole rests on the floor, and eased over 0.1 s
     # (ground_lift) while it moves, blended by how much it is held; both never less than the depth.
     if skins:
-        from bridge.editing.clean import eased, ground_lift
+        from bridge.editing.clean import ground_lift
 
         W = _pose(char, local_of(solved), hips, _hips_translation(char, hips, world_hips),
                   {j for s in skins for j in s[0]})
         raised = []
-        for side, (hip, knee, ankle, toe, target, toe_target) in enumerate(legs):
+        for w, (hip, knee, ankle, toe, target, toe_target) in zip(held, legs):
             foot = {n for n in char.joints if _descends(char, n, b[ankle])}
             depth = np.maximum(floor - _heights(skins, W, frame[:, 1], foot), 0.0)
-            held = eased(contacts[:, 2 * side] | contacts[:, 2 * side + 1], fade)
-            lift = (held * depth + (1 - held) * ground_lift(depth, motion.fps))[:, None] * [0.0, 1.0, 0.0]
+            lift = (w * depth + (1 - w) * ground_lift(depth, motion.fps))[:, None] * [0.0, 1.0, 0.0]
             raised.append((hip, knee, ankle, toe, target + lift, None if toe_target is None else toe_target + lift))
         solved = _solve_legs(char, b, world_rot, raised, X, contacts, frame, fade)
     return solved, world_hips
 
 
-def _shared_correction(legs, X: dict, contacts: np.ndarray, fade: int, fps: float):
+def _shared_correction(legs, X: dict, held: list, fps: float):
     """(T, 3) the move of the hips, in the character's axes, that the held feet's corrections
     (each ankle's target less where the motion puts it) share: their mean weighted by how much
-    each foot is held (eased in and out), carried linearly through frames where neither is,
-    and smoothed over 0.05 s. None when no foot is held. Moving the hips by it leaves the legs'
-    IK only the feet's difference, so a foot held where the motion slid it turns the legs less."""
+    each foot is held (`held`, (T,) per leg, eased in and out), carried linearly through frames
+    where neither is, and smoothed over 0.05 s. None when no foot is held. Moving the hips by
+    it leaves the legs' IK only the feet's difference, so a foot held where the motion slid it
+    turns the legs less."""
     from scipy.ndimage import gaussian_filter1d
 
-    from bridge.editing.clean import eased
-
     total, weight = 0.0, 0.0
-    for side, (hip, knee, ankle, toe, target, toe_target) in enumerate(legs):
-        w = eased(contacts[:, 2 * side] | contacts[:, 2 * side + 1], fade)[:, None]
-        total = total + w * (target - X[ankle])
-        weight = weight + w
+    for w, (hip, knee, ankle, toe, target, toe_target) in zip(held, legs):
+        total = total + w[:, None] * (target - X[ankle])
+        weight = weight + w[:, None]
     held = weight[:, 0] > 1e-6
     if not held.any():
         return None

@@ -65,11 +65,10 @@ class DensityControl:
             with torch.no_grad():
                 cap = math.log(RESET_OPACITY / (1 - RESET_OPACITY))
                 self.model.opacity_logits.clamp_(max=cap)
-            for p in (self.model.opacity_logits,):
-                st = optimizer.state.get(p)
-                if st:
-                    st["exp_avg"].zero_()
-                    st["exp_avg_sq"].zero_()
+            st = optimizer.state.get(self.model.opacity_logits)
+            if st:
+                st["exp_avg"].zero_()
+                st["exp_avg_sq"].zero_()
         return changed
 
     def _densify_and_prune(self, optimizer):

@@ -22,6 +22,7 @@ import torch
 
 from avatar.fit.losses import SSIM_C1, SSIM_C2, ssim_window
 
+
 def _kernels():
     import warp as wp
 

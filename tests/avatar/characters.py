@@ -171,6 +171,20 @@ def skinned_vertices(doc: dict, binary: bytes, world: dict) -> np.ndarray:
     return np.einsum("vrc,vc->vr", M[:, :3, :3], v) + M[:, :3, 3]
 
 
+
+def main_bones(doc: dict, binary: bytes) -> np.ndarray:
+    """(V,) the node that moves each of the first skinned mesh's vertices most (its largest
+    skin weight), in :func:`skinned_vertices`' order."""
+    from avatar.export.gltf import accessor
+
+    node = next(n for n in doc["nodes"] if "skin" in n)
+    prim = doc["meshes"][node["mesh"]]["primitives"][0]
+    joints = np.asarray(doc["skins"][node["skin"]]["joints"])
+    idx = accessor(doc, binary, prim["attributes"]["JOINTS_0"]).astype(np.int64)
+    weights = accessor(doc, binary, prim["attributes"]["WEIGHTS_0"])
+    return joints[idx[np.arange(len(idx)), weights.argmax(1)]]
+
+
 # the limb bones whose directions the retargeting tests and benchmark compare: SMPL joint pairs
 LIMBS = ((1, 4), (4, 7), (2, 5), (5, 8), (16, 18), (18, 20), (17, 19), (19, 21), (0, 12), (12, 15), (13, 16))
 

@@ -412,7 +412,7 @@ def test_a_held_foot_that_rolls_rests_its_sole_on_the_floor(tmp_path):
 
     from avatar.export.character import motion_contacts
     from bridge.editing.clean import _runs, clean
-    from characters import skinned_vertices
+    from characters import main_bones, skinned_vertices
 
     m = clean(march(drift=0.05))[0]
     poses = m.poses.copy()
@@ -426,11 +426,7 @@ def test_a_held_foot_that_rolls_rests_its_sole_on_the_floor(tmp_path):
     doc, binary = read_glb(tmp_path / "out.glb")
     V = np.array([skinned_vertices(doc, binary, evaluate(doc, binary, 0, t)) for t in range(m.num_frames)])
     floor = char.rest_points[:, 1].min()
-    prim = doc["meshes"][0]["primitives"][0]
-    joints = np.array(doc["skins"][0]["joints"])
-    index = accessor(doc, binary, prim["attributes"]["JOINTS_0"]).astype(int)
-    weights = accessor(doc, binary, prim["attributes"]["WEIGHTS_0"])
-    bone_of = joints[index[np.arange(len(index)), weights.argmax(1)]]  # each vertex's main node
+    bone_of = main_bones(doc, binary)
     contacts, fade = motion_contacts(m), round(0.15 * m.fps) + 1
     soles = []
     for k, bones in ((0, (8, 11)), (2, (9, 12))):  # ankle and ball of each foot: joint j is node j + 1
