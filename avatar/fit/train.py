@@ -472,6 +472,7 @@ def load_avatar(path, body: BodyModel | None = None):
     options = dict(cfg.get("model_options") or {})
     if kind == LeanAvatarModel.KIND:
         options["shading"] = "light_sh" in state["model"]  # lean avatars before commit 8e624f5 have no light
+        options["specular"] = "spec_logits" in state["model"]  # nor, before highlights, lobes
     try:
         model = MODELS[kind](body, state["model"]["xyz"].shape[0], cfg["num_frames"], cfg["seed"],
                              betas=cfg["betas"], encoding=cfg.get("encoding", "frequency"), **options)

@@ -18,10 +18,17 @@ on a GPU by dropping 3DGS-Avatar's per-Gaussian MLPs. Each canonical Gaussian on
   posing rotation. The light in a capture stays in the world while the person turns: a limb
   that turns to it brightens, as it does in the images, instead of keeping the shading it had
   in training baked into its colour.
+- highlights (`specular=True`, the default), added to the shaded colour: each Gaussian's
+  specular strength (a sigmoid, starting near 0) times shared lobes seen along the view
+  direction reflected about its posed normal, LOBES spherical Gaussians fixed in the world,
+  each a direction, a sharpness and an RGB amplitude (the reflected-direction lobes of PhySG,
+  Zhang et al., CVPR 2021). A highlight comes from a light that stays in the world, so it
+  moves over the skin as the person turns, which view-dependent SH in the Gaussian's own
+  frame cannot follow (degrees 2 and 3 gained nothing on highlights: benchmarks/RESULTS.md).
 
 Posing a frame is a softmax and a blend of 24 transforms per Gaussian: there is no pose- or
-frame-dependent term beyond the shading, so unseen motions get the appearance the training
-frames gave, lit as the world lights them. The blend and the colours run in
+frame-dependent term beyond the shading and highlights, so unseen motions get the appearance
+the training frames gave, lit as the world lights them. The blend and the colours run in
 `avatar.model.posing`'s kernels, forward and backward.
 """
 
@@ -38,6 +45,9 @@ from avatar.model.posing import skin_gaussians, view_colors
 from avatar.model.common import sh_view_colors, surface_gaussians
 
 SH_DEGREE = 1
+# highlights at the start: four lobes towards a tetrahedron's corners, of sharpness 10 (half
+# their peak 22 degrees off it) and amplitude 1, every Gaussian's strength sigmoid(-4) = 0.018
+LOBES, LOBE_SHARPNESS, SPEC_START = 4, 10.0, -4.0
 LIGHT_DEGREE = 2  # the irradiance's SH degree: 9 coefficients hold a Lambertian's to a few per cent
 
 
@@ -46,7 +56,7 @@ class LeanAvatarModel(nn.Module):
     PER_GAUSSIAN = ("xyz", "log_scales", "quats", "opacity_logits", "sh_dc", "sh_rest", "skin_logits")
 
     def __init__(self, body: BodyModel, num_gaussians: int = 20_000, num_frames: int = 1, seed: int = 0,
-                 betas=None, shading: bool = True, sh_degree: int = SH_DEGREE, **_):
+                 betas=None, shading: bool = True, sh_degree: int = SH_DEGREE, specular: bool = True, **_):
         super().__init__()
         self.body = body
         self.betas = None if betas is None else torch.as_tensor(betas, dtype=torch.float32)
@@ -71,6 +81,15 @@ class LeanAvatarModel(nn.Module):
             self.light_sh = nn.Parameter(light)
         else:
             self.light_sh = None
+        if specular:
+            self.PER_GAUSSIAN = LeanAvatarModel.PER_GAUSSIAN + ("spec_logits",)
+            self.spec_logits = nn.Parameter(torch.full((num_gaussians,), SPEC_START))
+            dirs = torch.tensor([[1.0, 1.0, 1.0], [1.0, -1.0, -1.0], [-1.0, 1.0, -1.0], [-1.0, -1.0, 1.0]])
+            self.lobe_dirs = nn.Parameter(dirs / 3 ** 0.5)
+            self.lobe_log_sharpness = nn.Parameter(torch.full((LOBES,), math.log(LOBE_SHARPNESS)))
+            self.lobe_log_amps = nn.Parameter(torch.zeros(LOBES, 3))
+        else:
+            self.spec_logits = None
 
     @property
     def num_gaussians(self) -> int:
@@ -86,7 +105,10 @@ class LeanAvatarModel(nn.Module):
             {"params": [self.sh_dc], "lr": 2.5e-3},
             {"params": [self.sh_rest], "lr": 2.5e-3 / 20},
             {"params": [self.skin_logits], "lr": lr},
-        ] + ([{"params": [self.light_sh], "lr": 5e-3}] if self.light_sh is not None else [])
+        ] + ([{"params": [self.light_sh], "lr": 5e-3}] if self.light_sh is not None else []) + (
+            [{"params": [self.spec_logits], "lr": 5e-2},
+             {"params": [self.lobe_dirs, self.lobe_log_sharpness, self.lobe_log_amps], "lr": 5e-3}]
+            if self.spec_logits is not None else [])
 
     def skinning_weights(self) -> torch.Tensor:
         return torch.softmax(self.skin_logits, dim=-1)
@@ -106,24 +128,50 @@ class LeanAvatarModel(nn.Module):
     def colors(self, posed: dict, centres: torch.Tensor) -> torch.Tensor:
         """(C, N, 3) colours seen from camera centres (C, 3): gsplat's SH rule, Σ basis·coeffs
         + 0.5 clamped at 0, with canonical view directions (`common.sh_view_colors`, in one
-        kernel), times the irradiance of each Gaussian's posed normal when shading."""
+        kernel), times the irradiance of each Gaussian's posed normal when shading, plus its
+        highlights."""
         sh = torch.cat([self.sh_dc, self.sh_rest], 1)
         rgb = (view_colors if sh.shape[1] <= 4 else sh_view_colors)(sh, posed["means"], posed["M"], centres)
-        if self.light_sh is None:
-            return rgb
-        return rgb * self.irradiance(posed["M"])[None]
+        if self.light_sh is not None:
+            rgb = rgb * self.irradiance(posed["M"])[None]
+        if self.spec_logits is not None:
+            rgb = rgb + self.specular(posed, centres)
+        return rgb
+
+    def normals(self, M: torch.Tensor) -> torch.Tensor:
+        """(N, 3) unit normals posed by M (N, 3, 3): each disc's third axis, without gradient."""
+        from bridge.rotations import quat_to_matrix
+
+        with torch.no_grad():
+            n = (M @ quat_to_matrix(self.quats / self.quats.norm(dim=-1, keepdim=True))[..., 2:3])[..., 0]
+            return n / n.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+
+    def specular(self, posed: dict, centres: torch.Tensor) -> torch.Tensor:
+        """(C, N, 3) highlights (module docstring) seen from camera centres (C, 3). As for the
+        shading, the normals and view directions carry no gradient: the strengths and lobes
+        learn them."""
+        with torch.no_grad():
+            n = self.normals(posed["M"])
+            v = centres[:, None] - posed["means"][None]
+            v = v / v.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+            r = 2 * (n[None] * v).sum(-1, keepdim=True) * n[None] - v
+        lobes = self.lobes()
+        e = torch.exp(lobes[:, 3] * (r @ lobes[:, :3].T - 1))
+        return torch.sigmoid(self.spec_logits)[None, :, None] * (e @ lobes[:, 4:])
+
+    def lobes(self) -> torch.Tensor:
+        """(LOBES, 7) the specular lobes: unit direction, sharpness, RGB amplitude."""
+        return torch.cat([self.lobe_dirs / self.lobe_dirs.norm(dim=-1, keepdim=True),
+                          torch.exp(self.lobe_log_sharpness)[:, None], torch.exp(self.lobe_log_amps)], 1)
 
     def irradiance(self, M: torch.Tensor) -> torch.Tensor:
         """(N, 3) the shared irradiance at each Gaussian's normal posed by M (N, 3, 3), clamped
         at 0. The normals carry no gradient: shading is learned by the light and the albedo, and
         does not turn the Gaussians."""
-        from bridge.rotations import quat_to_matrix
         from splat_cpu.sh import sh_bases
 
         with torch.no_grad():
-            n = (M @ quat_to_matrix(self.quats / self.quats.norm(dim=-1, keepdim=True))[..., 2:3])[..., 0]
-            n = n / n.norm(dim=-1, keepdim=True).clamp(min=1e-12)
-            basis = sh_bases(LIGHT_DEGREE, n)
+            basis = sh_bases(LIGHT_DEGREE, self.normals(M))
         return torch.clamp_min(basis @ self.light_sh, 0.0)
 
     def poser(self):
@@ -140,8 +188,10 @@ class LeanAvatarModel(nn.Module):
 
         with torch.no_grad():
             R = quat_to_matrix(self.quats / self.quats.norm(dim=-1, keepdim=True))
+            spec, lobes = (None, None) if self.spec_logits is None else (torch.sigmoid(self.spec_logits), self.lobes())
             return GaussianPoser(self.skinning_weights(), self.xyz, R * torch.exp(self.log_scales)[:, None, :],
-                                 torch.cat([self.sh_dc, self.sh_rest], 1), light=self.light_sh)
+                                 torch.cat([self.sh_dc, self.sh_rest], 1), light=self.light_sh, spec=spec,
+                                 lobes=lobes)
 
     def body_transforms(self, poses: torch.Tensor) -> torch.Tensor:
         """(..., 24, 4, 4) skinning transforms of the avatar's body for poses (..., 24, 3)."""

@@ -72,11 +72,24 @@ def _irradiance(light: wp.array2d(dtype=float), n: wp.vec3):
     return e
 
 
+@wp.func
+def _specular(lobes: wp.array2d(dtype=float), n_lobes: int, n: wp.vec3, v: wp.vec3):
+    """The lean model's specular lobes (rows: unit direction, sharpness, RGB amplitude) seen
+    along the reflection of unit view vector v (towards the eye) about unit normal n."""
+    r = 2.0 * wp.dot(n, v) * n - v
+    s = wp.vec3(0.0)
+    for k in range(n_lobes):
+        e = wp.exp(lobes[k, 3] * (r[0] * lobes[k, 0] + r[1] * lobes[k, 1] + r[2] * lobes[k, 2] - 1.0))
+        s = s + e * wp.vec3(lobes[k, 4], lobes[k, 5], lobes[k, 6])
+    return s
+
+
 @wp.kernel
 def _pose(offsets: wp.array(dtype=int), joints: wp.array(dtype=int), weights: wp.array(dtype=float),
           xyz: wp.array(dtype=wp.vec3), RS: wp.array(dtype=wp.mat33), A: wp.array(dtype=wp.mat33),
           At: wp.array(dtype=wp.vec3), trans: wp.vec3, eye: wp.vec3,
           sh: wp.array3d(dtype=float), n_sh: int, light: wp.array2d(dtype=float), n_light: int,
+          spec: wp.array(dtype=float), lobes: wp.array2d(dtype=float), n_lobes: int,
           means: wp.array(dtype=wp.vec3), covs: wp.array(dtype=wp.mat33), colors: wp.array(dtype=wp.vec3)):
     start = wp.tid() * CHUNK
     stop = wp.min(start + CHUNK, xyz.shape[0])
@@ -93,9 +106,13 @@ def _pose(offsets: wp.array(dtype=int), joints: wp.array(dtype=int), weights: wp
         covs[i] = L * wp.transpose(L)
         if n_sh > 0:
             c = _sh_color(sh, i, n_sh, M, m - eye)
-            if n_light > 0:  # the normal: the disc's third axis, RS's third column, posed by M
-                RSi = RS[i]
-                c = wp.cw_mul(c, _irradiance(light, wp.normalize(M * wp.vec3(RSi[0, 2], RSi[1, 2], RSi[2, 2]))))
+            # the normal: the disc's third axis, RS's third column, posed by M
+            RSi = RS[i]
+            n = wp.normalize(M * wp.vec3(RSi[0, 2], RSi[1, 2], RSi[2, 2]))
+            if n_light > 0:
+                c = wp.cw_mul(c, _irradiance(light, n))
+            if n_lobes > 0:
+                c = c + spec[i] * _specular(lobes, n_lobes, n, wp.normalize(eye - m))
             colors[i] = c
 
 
@@ -105,9 +122,11 @@ class GaussianPoser:
     weights (N, 24) skinning weights, xyz (N, 3) canonical centres, RS (N, 3, 3) the canonical
     rotation times the scales (Σ = RS RSᵀ), sh (N, K, 3) SH coefficients with K = 1 or 4
     (degree 0 or 1) or None (colours stay the caller's), light (9, 3) the lean model's shared
-    irradiance or None (unshaded); float32 numpy arrays or torch tensors, copied once."""
+    irradiance or None (unshaded), spec (N,) each Gaussian's specular strength and lobes (K, 7)
+    the shared specular lobes (unit direction, sharpness, RGB amplitude), or None (no
+    highlights); float32 numpy arrays or torch tensors, copied once."""
 
-    def __init__(self, weights, xyz, RS, sh=None, light=None):
+    def __init__(self, weights, xyz, RS, sh=None, light=None, spec=None, lobes=None):
         from splat_cpu import init_warp
 
         init_warp()
@@ -135,6 +154,14 @@ class GaussianPoser:
         self.n_light = 0 if light is None else 9
         self._light = wp.array(f32(light) if light is not None else np.zeros((1, 3), np.float32), dtype=float,
                                device="cpu")
+        if (spec is None) != (lobes is None) or (lobes is not None and (sh is None or lobes.shape[1:] != (7,))):
+            raise ValueError("GaussianPoser: spec (N,) and lobes (K, 7) go together and need sh, got "
+                             f"{None if spec is None else tuple(spec.shape)} and "
+                             f"{None if lobes is None else tuple(lobes.shape)}")
+        self.n_lobes = 0 if lobes is None else lobes.shape[0]
+        self._spec = wp.array(f32(spec) if spec is not None else np.zeros(1, np.float32), dtype=float, device="cpu")
+        self._lobes = wp.array(f32(lobes) if lobes is not None else np.zeros((1, 7), np.float32), dtype=float,
+                               device="cpu")
 
     def __call__(self, transforms, trans, eye):
         """transforms (24, 4, 4) the body's skinning transforms, trans (3,), eye (3,) the camera
@@ -150,7 +177,7 @@ class GaussianPoser:
                           wp.array(np.ascontiguousarray(A[:, :, :3]), dtype=wp.mat33, device="cpu"),
                           wp.array(np.ascontiguousarray(A[:, :, 3]), dtype=wp.vec3, device="cpu"),
                           wp.vec3(*map(float, trans)), wp.vec3(*map(float, eye)),
-                          self._sh, self.n_sh, self._light, self.n_light,
+                          self._sh, self.n_sh, self._light, self.n_light, self._spec, self._lobes, self.n_lobes,
                           wp.array(means, dtype=wp.vec3, copy=False), wp.array(covs, dtype=wp.mat33, copy=False),
                           wp.array(colors, dtype=wp.vec3, copy=False)])
         if tensor:

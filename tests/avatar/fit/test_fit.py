@@ -291,6 +291,25 @@ def test_fit_and_eval_user_errors_exit_2_before_any_work(tmp_path, data, capsys)
     assert (root / "annots.npy").read_bytes() == annots and not (tmp_path / "a.pt").exists()
 
 
+def test_lean_avatars_from_before_highlights_load_and_render_without_them(tmp_path, data, body):
+    from avatar.fit.train import FittedAvatar
+
+    _, ds = data
+    out = tmp_path / "lean.pt"
+    fit(ds, body, out, iterations=2, num_gaussians=500, progress=False)
+    state = torch.load(out, weights_only=True)
+    assert "spec_logits" in state["model"]
+    for key in ("spec_logits", "lobe_dirs", "lobe_log_sharpness", "lobe_log_amps"):
+        del state["model"][key]
+    torch.save(state, out)
+    model = load_avatar(out)
+    assert model.spec_logits is None and model.light_sh is not None
+    poses, trans, eye = torch.from_numpy(ds.poses[0]).float(), torch.from_numpy(ds.trans[0]).float(), torch.ones(3)
+    _, _, colors, _ = FittedAvatar(model).frame(poses, trans, eye)
+    with torch.no_grad():
+        torch.testing.assert_close(colors, model.colors(model.pose(poses, trans), eye[None])[0], atol=2e-3, rtol=0)
+
+
 def test_higher_sh_degrees_fit_save_and_render(tmp_path, data, body):
     """SH degree 2 (model option sh_degree): view-dependent colours of the SH basis up to
     degree 2, saved and loaded with the avatar, and rendered through torch (the posing kernel
@@ -309,7 +328,7 @@ def test_higher_sh_degrees_fit_save_and_render(tmp_path, data, body):
         p = model.pose(poses, trans)
         eye = torch.tensor([[0.5, 1.0, 3.0]])
         expected = sh_view_colors(torch.cat([model.sh_dc, model.sh_rest], 1), p["means"], p["M"], eye)
-        expected = expected * model.irradiance(p["M"])[None]
+        expected = expected * model.irradiance(p["M"])[None] + model.specular(p, eye)
         torch.testing.assert_close(model.colors(p, eye), expected)
         means, _, colors, _ = FittedAvatar(model).frame(poses, trans, eye[0])
         torch.testing.assert_close(colors, expected[0])

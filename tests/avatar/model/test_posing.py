@@ -31,14 +31,19 @@ def test_transforms_are_forwards(body):
 
 @pytest.mark.parametrize("shading", [False, True])
 def test_lean_avatar_posed_by_the_kernel_matches_torch(body, shading):
-    """Means, covariances and view-dependent colours (shaded by a fitted-looking light, or not)
-    of a lean avatar with trained-looking (dense, perturbed) skinning, SH and shapes, from the
-    kernel and from `pose` + `colors`."""
-    model = LeanAvatarModel(body, num_gaussians=3000, seed=1, shading=shading)
+    """Means, covariances and view-dependent colours (shaded by a fitted-looking light and
+    highlights, or neither) of a lean avatar with trained-looking (dense, perturbed) skinning,
+    SH and shapes, from the kernel and from `pose` + `colors`."""
+    model = LeanAvatarModel(body, num_gaussians=3000, seed=1, shading=shading, specular=shading)
     g = torch.Generator().manual_seed(2)
     with torch.no_grad():
         if shading:
             model.light_sh.add_(torch.randn(model.light_sh.shape, generator=g) * 0.8)
+            model.spec_logits.copy_(torch.randn(model.spec_logits.shape, generator=g) * 2)
+            model.lobe_dirs.add_(torch.randn(model.lobe_dirs.shape, generator=g) * 0.5)
+            model.lobe_log_amps.add_(torch.randn(model.lobe_log_amps.shape, generator=g) * 0.5)
+            highlights = model.specular(model.pose(random_poses(3)[0], torch.zeros(3)), torch.tensor([[0.5, 1.2, 3.0]]))
+            assert highlights.max() > 0.3  # strong enough to be compared
         model.skin_logits.add_(torch.randn(model.skin_logits.shape, generator=g))
         model.sh_dc.copy_(torch.randn(model.sh_dc.shape, generator=g) * 0.5)
         model.sh_rest.copy_(torch.randn(model.sh_rest.shape, generator=g) * 0.3)
