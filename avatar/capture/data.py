@@ -79,8 +79,9 @@ class MultiViewDataset:
         files += [self.root / "annots.npy", self.root / "cam_params.json"]
         return files + sorted((self.root / "params").glob("*.npy")) + sorted((self.root / "models").glob("*.npz"))
 
-    def load(self, cam: int, frame: int):
-        """(image (H, W, 3) float32 in [0, 1] with the background replaced, mask (H, W) bool)."""
+    def load(self, cam: int, frame: int, raw: bool = False):
+        """(image (H, W, 3) float32 in [0, 1] with the background replaced (`raw`: as the
+        camera saw it), mask (H, W) bool)."""
         import cv2
 
         image_path, mask_path = self.images[(cam, frame)]
@@ -104,7 +105,8 @@ class MultiViewDataset:
             mask = cv2.resize(mask, c.size, interpolation=cv2.INTER_NEAREST)
         rgb = cv2.cvtColor(img, cv2.COLOR_BGR2RGB).astype(np.float32) / 255.0
         m = mask > 127
-        rgb[~m] = self.background
+        if not raw:
+            rgb[~m] = self.background
         return rgb, m
 
 

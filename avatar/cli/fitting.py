@@ -58,7 +58,9 @@ def add_verbs(verbs) -> None:
     fit.add_argument("--refine-cameras", action=argparse.BooleanOptionalAction, default=None,
                      help="learn a small rotation and translation per camera (default: on with four cameras or more)")
     fit.add_argument("--robust-masks", action=argparse.BooleanOptionalAction, default=True,
-                     help="trust a mask's boundary band less, and its holes and stray pieces not at all (default on)")
+                     help="let each camera's image against its background (the median of its frames where the "
+                          "masks leave it uncovered) decide the masks' boundaries, trust the boundary band less, "
+                          "and holes and stray pieces not at all (default on)")
     fit.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
     fit.set_defaults(run=cmd_fit)
 

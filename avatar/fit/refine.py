@@ -23,6 +23,13 @@ camera's colour, and masks that are off at the boundary or have holes and blobs.
   fills, or enclosed by it and smaller than HOLE_AREA of it) and pieces apart from the body (mask outside its largest connected region) count 0,
   in the mask loss and the colour loss alike, so that a hole does not carve the avatar and a
   blob does not grow it.
+- :func:`background_plate` and :func:`resegment`: where a mask is unsure, the image says what
+  is the subject. A static camera's background is the median of its frames where the masks
+  leave it uncovered. Within `EVIDENCE` pixels of a mask's boundary (holes and blobs near it
+  included), a pixel the mask holds is background where the camera's image matches that
+  plate, and a pixel it leaves out is the subject where the image is clearly the subject's
+  colour, not the plate's. Away from the boundary the mask stands, so a shadow or a change
+  in the scene away from the subject changes nothing.
 """
 
 from __future__ import annotations
@@ -31,6 +38,14 @@ import numpy as np
 import torch
 
 BAND, BAND_WEIGHT = 2, 0.25
+EVIDENCE = 3  # pixels on each side of a mask's boundary where the image decides against the plate
+CONTRAST = 0.1  # the subject's least difference from the plate for the image to tell them apart
+COVER_SURE = 0.75  # the cover that makes a pixel the mask left out the subject's
+PLATE_MATCH = 0.05  # a pixel the mask holds is background if it is this near the plate
+# A plate pixel: the median of the frames whose mask is at least PLATE_MARGIN pixels away, known
+# where PLATE_FRAMES frames or more saw it and their median absolute deviation is PLATE_SPREAD
+# at most in every channel (a camera that moves, or a changing scene, leaves it unknown)
+PLATE_MARGIN, PLATE_FRAMES, PLATE_SPREAD = 8, 3, 0.04
 HOLE_CLOSING = 9  # pixels: the closing that finds a mask's holes
 HOLE_AREA = 0.02  # of the mask's area: enclosed background smaller than this is a hole
 # The prior's scales: errors of this size cost 1 (before the loss weight)
@@ -151,3 +166,75 @@ def mask_weights(mask: np.ndarray) -> np.ndarray:
         largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
         w[(labels > 0) & (labels != largest)] = 0.0
     return w
+
+
+def _disc(radius: int):
+    import cv2
+
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+
+
+def background_plate(images: np.ndarray, masks: np.ndarray):
+    """(plate (H, W, 3) float32, known (H, W) bool) of one static camera's frames: images
+    (F, H, W, 3) as the camera saw them, masks (F, H, W) bool (module docstring; the plate
+    is 0 where unknown, and outside the masks' box grown by EVIDENCE, where the evidence band
+    never reaches). Medians are the lower one of an even count."""
+    import cv2
+
+    H, W = masks.shape[1:]
+    plate, known = np.zeros((H, W, 3), np.float32), np.zeros((H, W), bool)
+    ys, xs = np.nonzero(masks.any(0))
+    if not len(xs):
+        return plate, known
+    box = (slice(max(ys.min() - EVIDENCE - 1, 0), ys.max() + EVIDENCE + 2),
+           slice(max(xs.min() - EVIDENCE - 1, 0), xs.max() + EVIDENCE + 2))
+    far = np.stack([cv2.dilate(m.astype(np.uint8), _disc(PLATE_MARGIN))[box] == 0 for m in masks])
+    images = images[(slice(None), *box)]
+    count = far.sum(0)
+    middle = ((np.maximum(count, 1) - 1) // 2)[None, ..., None]
+
+    def median(x):  # over the frames that saw each pixel: the others sort last as +inf
+        return np.take_along_axis(np.sort(np.where(far[..., None], x, np.inf), 0), middle, 0)[0]
+
+    middle_plate = median(images)
+    known[box] = (count >= PLATE_FRAMES) & (median(np.abs(images - middle_plate)).max(-1) <= PLATE_SPREAD)
+    plate[box] = np.where(known[box][..., None], middle_plate, 0.0)
+    return plate, known
+
+
+def evidence_band(mask: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the pixels within EVIDENCE of a bool mask's boundary, on either side."""
+    import cv2
+
+    m = mask.astype(np.uint8)
+    return cv2.dilate(m, _disc(EVIDENCE)) != cv2.erode(m, _disc(EVIDENCE))
+
+
+def resegment(image: np.ndarray, mask: np.ndarray, plate: np.ndarray, known: np.ndarray) -> np.ndarray:
+    """(H, W) bool: `mask` with its evidence band decided by `image` (H, W, 3) as the camera
+    saw it, against the camera's `plate` where it is `known` (module docstring). A pixel the
+    mask holds is background where the image is within PLATE_MATCH of the plate in every
+    channel. A pixel it leaves out is the subject where its cover is above COVER_SURE: how far
+    its colour lies from the plate's towards the subject's nearest colour beyond the band (the
+    projection of image − plate onto subject − plate), where that colour differs from the
+    plate's by more than CONTRAST (nearer, the image cannot tell). The partly covered pixels
+    of a right mask's edge are neither, and stay as they are.
+    """
+    import cv2
+
+    band = evidence_band(mask) & known
+    inner = mask & ~evidence_band(mask)
+    if not band.any() or not inner.any():
+        return mask
+    _, labels = cv2.distanceTransformWithLabels((~inner).astype(np.uint8), cv2.DIST_L2, 5,
+                                                labelType=cv2.DIST_LABEL_PIXEL)
+    ys, xs = np.nonzero(inner)  # each inner pixel's own label names it
+    near = np.zeros(int(labels.max()) + 1, np.int64)
+    near[labels[ys, xs]] = ys * mask.shape[1] + xs
+    subject = image.reshape(-1, 3)[near[labels]]
+    span = subject - plate
+    depth = (span * span).sum(-1)
+    cover = ((image - plate) * span).sum(-1) / np.maximum(depth, 1e-12)
+    decided = band & (np.abs(span).max(-1) > CONTRAST)
+    background = band & (np.abs(image - plate).max(-1) <= PLATE_MATCH)
+    return np.where(mask, ~background, decided & (cover > COVER_SURE))

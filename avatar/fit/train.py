@@ -110,9 +110,10 @@ def render(model, dataset: MultiViewDataset, cam: int, frame: int, non_rigid: bo
 
 
 class TrainingViews:
-    """The training images, loaded once, with each view's subject box and its mask's trust
-    (`avatar.fit.refine.mask_weights`, or 1 everywhere without `robust_masks`); `batch` cuts
-    one frame's views to a common box size and shifts each camera's principal point to its box."""
+    """The training images, loaded once, with each view's subject box and, with `robust_masks`,
+    masks whose boundary the image decides (`avatar.fit.refine.background_plate`,
+    `resegment`) and how far to trust them (`refine.mask_weights`); `batch` cuts one frame's
+    views to a common box size and shifts each camera's principal point to its box."""
 
     def __init__(self, dataset: MultiViewDataset, robust_masks: bool = False):
         self.dataset = dataset
@@ -121,14 +122,36 @@ class TrainingViews:
         self.weights = {}
 
     def get(self, cam: int, frame: int):
+        """(image (H, W, 3) with the background replaced, mask (H, W) bool, subject box) of a
+        view, torch."""
         if (cam, frame) not in self.cache:
-            image, mask = self.dataset.load(cam, frame)
-            self.cache[(cam, frame)] = (torch.from_numpy(image), torch.from_numpy(mask), subject_box(mask))
             if self.robust:
-                from avatar.fit.refine import mask_weights
-
-                self.weights[(cam, frame)] = torch.from_numpy(mask_weights(mask))
+                self._load_camera(cam)
+            else:
+                self._keep(cam, frame, *self.dataset.load(cam, frame))
         return self.cache[(cam, frame)]
+
+    def _keep(self, cam, frame, image, mask):
+        self.cache[(cam, frame)] = (torch.from_numpy(image), torch.from_numpy(mask), subject_box(mask))
+
+    def _load_camera(self, cam: int) -> None:
+        """Every frame of camera `cam`, its masks resegmented against its plate."""
+        from avatar.fit.refine import background_plate, mask_weights, resegment
+
+        frames = range(len(self.dataset.frames))
+        images = masks = None
+        for f in frames:  # into one array each: a camera's frames are held once
+            image, mask = self.dataset.load(cam, f, raw=True)
+            if images is None:
+                images = np.empty((len(frames), *image.shape), np.float32)
+                masks = np.empty((len(frames), *mask.shape), bool)
+            images[f], masks[f] = image, mask
+        plate, known = background_plate(images, masks)
+        for f, image, mask in zip(frames, images, masks):
+            mask = resegment(image, mask, plate, known)
+            image[~mask] = self.dataset.background
+            self._keep(cam, f, image, mask)
+            self.weights[(cam, f)] = torch.from_numpy(mask_weights(mask))
 
     def batch(self, cams, frame: int):
         """(targets (C, H, W, 3), masks (C, H, W), viewmats (C, 4, 4), Ks (C, 3, 3), W, H,
@@ -207,8 +230,9 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     gain and bias per camera (off by default: it lost 0.1-0.3 dB on the real-capture protocol
     and its clean copy; never with one camera); `refine_cameras` a small
     rotation and translation per camera (default: with four cameras or more), a correction of
-    its view matrix; `robust_masks` trusts a mask's boundary band less and its holes and
-    stray pieces not at all."""
+    its view matrix; `robust_masks` lets each camera's image against its background plate
+    decide a mask's boundary, trusts the band there less and its holes and stray pieces not
+    at all."""
     from tqdm import tqdm
 
     if model not in MODELS:

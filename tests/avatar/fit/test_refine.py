@@ -8,7 +8,8 @@ import pytest
 import torch
 
 from avatar.cli import main
-from avatar.fit.refine import BAND_WEIGHT, CameraColours, PoseCorrections, mask_weights
+from avatar.fit.refine import (BAND_WEIGHT, EVIDENCE, CameraColours, PoseCorrections, background_plate,
+                               evidence_band, mask_weights, resegment)
 
 cv2 = pytest.importorskip("cv2")
 
@@ -25,6 +26,39 @@ def test_a_masks_hole_and_stray_blob_are_not_trusted_but_a_real_gap_is():
     assert w[110, 100 - 45] == BAND_WEIGHT and w[110, 100 - 45 - 2] == BAND_WEIGHT  # the boundary band, both sides
     assert w[110, 80] == 1.0 and w[5, 5] == 1.0
     assert (mask_weights(np.zeros((8, 8), bool)) == 1.0).all()
+
+
+def test_the_image_against_its_background_plate_mends_the_masks_edges():
+    """A static camera, a textured scene and a disc that moves across it, its masks eroded or
+    dilated by 2 px: the plate is the scene where frames uncovered it, unknown under the
+    disc's every position and where the scene never stays the same, and the resegmented
+    masks are the disc's; a right mask stays as it is."""
+    rng = np.random.default_rng(0)
+    H, W, F = 60, 120, 8
+    scene = rng.uniform(0.2, 0.8, (H, W, 3)).astype(np.float32)
+    images, masks, truth = [], [], []
+    for f in range(F):
+        m = np.zeros((H, W), np.uint8)
+        cv2.circle(m, (15 + 10 * f, 30), 10, 1, -1)
+        image = scene.copy()
+        image[:, 110:] = rng.uniform(0, 1, (H, 10, 3))  # a part of the scene that never stays the same
+        image[m > 0] = (0.9, 0.1, 0.1)
+        images.append(image)
+        truth.append(m > 0)
+        wrong = cv2.erode if f % 2 else cv2.dilate
+        masks.append(wrong(m, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))) > 0)
+    plate, known = background_plate(np.stack(images), np.stack(masks))
+    assert known[30, 45] and known[20:41, 5:100].mean() > 0.8 and np.allclose(plate[known], scene[known])
+    assert not known[:, 110:].any()
+    always = np.logical_and.reduce([cv2.dilate(t.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0 for t in truth])
+    assert not known[always].any()
+    band = evidence_band(masks[3])
+    assert not band[30, 45] and band[30, 45 + 8 - EVIDENCE]  # the eroded disc's centre, and near its edge
+    for f in range(F):
+        mended = resegment(images[f], masks[f], plate, known)
+        off_before, off_after = (masks[f] != truth[f]).sum(), (mended != truth[f]).sum()
+        assert off_before > 40 and off_after <= (known == 0)[masks[f] != truth[f]].sum() < off_before, f
+        assert np.array_equal(resegment(images[f], truth[f], plate, known), truth[f])
 
 
 def test_camera_colours_are_neutral_over_the_cameras_and_leave_the_background():
