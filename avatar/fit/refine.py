@@ -50,12 +50,14 @@ HOLE_CLOSING = 9  # pixels: the closing that finds a mask's holes
 HOLE_AREA = 0.02  # of the mask's area: enclosed background smaller than this is a hole
 # The prior's scales: errors of this size cost 1 (before the loss weight)
 POSE_SIGMA, TRANS_SIGMA = 0.05, 0.02  # radians (about 3 degrees), metres
-# Adam's rates for the corrections: faster, exact poses bend (at 2x, the real copy +0.37 dB and
-# the hard protocol on its 0.3 dB limit; benchmarks/RESULTS.md, 2026-12-20). They learn from the
-# first iteration: blurred over frames (SMOOTH), that measured better than from a fifth or a
-# tenth of the fit on, on both protocols (without the blur, from the start at 10x these rates,
-# the clean capture lost 3.6 dB)
-POSE_LR, SHIFT_LR = 3e-4, 1e-4
+# Adam's rates for the corrections at the start, falling exponentially to POSE_DECAY of them
+# by the end: steady rates twice the old 3e-4 / 1e-4 bent exact poses (the hard protocol on its
+# 0.3 dB limit), and the late steps are where a correction follows one frame's noise. Four
+# times the old rates falling to 0.02: the real copy +0.9 dB, the hard protocol -0.05
+# (benchmarks/RESULTS.md, 2026-12-20). They learn from the first iteration, blurred over
+# frames (SMOOTH); without the blur, from the start at 10x the old rates, the clean capture
+# lost 3.6 dB.
+POSE_LR, SHIFT_LR, POSE_DECAY = 1.2e-3, 4e-4, 0.02
 # The pose corrections' blur over neighbouring training frames (sigma, in frames): with the
 # corrections from a fifth of the fit on, the real-capture protocol +0.5 dB, refined joints
 # 2.13 -> 1.91 deg, and 0.17 dB back on the hard one; 4 frames measured a little better on

@@ -246,7 +246,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     net = MODELS[model](body, n_now, len(dataset.frames), seed,
                         betas=None if betas is None else betas[: body.num_betas], encoding=encoding,
                         **(model_options or {}))
-    from avatar.fit.refine import POSE_LR, SHIFT_LR, CameraColours, CameraPoses, PoseCorrections
+    from avatar.fit.refine import POSE_DECAY, POSE_LR, SHIFT_LR, CameraColours, CameraPoses, PoseCorrections
 
     views = TrainingViews(dataset, robust_masks)
     corrections = PoseCorrections(len(dataset.frames), dataset.frames) if refine_poses else None
@@ -271,8 +271,11 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     # fused: one kernel per parameter for the whole update, 4-5x faster a step than the
     # default per-tensor loop on CPU (same maths)
     opt = torch.optim.Adam(groups, eps=1e-15, fused=True)
-    xyz_group = next(g for g in opt.param_groups if g.get("name") == "xyz")
-    xyz_lr = xyz_group["lr"]
+    # decaying exponentially over the fit: the centres' rate to a hundredth (3DGS), the pose
+    # corrections' to POSE_DECAY. Looked up by name every iteration: loading a checkpoint
+    # replaces the optimizer's group dicts
+    decays = {"xyz": 0.01, "pose_rotations": POSE_DECAY, "pose_shifts": POSE_DECAY}
+    rates = {g["name"]: g["lr"] for g in opt.param_groups if g.get("name") in decays}
     start, curve = 0, []
     if state is not None:
         opt.load_state_dict(state["optimizer"])
@@ -319,7 +322,9 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         frame = int(rng.integers(n_frames))
         cams = sorted(rng.choice(n_cams, size=k_views, replace=False).tolist())
         target, mask, Vs, Ks, W, H, trust = views.batch(cams, frame)
-        xyz_group["lr"] = xyz_lr * 0.01 ** (it / max(iterations - 1, 1))
+        for g in opt.param_groups:
+            if g.get("name") in rates:
+                g["lr"] = rates[g["name"]] * decays[g["name"]] ** (it / max(iterations - 1, 1))
         t = tick("data", t)
         if it % KNN_EVERY == 0 and it > start:
             neighbours = knn(net.xyz, 5)
