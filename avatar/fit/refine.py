@@ -46,6 +46,7 @@ PLATE_MATCH = 0.05  # a pixel the mask holds is background if it is this near th
 # where PLATE_FRAMES frames or more saw it and their median absolute deviation is PLATE_SPREAD
 # at most in every channel (a camera that moves, or a changing scene, leaves it unknown)
 PLATE_MARGIN, PLATE_FRAMES, PLATE_SPREAD = 8, 3, 0.04
+PLATE_SAMPLES = 30  # frames at most, spread over the capture, that a plate's median is taken over
 HOLE_CLOSING = 9  # pixels: the closing that finds a mask's holes
 HOLE_AREA = 0.02  # of the mask's area: enclosed background smaller than this is a hole
 # The prior's scales: errors of this size cost 1 (before the loss weight)
@@ -180,9 +181,13 @@ def background_plate(images: np.ndarray, masks: np.ndarray):
     """(plate (H, W, 3) float32, known (H, W) bool) of one static camera's frames: images
     (F, H, W, 3) as the camera saw them, masks (F, H, W) bool (module docstring; the plate
     is 0 where unknown, and outside the masks' box grown by EVIDENCE, where the evidence band
-    never reaches). Medians are the lower one of an even count."""
+    never reaches). Medians are the lower one of an even count, over PLATE_SAMPLES frames at
+    most (so that a long capture's plate costs what a short one's does)."""
     import cv2
 
+    if len(images) > PLATE_SAMPLES:
+        pick = np.linspace(0, len(images) - 1, PLATE_SAMPLES).round().astype(int)
+        images, masks = images[pick], masks[pick]
     H, W = masks.shape[1:]
     plate, known = np.zeros((H, W, 3), np.float32), np.zeros((H, W), bool)
     ys, xs = np.nonzero(masks.any(0))
