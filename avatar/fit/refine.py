@@ -54,7 +54,7 @@ POSE_SIGMA, TRANS_SIGMA = 0.05, 0.02  # radians (about 3 degrees), metres
 # Adam's rates for the corrections at the start, falling exponentially to POSE_DECAY of them
 # by the end: steady rates twice the old 3e-4 / 1e-4 bent exact poses (the hard protocol on its
 # 0.3 dB limit), and the late steps are where a correction follows one frame's noise. Four
-# times the old rates falling to 0.02: the real copy +0.9 dB, the hard protocol -0.05
+# times the old rates falling to 0.02: the real copy +0.8 dB, the hard protocol -0.02
 # (benchmarks/RESULTS.md, 2026-12-20). They learn from the first iteration, blurred over
 # frames (SMOOTH); without the blur, from the start at 10x the old rates, the clean capture
 # lost 3.6 dB.
