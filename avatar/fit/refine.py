@@ -146,6 +146,12 @@ class CameraPoses(torch.nn.Module):
         return viewmats @ torch.cat([torch.cat([R, t[..., None]], -1), bottom], 1)
 
 
+def _disc(radius: int):
+    import cv2
+
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+
+
 def mask_weights(mask: np.ndarray) -> np.ndarray:
     """(H, W) float32 trust of each pixel of a bool mask (module docstring)."""
     import cv2
@@ -153,9 +159,8 @@ def mask_weights(mask: np.ndarray) -> np.ndarray:
     m = mask.astype(np.uint8)
     if not m.any():
         return np.ones(mask.shape, np.float32)
-    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * BAND + 1, 2 * BAND + 1))
     w = np.ones(mask.shape, np.float32)
-    w[cv2.dilate(m, k) != cv2.erode(m, k)] = BAND_WEIGHT
+    w[cv2.dilate(m, _disc(BAND)) != cv2.erode(m, _disc(BAND))] = BAND_WEIGHT
     closed = cv2.morphologyEx(m, cv2.MORPH_CLOSE, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (HOLE_CLOSING,) * 2))
     w[(m == 0) & (closed == 1)] = 0.0  # filled by the closing: a hole or a notch a few pixels wide
     count, labels, stats, _ = cv2.connectedComponentsWithStats(1 - m)  # background regions
@@ -169,12 +174,6 @@ def mask_weights(mask: np.ndarray) -> np.ndarray:
         largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
         w[(labels > 0) & (labels != largest)] = 0.0
     return w
-
-
-def _disc(radius: int):
-    import cv2
-
-    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
 
 
 def background_plate(images: np.ndarray, masks: np.ndarray):
@@ -229,8 +228,8 @@ def resegment(image: np.ndarray, mask: np.ndarray, plate: np.ndarray, known: np.
     """
     import cv2
 
-    band = evidence_band(mask) & known
-    inner = mask & ~evidence_band(mask)
+    edge = evidence_band(mask)
+    band, inner = edge & known, mask & ~edge
     if not band.any() or not inner.any():
         return mask
     _, labels = cv2.distanceTransformWithLabels((~inner).astype(np.uint8), cv2.DIST_L2, 5,

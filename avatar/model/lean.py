@@ -132,10 +132,11 @@ class LeanAvatarModel(nn.Module):
         highlights."""
         sh = torch.cat([self.sh_dc, self.sh_rest], 1)
         rgb = (view_colors if sh.shape[1] <= 4 else sh_view_colors)(sh, posed["means"], posed["M"], centres)
+        n = None if self.light_sh is None and self.spec_logits is None else self.normals(posed["M"])
         if self.light_sh is not None:
-            rgb = rgb * self.irradiance(posed["M"])[None]
+            rgb = rgb * self.irradiance(posed["M"], n)[None]
         if self.spec_logits is not None:
-            rgb = rgb + self.specular(posed, centres)
+            rgb = rgb + self.specular(posed, centres, n)
         return rgb
 
     def normals(self, M: torch.Tensor) -> torch.Tensor:
@@ -146,12 +147,12 @@ class LeanAvatarModel(nn.Module):
             n = (M @ quat_to_matrix(self.quats / self.quats.norm(dim=-1, keepdim=True))[..., 2:3])[..., 0]
             return n / n.norm(dim=-1, keepdim=True).clamp(min=1e-12)
 
-    def specular(self, posed: dict, centres: torch.Tensor) -> torch.Tensor:
-        """(C, N, 3) highlights (module docstring) seen from camera centres (C, 3). As for the
-        shading, the normals and view directions carry no gradient: the strengths and lobes
-        learn them."""
+    def specular(self, posed: dict, centres: torch.Tensor, normals: torch.Tensor | None = None) -> torch.Tensor:
+        """(C, N, 3) highlights (module docstring) seen from camera centres (C, 3); `normals`:
+        `normals(posed["M"])`, if the caller has them. As for the shading, the normals and view
+        directions carry no gradient: the strengths and lobes learn them."""
         with torch.no_grad():
-            n = self.normals(posed["M"])
+            n = self.normals(posed["M"]) if normals is None else normals
             v = centres[:, None] - posed["means"][None]
             v = v / v.norm(dim=-1, keepdim=True).clamp(min=1e-12)
             r = 2 * (n[None] * v).sum(-1, keepdim=True) * n[None] - v
@@ -164,14 +165,14 @@ class LeanAvatarModel(nn.Module):
         return torch.cat([self.lobe_dirs / self.lobe_dirs.norm(dim=-1, keepdim=True),
                           torch.exp(self.lobe_log_sharpness)[:, None], torch.exp(self.lobe_log_amps)], 1)
 
-    def irradiance(self, M: torch.Tensor) -> torch.Tensor:
-        """(N, 3) the shared irradiance at each Gaussian's normal posed by M (N, 3, 3), clamped
-        at 0. The normals carry no gradient: shading is learned by the light and the albedo, and
-        does not turn the Gaussians."""
+    def irradiance(self, M: torch.Tensor, normals: torch.Tensor | None = None) -> torch.Tensor:
+        """(N, 3) the shared irradiance at each Gaussian's normal posed by M (N, 3, 3) (or
+        `normals(M)`, if the caller has them), clamped at 0. The normals carry no gradient:
+        shading is learned by the light and the albedo, and does not turn the Gaussians."""
         from splat_cpu.sh import sh_bases
 
         with torch.no_grad():
-            basis = sh_bases(LIGHT_DEGREE, self.normals(M))
+            basis = sh_bases(LIGHT_DEGREE, self.normals(M) if normals is None else normals)
         return torch.clamp_min(basis @ self.light_sh, 0.0)
 
     def poser(self):
