@@ -5,8 +5,6 @@ LPIPS, which 3DGS-Avatar also reports, needs network weights that would have to 
 downloaded; it is out of reach offline and not provided.
 """
 
-from __future__ import annotations
-
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -50,13 +48,17 @@ def cov6(cov: torch.Tensor) -> torch.Tensor:
 def as_isometric_as_possible(canonical: torch.Tensor, deformed: torch.Tensor,
                              neighbours: torch.Tensor) -> torch.Tensor:
     """AIAP: L1 between each point's distances to its canonical neighbours before and after
-    deformation. (N, C) points (C = 3 for positions, 6 for covariances), (N, k) neighbours.
+    deformation, averaged over the (N, k) `neighbours`. Points (N, 3), or symmetric matrices
+    (N, 3, 3) such as covariances, compared by their six upper-triangle entries (`cov6`).
 
     One warp kernel each way (`_Aiap`): in torch, the gathers, norms and their backward
     (scatters into every neighbour) were the largest part of a fitting iteration's autograd.
     `as_isometric_as_possible_torch` is the same loss in plain torch, the reference."""
     from splat_cpu import init_warp
 
+    if canonical.shape != deformed.shape or canonical.shape[1:] not in ((3,), (3, 3)):
+        raise ValueError(f"as_isometric_as_possible: expected two (N, 3) or two (N, 3, 3) tensors, got "
+                         f"{tuple(canonical.shape)} and {tuple(deformed.shape)}")
     init_warp()
     return _Aiap.apply(canonical, deformed, neighbours)
 
@@ -64,6 +66,8 @@ def as_isometric_as_possible(canonical: torch.Tensor, deformed: torch.Tensor,
 def as_isometric_as_possible_torch(canonical: torch.Tensor, deformed: torch.Tensor,
                                    neighbours: torch.Tensor) -> torch.Tensor:
     """`as_isometric_as_possible` in plain torch."""
+    if canonical.dim() == 3:
+        canonical, deformed = cov6(canonical), cov6(deformed)
     flat = neighbours.reshape(-1)
 
     def spread(x):
@@ -73,61 +77,73 @@ def as_isometric_as_possible_torch(canonical: torch.Tensor, deformed: torch.Tens
 
 
 _CHUNK = 1024
+# which of a flattened row's entries the distances count: a point's 3, a symmetric 3x3 matrix's
+# upper triangle (the lower entries repeat it, and their gradients stay 0, as cov6's do)
+_COUNTED = {3: (1.0, 1.0, 1.0), 9: (1.0, 1.0, 1.0, 0.0, 1.0, 1.0, 0.0, 0.0, 1.0)}
 
 
-def _aiap_kernels():
+def _aiap_kernels(width: int):
+    """(forward, backward, row type) for rows of `width` floats (3 or 9). Rows are typed vectors
+    so that a pair's differences and norms compile to straight-line code (a loop over a 2-D
+    array's columns took 2-3x as long). (This module has no `from __future__ import
+    annotations`: warp reads the kernels' annotations, and `row` is local.)"""
     import warp as wp
 
     from splat_cpu import KERNEL_OPTIONS
 
+    row = wp.types.vector(length=width, dtype=wp.float32)
+
     @wp.func
-    def dist(x: wp.array2d(dtype=wp.float32), i: int, j: int):
-        acc = float(0.0)
-        for c in range(x.shape[1]):
-            d = x[i, c] - x[j, c]
-            acc = acc + d * d
-        return wp.sqrt(acc)
+    def norm(d: row, counted: row):
+        return wp.sqrt(wp.dot(wp.cw_mul(d, d), counted))
 
     @wp.kernel(module="unique", module_options=KERNEL_OPTIONS)
-    def forward(a: wp.array2d(dtype=wp.float32), b: wp.array2d(dtype=wp.float32), nb: wp.array2d(dtype=wp.int64),
+    def forward(a: wp.array(dtype=row), b: wp.array(dtype=row), nb: wp.array2d(dtype=wp.int64), counted: row,
                 first: int, partial: wp.array(dtype=wp.float32)):
         chunk = first + wp.tid()
         total = float(0.0)
         for i in range(chunk * _CHUNK, wp.min((chunk + 1) * _CHUNK, a.shape[0])):
+            ai = a[i]
+            bi = b[i]
             for k in range(nb.shape[1]):
                 j = int(nb[i, k])
-                total = total + wp.abs(dist(a, i, j) - dist(b, i, j))
+                total = total + wp.abs(norm(ai - a[j], counted) - norm(bi - b[j], counted))
         partial[chunk] = total
 
     @wp.kernel(module="unique", module_options=KERNEL_OPTIONS)
-    def backward(a: wp.array2d(dtype=wp.float32), b: wp.array2d(dtype=wp.float32), nb: wp.array2d(dtype=wp.int64),
-                 g: float, first: int, ga: wp.array2d(dtype=wp.float32), gb: wp.array2d(dtype=wp.float32)):
+    def backward(a: wp.array(dtype=row), b: wp.array(dtype=row), nb: wp.array2d(dtype=wp.int64), counted: row,
+                 g: float, first: int, ga: wp.array(dtype=row), gb: wp.array(dtype=row)):
         # a launch runs its chunks in order on one thread, and each thread has gradients of its
         # own (summed after), so the scatters into neighbours need no atomics
         chunk = first + wp.tid()
         for i in range(chunk * _CHUNK, wp.min((chunk + 1) * _CHUNK, a.shape[0])):
+            ai = a[i]
+            bi = b[i]
+            gai = row()
+            gbi = row()
             for k in range(nb.shape[1]):
                 j = int(nb[i, k])
-                da = dist(a, i, j)
-                db = dist(b, i, j)
-                e = da - db
+                da = wp.cw_mul(ai - a[j], counted)
+                db = wp.cw_mul(bi - b[j], counted)
+                la = wp.sqrt(wp.dot(da, da))
+                lb = wp.sqrt(wp.dot(db, db))
+                e = la - lb
                 s = wp.where(e > 0.0, g, wp.where(e < 0.0, -g, 0.0))
-                if da > 0.0:
-                    for c in range(a.shape[1]):
-                        v = s * (a[i, c] - a[j, c]) / da
-                        ga[i, c] = ga[i, c] + v
-                        ga[j, c] = ga[j, c] - v
-                if db > 0.0:
-                    for c in range(b.shape[1]):
-                        v = s * (b[i, c] - b[j, c]) / db
-                        gb[i, c] = gb[i, c] - v
-                        gb[j, c] = gb[j, c] + v
+                # a pair at distance 0 has a difference of 0: no branch needed
+                va = da * (s / wp.max(la, 1e-30))
+                vb = db * (s / wp.max(lb, 1e-30))
+                gai = gai + va
+                gbi = gbi - vb
+                ga[j] = ga[j] - va
+                gb[j] = gb[j] + vb
+            ga[i] = ga[i] + gai
+            gb[i] = gb[i] + gbi
 
-    return forward, backward
+    return forward, backward, row
 
 
 class _Aiap(torch.autograd.Function):
-    kernels = None
+    kernels = {}
 
     @staticmethod
     def forward(ctx, canonical, deformed, neighbours):
@@ -135,20 +151,26 @@ class _Aiap(torch.autograd.Function):
 
         from splat_cpu import on_all_threads, thread_ranges
 
-        if _Aiap.kernels is None:
-            _Aiap.kernels = _aiap_kernels()
-        a, b, nb = canonical.detach().contiguous(), deformed.detach().contiguous(), neighbours.contiguous()
-        ranges = thread_ranges((a.shape[0] + _CHUNK - 1) // _CHUNK)
+        width = 3 if canonical.dim() == 2 else 9
+        if width not in _Aiap.kernels:
+            _Aiap.kernels[width] = _aiap_kernels(width)
+        forward, _, row = _Aiap.kernels[width]
+        n = canonical.shape[0]
+        a = canonical.detach().reshape(n, width).contiguous()
+        b = deformed.detach().reshape(n, width).contiguous()
+        nb = neighbours.contiguous()
+        ranges = thread_ranges((n + _CHUNK - 1) // _CHUNK)
         partial = torch.zeros(max(ranges[-1][1], 1))
-        args = [wp.from_torch(a), wp.from_torch(b), wp.from_torch(nb)]
+        args = [wp.from_torch(a, dtype=row), wp.from_torch(b, dtype=row), wp.from_torch(nb), row(*_COUNTED[width])]
         out = wp.from_torch(partial)
 
         def run(slot):
             lo, hi = ranges[slot]
-            wp.launch(_Aiap.kernels[0], dim=hi - lo, device="cpu", inputs=[*args, lo, out])
+            wp.launch(forward, dim=hi - lo, device="cpu", inputs=[*args, lo, out])
 
         on_all_threads(run, len(ranges))
         ctx.save_for_backward(a, b, nb)
+        ctx.shape = canonical.shape
         return partial.sum() / max(nb.numel(), 1)
 
     @staticmethod
@@ -158,17 +180,22 @@ class _Aiap(torch.autograd.Function):
         from splat_cpu import on_all_threads, thread_ranges
 
         a, b, nb = ctx.saved_tensors
+        width = a.shape[1]
+        _, backward, row = _Aiap.kernels[width]
         ranges = thread_ranges((a.shape[0] + _CHUNK - 1) // _CHUNK)
-        ga, gb = torch.zeros(len(ranges), *a.shape), torch.zeros(len(ranges), *b.shape)
-        args = [wp.from_torch(a), wp.from_torch(b), wp.from_torch(nb), float(g_out) / max(nb.numel(), 1)]
+        grads = torch.zeros(2, len(ranges), *a.shape)
+        args = [wp.from_torch(a, dtype=row), wp.from_torch(b, dtype=row), wp.from_torch(nb), row(*_COUNTED[width]),
+                float(g_out) / max(nb.numel(), 1)]
 
         def run(slot):
             lo, hi = ranges[slot]
-            wp.launch(_Aiap.kernels[1], dim=hi - lo, device="cpu",
-                      inputs=[*args, lo, wp.from_torch(ga[slot]), wp.from_torch(gb[slot])])
+            wp.launch(backward, dim=hi - lo, device="cpu",
+                      inputs=[*args, lo, wp.from_torch(grads[0, slot], dtype=row),
+                              wp.from_torch(grads[1, slot], dtype=row)])
 
         on_all_threads(run, len(ranges))
-        return ga.sum(0), gb.sum(0), None
+        ga, gb = grads.sum(1)
+        return ga.view(ctx.shape), gb.view(ctx.shape), None
 
 
 SSIM_C1, SSIM_C2 = 0.01 ** 2, 0.03 ** 2

@@ -11,7 +11,8 @@ margin, at the image's own resolution) through a shifted principal point. Adam s
 over those crops, with 3DGS-Avatar's weights (rgb 1, mask 0.1, isopos 1, isocov 100; skinning
 10, then 0.1 after the first tenth of the budget) and 3DGS's D-SSIM weight 0.2 (on one of the
 iteration's views, at random: its image-sized autograd on every view cost as much as the rest
-of the iteration; in kernels, `avatar.fit.fast_ssim`). The centres'
+of the iteration; in kernels, `avatar.fit.fast_ssim`). The per-pixel terms, with the background
+laid behind the rendering, run in one kernel each way (`avatar.fit.image_losses`). The centres'
 learning rate decays exponentially to a hundredth, as in 3DGS. The 3DGS-Avatar-style model's
 non-rigid deformer is switched on after the first third. Neighbours for the isometry losses
 are recomputed from the canonical centres every KNN_EVERY iterations.
@@ -43,7 +44,8 @@ from bridge.outputs import atomic_output, check_file_target
 from avatar.body.model import BodyModel
 from avatar.capture.data import MultiViewDataset
 from avatar.fit.fast_ssim import fast_ssim
-from avatar.fit.losses import as_isometric_as_possible, cov6, knn, mask_l1, psnr, rgb_l1, skinning_mse
+from avatar.fit.image_losses import image_losses
+from avatar.fit.losses import as_isometric_as_possible, knn, psnr, skinning_mse
 from avatar.model.avatar import GaussianAvatarModel
 from avatar.fit.densify import DensityControl
 from avatar.model.lean import LeanAvatarModel
@@ -337,17 +339,18 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         t = tick("pose", t)
         if camera_poses is not None:
             Vs = camera_poses.apply(Vs, cams)
-        img, alpha, meta = rasterize(net, posed, Vs, Ks, W, H, dataset.background)
+        # the background is laid behind in the losses' kernel (and for SSIM's one view)
+        img, alpha, meta = rasterize(net, posed, Vs, Ks, W, H, None)
         meta["means2d"].retain_grad()
         if colours is not None:
-            img = colours.apply(img, alpha, cams, dataset.background)
+            img = colours.apply(img, alpha, cams)
         t = tick("raster", t)
+        rgb, mask_loss, p = image_losses(img, alpha, target, mask, trust, dataset.background)
         losses = {
-            "rgb": rgb_l1(img, target, trust),
-            "mask": mask_l1(alpha, mask, trust),
+            "rgb": rgb,
+            "mask": mask_loss,
             "isopos": as_isometric_as_possible(posed["xyz_canonical"], posed["xyz_deformed"], neighbours),
-            "isocov": as_isometric_as_possible(cov6(posed["cov_canonical"]), cov6(posed["cov_deformed"]),
-                                               neighbours),
+            "isocov": as_isometric_as_possible(posed["cov_canonical"], posed["cov_deformed"], neighbours),
         }
         if skin_prior:
             pts, w_target = surface_samples(v, faces, body_weights, 1024, rng, areas)
@@ -356,7 +359,9 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
             losses["pose_prior"] = corrections.prior(frame)
         if dssim > 0:  # on one of the views: SSIM's image-sized autograd on all would lead the cost
             k = int(rng.integers(len(cams)))
-            losses["dssim"] = 1.0 - fast_ssim(img[k], target[k])
+            view = img[k] if not any(dataset.background) else \
+                img[k] + torch.tensor(dataset.background, dtype=img.dtype) * (1 - alpha[k, ..., None])
+            losses["dssim"] = 1.0 - fast_ssim(view, target[k])
         weights = {**WEIGHTS, "skinning": 10.0 if it < skin_switch else 0.1, "dssim": dssim, **(loss_weights or {})}
         loss = sum(weights[k] * v_ for k, v_ in losses.items())
         t = tick("losses", t)
@@ -373,8 +378,6 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         if density is not None and density.step(it, opt):
             neighbours = knn(net.xyz, 5)
         t = tick("densify", t)
-        with torch.no_grad():
-            p = psnr(img, target, mask[..., None].expand_as(target))
         curve.append((it, loss.item(), p))
         bar.set_postfix(loss=f"{loss.item():.4f}", psnr_masked=f"{p:.1f}", gaussians=net.num_gaussians)
         if log is not None:

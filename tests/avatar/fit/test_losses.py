@@ -100,10 +100,13 @@ def test_aiap_kernel_matches_torch_value_and_gradients(n, threads):
     before = _warp.NUM_THREADS
     _warp.set_threads(threads)
     try:
-        for C in (3, 6):
-            a = torch.randn(n, C, generator=g).requires_grad_()
-            b = (a.detach() * 1.1 + 0.05 * torch.randn(n, C, generator=g)).requires_grad_()
-            nb = knn(a, 5)
+        for shape in ((n, 3), (n, 3, 3)):  # points, and covariances compared by their upper triangles
+            a = torch.randn(shape, generator=g)
+            b = a * 1.1 + 0.05 * torch.randn(shape, generator=g)
+            if len(shape) == 3:
+                a, b = a @ a.transpose(1, 2), b @ b.transpose(1, 2)
+            a, b = a.requires_grad_(), b.requires_grad_()
+            nb = knn(a.detach().reshape(n, -1), 5)
             got = as_isometric_as_possible(a, b, nb)
             want = as_isometric_as_possible_torch(a, b, nb)
             assert torch.allclose(got, want, rtol=1e-5)
@@ -131,3 +134,34 @@ def test_fast_ssim_matches_torch_value_and_gradient(shape):
     torch.testing.assert_close(ours.grad, ref.grad, rtol=1e-4, atol=1e-4 * float(ref.grad.abs().max()))
     with pytest.raises(ValueError, match="fast_ssim"):
         fast_ssim(x, target[:-1])
+
+
+@pytest.mark.parametrize("weighted, background", [(False, (0.0, 0.0, 0.0)), (True, (0.2, 0.5, 0.9))])
+def test_image_losses_kernel_matches_torch_value_and_gradients(weighted, background):
+    """The fit's fused per-pixel losses (avatar.fit.image_losses) against the torch terms over
+    the rendering laid on its background, over views split between threads."""
+    from avatar.fit.image_losses import image_losses
+    from splat_cpu import _warp
+
+    g = torch.Generator().manual_seed(3)
+    V, H, W = 3, 37, 29
+    alpha = torch.rand(V, H, W, generator=g).requires_grad_()
+    render = (torch.rand(V, H, W, 3, generator=g) * alpha.detach()[..., None]).requires_grad_()
+    target = torch.rand(V, H, W, 3, generator=g)
+    mask = torch.rand(V, H, W, generator=g) > 0.5
+    weights = torch.rand(V, H, W, generator=g) if weighted else None
+    before = _warp.NUM_THREADS
+    _warp.set_threads(2)
+    try:
+        rgb, m, p = image_losses(render, alpha, target, mask, weights, background)
+    finally:
+        _warp.set_threads(before)
+    composited = render + torch.tensor(background) * (1 - alpha[..., None])
+    want_rgb, want_mask = rgb_l1(composited, target, weights), mask_l1(alpha, mask, weights)
+    torch.testing.assert_close(rgb, want_rgb)
+    torch.testing.assert_close(m, want_mask)
+    assert math.isclose(p, psnr(composited.detach(), target, mask), rel_tol=1e-5)
+    got = torch.autograd.grad(2.0 * rgb + 0.3 * m, (render, alpha))
+    want = torch.autograd.grad(2.0 * want_rgb + 0.3 * want_mask, (render, alpha))
+    for a, b in zip(got, want):
+        torch.testing.assert_close(a, b)
