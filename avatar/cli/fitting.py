@@ -37,7 +37,7 @@ def add_verbs(verbs) -> None:
     fit.add_argument("--out", required=True, metavar="AVATAR", help="avatar file to write (.pt)")
     opt.body_option(fit)
     fit.add_argument("--iters", type=int, default=1200,
-                     help="iterations, each on up to 4 views of one frame (default 1200)")
+                     help="iterations, each on 2 views of one frame (default 1200)")
     fit.add_argument("--size", type=int, help=f"image width used for fitting (default: the images' own, at "
                      f"most {FIT_MAX_SIZE})")
     fit.add_argument("--gaussians", type=int, default=20_000,

@@ -54,7 +54,9 @@ from avatar.body.surface import face_areas
 
 MODELS = {LeanAvatarModel.KIND: LeanAvatarModel, GaussianAvatarModel.KIND: GaussianAvatarModel}
 KNN_EVERY = 100
-VIEWS_PER_ITERATION = 4
+# 2 of 4 views an iteration: the hard protocol -0.06 dB in 0.60x the time of 4; 1 view lost 0.27
+# dB (benchmarks/RESULTS.md, 2026-12-25)
+VIEWS_PER_ITERATION = 2
 # pose_prior: 0.01 held the blurred pose corrections back (the real copy +0.34 dB, refined
 # joints 1.84 -> 1.67 deg, root 1.11 -> 0.63 cm at 0.001; the hard protocol even; 0.0001 gave
 # about the same again: benchmarks/RESULTS.md, 2026-12-20)

@@ -18,6 +18,14 @@ def test_help_and_version(capsys):
     assert capsys.readouterr().out.startswith("motion2avatar 0.")
 
 
+def test_fit_help_says_how_many_views_an_iteration_takes(capsys):
+    from avatar.fit.train import VIEWS_PER_ITERATION
+
+    with pytest.raises(SystemExit):
+        main(["fit", "--help"])
+    assert f"each on {VIEWS_PER_ITERATION} views of one frame" in " ".join(capsys.readouterr().out.split())
+
+
 def test_unknown_verb_is_a_user_error(capsys):
     with pytest.raises(SystemExit) as e:
         main(["no-such-verb"])
