@@ -237,10 +237,14 @@ def resegment(image: np.ndarray, mask: np.ndarray, plate: np.ndarray, known: np.
     ys, xs = np.nonzero(inner)  # each inner pixel's own label names it
     near = np.zeros(int(labels.max()) + 1, np.int64)
     near[labels[ys, xs]] = ys * mask.shape[1] + xs
-    subject = image.reshape(-1, 3)[near[labels]]
-    span = subject - plate
-    depth = (span * span).sum(-1)
-    cover = ((image - plate) * span).sum(-1) / np.maximum(depth, 1e-12)
-    decided = band & (np.abs(span).max(-1) > CONTRAST)
-    background = band & (np.abs(image - plate).max(-1) <= PLATE_MATCH)
-    return np.where(mask, ~background, decided & (cover > COVER_SURE))
+    # only the band's pixels are decided: the colour tests run on them alone (a few per cent of
+    # the image; over whole images they were most of a fit's start-up)
+    by, bx = np.nonzero(band)
+    seen, behind = image[by, bx], plate[by, bx]
+    span = image.reshape(-1, 3)[near[labels[by, bx]]] - behind
+    cover = ((seen - behind) * span).sum(-1) / np.maximum((span * span).sum(-1), 1e-12)
+    out = mask.copy()
+    held = mask[by, bx]
+    out[by, bx] = np.where(held, np.abs(seen - behind).max(-1) > PLATE_MATCH,
+                           (np.abs(span).max(-1) > CONTRAST) & (cover > COVER_SURE))
+    return out
