@@ -46,10 +46,11 @@ def cov6(cov: torch.Tensor) -> torch.Tensor:
 
 
 def as_isometric_as_possible(canonical: torch.Tensor, deformed: torch.Tensor,
-                             neighbours: torch.Tensor) -> torch.Tensor:
+                             neighbours: torch.Tensor, rows: slice | None = None) -> torch.Tensor:
     """AIAP: L1 between each point's distances to its canonical neighbours before and after
-    deformation, averaged over the (N, k) `neighbours`. Points (N, 3), or symmetric matrices
-    (N, 3, 3) such as covariances, compared by their six upper-triangle entries (`cov6`).
+    deformation, averaged over the (N, k) `neighbours`, or over the pairs of the points `rows`
+    (a slice, e.g. every other point) alone. Points (N, 3), or symmetric matrices (N, 3, 3)
+    such as covariances, compared by their six upper-triangle entries (`cov6`).
 
     One warp kernel each way (`_Aiap`): in torch, the gathers, norms and their backward
     (scatters into every neighbour) were the largest part of a fitting iteration's autograd.
@@ -60,18 +61,23 @@ def as_isometric_as_possible(canonical: torch.Tensor, deformed: torch.Tensor,
         raise ValueError(f"as_isometric_as_possible: expected two (N, 3) or two (N, 3, 3) tensors, got "
                          f"{tuple(canonical.shape)} and {tuple(deformed.shape)}")
     init_warp()
-    return _Aiap.apply(canonical, deformed, neighbours)
+    start, stop, step = (rows or slice(None)).indices(canonical.shape[0])
+    if stop != canonical.shape[0] and start < stop:  # the kernels run from `start` to the end
+        raise ValueError(f"as_isometric_as_possible: rows must run to the end, got {rows}")
+    return _Aiap.apply(canonical, deformed, neighbours[start::step], start, step)
 
 
 def as_isometric_as_possible_torch(canonical: torch.Tensor, deformed: torch.Tensor,
-                                   neighbours: torch.Tensor) -> torch.Tensor:
+                                   neighbours: torch.Tensor, rows: slice | None = None) -> torch.Tensor:
     """`as_isometric_as_possible` in plain torch."""
     if canonical.dim() == 3:
         canonical, deformed = cov6(canonical), cov6(deformed)
+    centres = torch.arange(canonical.shape[0])[rows or slice(None)]
+    neighbours = neighbours[centres]
     flat = neighbours.reshape(-1)
 
     def spread(x):
-        return (x[:, None] - x.index_select(0, flat).view(*neighbours.shape, x.shape[-1])).norm(dim=-1)
+        return (x[centres, None] - x.index_select(0, flat).view(*neighbours.shape, x.shape[-1])).norm(dim=-1)
 
     return (spread(canonical) - spread(deformed)).abs().mean()
 
@@ -99,30 +105,33 @@ def _aiap_kernels(width: int):
 
     @wp.kernel(module="unique", module_options=KERNEL_OPTIONS)
     def forward(a: wp.array(dtype=row), b: wp.array(dtype=row), nb: wp.array2d(dtype=wp.int64), counted: row,
-                first: int, partial: wp.array(dtype=wp.float32)):
+                row0: int, step: int, first: int, partial: wp.array(dtype=wp.float32)):
+        # nb's row m holds the neighbours of point row0 + m·step
         chunk = first + wp.tid()
         total = float(0.0)
-        for i in range(chunk * _CHUNK, wp.min((chunk + 1) * _CHUNK, a.shape[0])):
+        for m in range(chunk * _CHUNK, wp.min((chunk + 1) * _CHUNK, nb.shape[0])):
+            i = row0 + m * step
             ai = a[i]
             bi = b[i]
             for k in range(nb.shape[1]):
-                j = int(nb[i, k])
+                j = int(nb[m, k])
                 total = total + wp.abs(norm(ai - a[j], counted) - norm(bi - b[j], counted))
         partial[chunk] = total
 
     @wp.kernel(module="unique", module_options=KERNEL_OPTIONS)
     def backward(a: wp.array(dtype=row), b: wp.array(dtype=row), nb: wp.array2d(dtype=wp.int64), counted: row,
-                 g: float, first: int, ga: wp.array(dtype=row), gb: wp.array(dtype=row)):
+                 row0: int, step: int, g: float, first: int, ga: wp.array(dtype=row), gb: wp.array(dtype=row)):
         # a launch runs its chunks in order on one thread, and each thread has gradients of its
         # own (summed after), so the scatters into neighbours need no atomics
         chunk = first + wp.tid()
-        for i in range(chunk * _CHUNK, wp.min((chunk + 1) * _CHUNK, a.shape[0])):
+        for m in range(chunk * _CHUNK, wp.min((chunk + 1) * _CHUNK, nb.shape[0])):
+            i = row0 + m * step
             ai = a[i]
             bi = b[i]
             gai = row()
             gbi = row()
             for k in range(nb.shape[1]):
-                j = int(nb[i, k])
+                j = int(nb[m, k])
                 da = wp.cw_mul(ai - a[j], counted)
                 db = wp.cw_mul(bi - b[j], counted)
                 la = wp.sqrt(wp.dot(da, da))
@@ -146,7 +155,7 @@ class _Aiap(torch.autograd.Function):
     kernels = {}
 
     @staticmethod
-    def forward(ctx, canonical, deformed, neighbours):
+    def forward(ctx, canonical, deformed, neighbours, row0, step):
         import warp as wp
 
         from splat_cpu import on_all_threads, thread_ranges
@@ -159,9 +168,10 @@ class _Aiap(torch.autograd.Function):
         a = canonical.detach().reshape(n, width).contiguous()
         b = deformed.detach().reshape(n, width).contiguous()
         nb = neighbours.contiguous()
-        ranges = thread_ranges((n + _CHUNK - 1) // _CHUNK)
+        ranges = thread_ranges((nb.shape[0] + _CHUNK - 1) // _CHUNK)
         partial = torch.zeros(max(ranges[-1][1], 1))
-        args = [wp.from_torch(a, dtype=row), wp.from_torch(b, dtype=row), wp.from_torch(nb), row(*_COUNTED[width])]
+        args = [wp.from_torch(a, dtype=row), wp.from_torch(b, dtype=row), wp.from_torch(nb), row(*_COUNTED[width]),
+                row0, step]
         out = wp.from_torch(partial)
 
         def run(slot):
@@ -170,7 +180,7 @@ class _Aiap(torch.autograd.Function):
 
         on_all_threads(run, len(ranges))
         ctx.save_for_backward(a, b, nb)
-        ctx.shape = canonical.shape
+        ctx.shape, ctx.rows = canonical.shape, (row0, step)
         return partial.sum() / max(nb.numel(), 1)
 
     @staticmethod
@@ -182,10 +192,10 @@ class _Aiap(torch.autograd.Function):
         a, b, nb = ctx.saved_tensors
         width = a.shape[1]
         _, backward, row = _Aiap.kernels[width]
-        ranges = thread_ranges((a.shape[0] + _CHUNK - 1) // _CHUNK)
+        ranges = thread_ranges((nb.shape[0] + _CHUNK - 1) // _CHUNK)
         grads = torch.zeros(2, len(ranges), *a.shape)
         args = [wp.from_torch(a, dtype=row), wp.from_torch(b, dtype=row), wp.from_torch(nb), row(*_COUNTED[width]),
-                float(g_out) / max(nb.numel(), 1)]
+                *ctx.rows, float(g_out) / max(nb.numel(), 1)]
 
         def run(slot):
             lo, hi = ranges[slot]
@@ -195,7 +205,7 @@ class _Aiap(torch.autograd.Function):
 
         on_all_threads(run, len(ranges))
         ga, gb = grads.sum(1)
-        return ga.view(ctx.shape), gb.view(ctx.shape), None
+        return ga.view(ctx.shape), gb.view(ctx.shape), None, None, None
 
 
 SSIM_C1, SSIM_C2 = 0.01 ** 2, 0.03 ** 2

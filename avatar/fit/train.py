@@ -61,6 +61,8 @@ VIEWS_PER_ITERATION = 2
 # joints 1.84 -> 1.67 deg, root 1.11 -> 0.63 cm at 0.001; the hard protocol even; 0.0001 gave
 # about the same again: benchmarks/RESULTS.md, 2026-12-20)
 WEIGHTS = {"rgb": 1.0, "mask": 0.1, "isopos": 1.0, "isocov": 100.0, "pose_prior": 0.001}
+# the isometry losses count every AIAP_EVERY-th point's pairs an iteration, in turn
+AIAP_EVERY = 2
 CROP_MARGIN = 0.08  # of the subject box's larger side, on each side
 
 
@@ -333,6 +335,7 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         if it % KNN_EVERY == 0 and it > start:
             neighbours = knn(net.xyz, 5)
         t = tick("neighbours", t)
+        half = slice(it % AIAP_EVERY, None, AIAP_EVERY)
         poses = torch.from_numpy(dataset.poses[frame]).float()
         trans = torch.from_numpy(dataset.trans[frame]).float()
         if corrections is not None:
@@ -351,8 +354,8 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
         losses = {
             "rgb": rgb,
             "mask": mask_loss,
-            "isopos": as_isometric_as_possible(posed["xyz_canonical"], posed["xyz_deformed"], neighbours),
-            "isocov": as_isometric_as_possible(posed["cov_canonical"], posed["cov_deformed"], neighbours),
+            "isopos": as_isometric_as_possible(posed["xyz_canonical"], posed["xyz_deformed"], neighbours, half),
+            "isocov": as_isometric_as_possible(posed["cov_canonical"], posed["cov_deformed"], neighbours, half),
         }
         if skin_prior:
             pts, w_target = surface_samples(v, faces, body_weights, 1024, rng, areas)

@@ -107,12 +107,13 @@ def test_aiap_kernel_matches_torch_value_and_gradients(n, threads):
                 a, b = a @ a.transpose(1, 2), b @ b.transpose(1, 2)
             a, b = a.requires_grad_(), b.requires_grad_()
             nb = knn(a.detach().reshape(n, -1), 5)
-            got = as_isometric_as_possible(a, b, nb)
-            want = as_isometric_as_possible_torch(a, b, nb)
-            assert torch.allclose(got, want, rtol=1e-5)
-            ga, gb = torch.autograd.grad(got * 3.0, (a, b))
-            wa, wb = torch.autograd.grad(want * 3.0, (a, b))
-            assert torch.allclose(ga, wa, atol=1e-6) and torch.allclose(gb, wb, atol=1e-6)
+            for rows in (None, slice(1, None, 2)):  # all points, or every other one's pairs
+                got = as_isometric_as_possible(a, b, nb, rows)
+                want = as_isometric_as_possible_torch(a, b, nb, rows)
+                assert torch.allclose(got, want, rtol=1e-5)
+                ga, gb = torch.autograd.grad(got * 3.0, (a, b))
+                wa, wb = torch.autograd.grad(want * 3.0, (a, b))
+                assert torch.allclose(ga, wa, atol=1e-6) and torch.allclose(gb, wb, atol=1e-6)
     finally:
         _warp.set_threads(before)
 
