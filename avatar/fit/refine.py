@@ -200,7 +200,9 @@ def background_plate(images: np.ndarray, masks: np.ndarray):
     middle = ((np.maximum(count, 1) - 1) // 2)[None, ..., None]
 
     def median(x):  # over the frames that saw each pixel: the others sort last as +inf
-        return np.take_along_axis(np.sort(np.where(far[..., None], x, np.inf), 0), middle, 0)[0]
+        v = np.where(far[..., None], x, np.float32(np.inf))
+        v.sort(0)  # in place: np.sort's copy cost as much as the sort
+        return np.take_along_axis(v, middle, 0)[0]
 
     middle_plate = median(images)
     known[box] = (count >= PLATE_FRAMES) & (median(np.abs(images - middle_plate)).max(-1) <= PLATE_SPREAD)

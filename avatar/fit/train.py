@@ -15,7 +15,8 @@ of the iteration; in kernels, `avatar.fit.fast_ssim`). The per-pixel terms, with
 laid behind the rendering, run in one kernel each way (`avatar.fit.image_losses`). The centres'
 learning rate decays exponentially to a hundredth, as in 3DGS. The 3DGS-Avatar-style model's
 non-rigid deformer is switched on after the first third. Neighbours for the isometry losses
-are recomputed from the canonical centres every KNN_EVERY iterations.
+are recomputed from the canonical centres every KNN_EVERY iterations; each iteration counts
+every AIAP_EVERY-th Gaussian's pairs, in turn.
 
 Models (`model=`): "lean" (the default; `model.lean`: per-Gaussian SH colour and skinning, no
 networks, colours initialised from the first training frames) and "3dgs-avatar"
@@ -61,7 +62,9 @@ VIEWS_PER_ITERATION = 2
 # joints 1.84 -> 1.67 deg, root 1.11 -> 0.63 cm at 0.001; the hard protocol even; 0.0001 gave
 # about the same again: benchmarks/RESULTS.md, 2026-12-20)
 WEIGHTS = {"rgb": 1.0, "mask": 0.1, "isopos": 1.0, "isocov": 100.0, "pose_prior": 0.001}
-# the isometry losses count every AIAP_EVERY-th point's pairs an iteration, in turn
+# the isometry losses count every AIAP_EVERY-th point's pairs an iteration, in turn (2: the hard
+# protocol even). D-SSIM every other iteration at twice its weight lost 0.3 dB there (it grew
+# 900 more Gaussians): benchmarks/RESULTS.md, 2026-12-25
 AIAP_EVERY = 2
 CROP_MARGIN = 0.08  # of the subject box's larger side, on each side
 
