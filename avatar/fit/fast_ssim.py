@@ -29,55 +29,54 @@ def _kernels():
     from splat_cpu import KERNEL_OPTIONS
 
     @wp.kernel(module="unique", module_options=KERNEL_OPTIONS)
-    def ssim_map(M: wp.array3d(dtype=float), channels: int, c1: float, c2: float, scale: float, first: int,
-                 s_out: wp.array2d(dtype=float), partials: wp.array3d(dtype=float)):
-        # one row (channel c, image row y) of S and scale · (∂S/∂M_x, ∂S/∂M_xx, ∂S/∂M_xy);
-        # M holds the blurred moments x, y, x², y², xy as planes of `channels` each
-        row = first + wp.tid()
-        c = row // M.shape[1]
-        y = row - c * M.shape[1]
-        for x in range(M.shape[2]):
-            mx = M[c, y, x]
-            my = M[channels + c, y, x]
-            exx = M[2 * channels + c, y, x]
-            eyy = M[3 * channels + c, y, x]
-            exy = M[4 * channels + c, y, x]
+    def ssim_map(M: wp.array3d(dtype=float), c1: float, c2: float, scale: float, first: int,
+                 s_rows: wp.array(dtype=float), partials: wp.array3d(dtype=float)):
+        # one image row y: the sum of S over it, and scale · (∂S/∂M_x, ∂S/∂M_xx, ∂S/∂M_xy) at each
+        # of its values. M (5, H, W·C) holds the blurred moments x, y, x², y², xy, and partials
+        # (3, H, W·C) the three partials, each as the images are laid out (a row's pixels and
+        # their channels in turn)
+        y = first + wp.tid()
+        total = float(0.0)
+        for i in range(M.shape[2]):
+            mx = M[0, y, i]
+            my = M[1, y, i]
+            exx = M[2, y, i]
+            eyy = M[3, y, i]
+            exy = M[4, y, i]
             a1 = 2.0 * mx * my + c1
             a2 = 2.0 * (exy - mx * my) + c2
             b1 = mx * mx + my * my + c1
             b2 = (exx - mx * mx) + (eyy - my * my) + c2
             inv = 1.0 / (b1 * b2)
             s = a1 * a2 * inv
-            s_out[row, x] = s
-            partials[c, y, x] = scale * (2.0 * my * (a2 - a1) * inv - 2.0 * mx * s * (b2 - b1) * inv)
-            partials[channels + c, y, x] = scale * (-s / b2)
-            partials[2 * channels + c, y, x] = scale * (2.0 * a1 * inv)
+            total = total + s
+            partials[0, y, i] = scale * (2.0 * my * (a2 - a1) * inv - 2.0 * mx * s * (b2 - b1) * inv)
+            partials[1, y, i] = scale * (-s / b2)
+            partials[2, y, i] = scale * (2.0 * a1 * inv)
+        s_rows[y] = total
 
     @wp.kernel(module="unique", module_options=KERNEL_OPTIONS)
-    def combine(Q: wp.array3d(dtype=float), a: wp.array3d(dtype=float), b: wp.array3d(dtype=float), channels: int,
-                g_out: float, first: int, grad: wp.array3d(dtype=float)):
-        # dL/dx = g_out (Q_x + 2 x Q_xx + y Q_xy), one row (channel, image row) per task
-        row = first + wp.tid()
-        c = row // a.shape[1]
-        y = row - c * a.shape[1]
-        for x in range(a.shape[2]):
-            grad[c, y, x] = g_out * (Q[c, y, x] + 2.0 * a[c, y, x] * Q[channels + c, y, x]
-                                     + b[c, y, x] * Q[2 * channels + c, y, x])
+    def combine(Q: wp.array3d(dtype=float), a: wp.array2d(dtype=float), b: wp.array2d(dtype=float), g_out: float,
+                first: int, grad: wp.array2d(dtype=float)):
+        # dL/dx = g_out (Q_x + 2 x Q_xx + y Q_xy), one image row (H, W·C) per task
+        y = first + wp.tid()
+        for i in range(a.shape[1]):
+            grad[y, i] = g_out * (Q[0, y, i] + 2.0 * a[y, i] * Q[1, y, i] + b[y, i] * Q[2, y, i])
 
     return ssim_map, combine
 
 
-def _blur(planes: torch.Tensor) -> torch.Tensor:
-    """Each plane of (K, H, W) blurred by the window, zero padded (OpenCV's separable filter:
-    a quarter of the time of torch's two depthwise convolutions here)."""
+def _blur(images: np.ndarray) -> np.ndarray:
+    """Each (H, W, C) image of (K, H, W, C) blurred by the window, zero padded: OpenCV's
+    separable filter, one call an image (a quarter of the time of torch's two depthwise
+    convolutions here, and the images stay as they are laid out)."""
     import cv2
 
     g = ssim_window().numpy()
-    src = planes.numpy()
-    out = np.empty_like(src)
-    for k in range(len(src)):
-        cv2.sepFilter2D(src[k], -1, g, g, dst=out[k], borderType=cv2.BORDER_CONSTANT)
-    return torch.from_numpy(out)
+    out = np.empty_like(images)
+    for k in range(len(images)):
+        cv2.sepFilter2D(images[k], -1, g, g, dst=out[k], borderType=cv2.BORDER_CONSTANT)
+    return out
 
 
 def _on_rows(kernel, height: int, inputs) -> None:
@@ -112,27 +111,34 @@ class _Ssim(torch.autograd.Function):
         if _Ssim.kernels is None:
             _Ssim.kernels = _kernels()
         H, W, C = image.shape
-        a = image.detach().permute(2, 0, 1).contiguous()  # (C, H, W) planes
-        b = target.detach().permute(2, 0, 1).contiguous()
-        M = _blur(torch.cat([a, b, a * a, b * b, a * b]))
-        s_map = torch.empty(C * H, W)
-        partials = torch.empty(3 * C, H, W)
-        _on_rows(_Ssim.kernels[0], C * H, [wp.from_torch(M), C, SSIM_C1, SSIM_C2, 1.0 / a.numel(), None,
-                                           wp.from_torch(s_map), wp.from_torch(partials)])
+        a = image.detach().float().contiguous()  # (H, W, C), as the images are: no transposes
+        b = target.detach().float().contiguous()
+        moments = np.empty((5, H, W, C), np.float32)
+        x, y = a.numpy(), b.numpy()
+        moments[0], moments[1] = x, y
+        np.multiply(x, x, out=moments[2])
+        np.multiply(y, y, out=moments[3])
+        np.multiply(x, y, out=moments[4])
+        M = torch.from_numpy(_blur(moments)).view(5, H, W * C)
+        s_rows = torch.empty(H)
+        partials = torch.empty(3, H, W * C)
+        _on_rows(_Ssim.kernels[0], H, [wp.from_torch(M), SSIM_C1, SSIM_C2, 1.0 / a.numel(), None,
+                                       wp.from_torch(s_rows), wp.from_torch(partials)])
         ctx.save_for_backward(a, b, partials)
-        return s_map.mean()
+        return s_rows.sum() / a.numel()
 
     @staticmethod
     def backward(ctx, g_out):
         import warp as wp
 
         a, b, partials = ctx.saved_tensors
-        C, H, W = a.shape
-        Q = _blur(partials)
+        H, W, C = a.shape
+        Q = torch.from_numpy(_blur(partials.view(3, H, W, C).numpy())).view(3, H, W * C)
         grad = torch.empty_like(a)
-        _on_rows(_Ssim.kernels[1], C * H, [wp.from_torch(Q), wp.from_torch(a), wp.from_torch(b), C, float(g_out),
-                                           None, wp.from_torch(grad)])
-        return grad.permute(1, 2, 0), None
+        _on_rows(_Ssim.kernels[1], H, [wp.from_torch(Q), wp.from_torch(a.view(H, W * C)),
+                                       wp.from_torch(b.view(H, W * C)), float(g_out), None,
+                                       wp.from_torch(grad.view(H, W * C))])
+        return grad, None
 
 
 def fast_ssim(image: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
