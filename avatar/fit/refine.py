@@ -11,7 +11,9 @@ camera's colour, and masks that are off at the boundary or have holes and blobs.
   the cameras (gains' geometric mean 1, biases' mean 0), so that the avatar's colours are what
   an average camera sees. Only with two cameras or more: with one, the avatar's colours and
   the camera's cannot be told apart. Off by default: on the real-capture protocol it measured
-  0.1-0.3 dB worse (the gains take up view-dependent light as well as the cameras' response).
+  0.1-0.3 dB worse with the given poses, and even (+0.02 to +0.04 dB) once they were refined;
+  its clean copy lost 0.3 dB (the gains take up view-dependent light as well as the cameras'
+  response).
 - :class:`CameraPoses`: per camera a small rotation and translation of the world it sees
   (equivalently, of the camera), zero at the start and of mean zero over the cameras, since a
   motion of all cameras together is the subject's (the pose corrections' root). Applied to the

@@ -236,8 +236,8 @@ def fit(dataset: MultiViewDataset, body: BodyModel, out, *, iterations: int = 12
     constructor (for ablations, e.g. {"pose_dropout": 0.0}). What a real capture gets a little
     wrong (`avatar.fit.refine`): `refine_poses` learns per-frame corrections of the given poses
     (saved in the avatar's config as "refined_poses" / "refined_trans"); `camera_colours` a
-    gain and bias per camera (off by default: it lost 0.1-0.3 dB on the real-capture protocol
-    and its clean copy; never with one camera); `refine_cameras` a small
+    gain and bias per camera (off by default: even on the real-capture protocol with refined
+    poses, 0.3 dB lost on its clean copy; never with one camera); `refine_cameras` a small
     rotation and translation per camera (default: with four cameras or more), a correction of
     its view matrix; `robust_masks` lets each camera's image against its background plate
     decide a mask's boundary, trusts the band there less and its holes and stray pieces not
