@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from avatar.fit.losses import SSIM_C1, SSIM_C2, ssim_window
+from avatar.fit.losses import SSIM_C1, SSIM_C2, on_rows, ssim_window
 
 
 def _kernels():
@@ -79,25 +79,6 @@ def _blur(images: np.ndarray) -> np.ndarray:
     return out
 
 
-def _on_rows(kernel, height: int, inputs) -> None:
-    """kernel launched over `height` rows, a band of rows per thread (its `first` argument is
-    spliced in at the place None holds in inputs)."""
-    import warp as wp
-
-    from splat_cpu import on_all_threads, thread_ranges
-
-    ranges = thread_ranges(height)
-    at = inputs.index(None)
-
-    def run(slot):
-        lo, hi = ranges[slot]
-        args = list(inputs)
-        args[at] = lo
-        wp.launch(kernel, dim=hi - lo, inputs=args, device="cpu")
-
-    on_all_threads(run, len(ranges))
-
-
 class _Ssim(torch.autograd.Function):
     kernels = None
 
@@ -122,7 +103,7 @@ class _Ssim(torch.autograd.Function):
         M = torch.from_numpy(_blur(moments)).view(5, H, W * C)
         s_rows = torch.empty(H)
         partials = torch.empty(3, H, W * C)
-        _on_rows(_Ssim.kernels[0], H, [wp.from_torch(M), SSIM_C1, SSIM_C2, 1.0 / a.numel(), None,
+        on_rows(_Ssim.kernels[0], H, [wp.from_torch(M), SSIM_C1, SSIM_C2, 1.0 / a.numel(), None,
                                        wp.from_torch(s_rows), wp.from_torch(partials)])
         ctx.save_for_backward(a, b, partials)
         return s_rows.sum() / a.numel()
@@ -135,7 +116,7 @@ class _Ssim(torch.autograd.Function):
         H, W, C = a.shape
         Q = torch.from_numpy(_blur(partials.view(3, H, W, C).numpy())).view(3, H, W * C)
         grad = torch.empty_like(a)
-        _on_rows(_Ssim.kernels[1], H, [wp.from_torch(Q), wp.from_torch(a.view(H, W * C)),
+        on_rows(_Ssim.kernels[1], H, [wp.from_torch(Q), wp.from_torch(a.view(H, W * C)),
                                        wp.from_torch(b.view(H, W * C)), float(g_out), None,
                                        wp.from_torch(grad.view(H, W * C))])
         return grad, None

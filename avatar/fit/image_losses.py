@@ -16,6 +16,8 @@ import math
 
 import torch
 
+from avatar.fit.losses import on_rows
+
 
 def _kernels():
     import warp as wp
@@ -84,20 +86,6 @@ def _kernels():
     return forward, backward
 
 
-def _launch(kernel, rows: int, inputs_of) -> None:
-    import warp as wp
-
-    from splat_cpu import on_all_threads, thread_ranges
-
-    ranges = thread_ranges(rows)
-
-    def run(slot):
-        lo, hi = ranges[slot]
-        wp.launch(kernel, dim=hi - lo, device="cpu", inputs=inputs_of(lo))
-
-    on_all_threads(run, len(ranges))
-
-
 class _ImageLosses(torch.autograd.Function):
     kernels = None
 
@@ -116,7 +104,7 @@ class _ImageLosses(torch.autograd.Function):
                   wp.from_torch(weights), int(weighted), wp.vec3(*background)]
         sums = torch.zeros(V * H, 4)
         out = wp.from_torch(sums)
-        _launch(_ImageLosses.kernels[0], V * H, lambda lo: [*common, lo, out])
+        on_rows(_ImageLosses.kernels[0], V * H, [*common, None, out])
         ctx.save_for_backward(render, alpha, target, mask, weights)
         ctx.weighted, ctx.background = weighted, tuple(background)
         total = sums.sum(0)
@@ -137,7 +125,7 @@ class _ImageLosses(torch.autograd.Function):
                   wp.from_torch(weights), int(ctx.weighted), wp.vec3(*ctx.background),
                   float(g_rgb) / (3 * n), float(g_mask) / n]
         outs = [wp.from_torch(v_render), wp.from_torch(v_alpha)]
-        _launch(_ImageLosses.kernels[1], V * H, lambda lo: [*common, lo, *outs])
+        on_rows(_ImageLosses.kernels[1], V * H, [*common, None, *outs])
         return v_render, v_alpha, None, None, None, None
 
 

@@ -62,9 +62,7 @@ def as_isometric_as_possible(canonical: torch.Tensor, deformed: torch.Tensor,
                          f"{tuple(canonical.shape)} and {tuple(deformed.shape)}")
     init_warp()
     start, stop, step = (rows or slice(None)).indices(canonical.shape[0])
-    if stop != canonical.shape[0] and start < stop:  # the kernels run from `start` to the end
-        raise ValueError(f"as_isometric_as_possible: rows must run to the end, got {rows}")
-    return _Aiap.apply(canonical, deformed, neighbours[start::step], start, step)
+    return _Aiap.apply(canonical, deformed, neighbours[start:stop:step], start, step)
 
 
 def as_isometric_as_possible_torch(canonical: torch.Tensor, deformed: torch.Tensor,
@@ -80,6 +78,26 @@ def as_isometric_as_possible_torch(canonical: torch.Tensor, deformed: torch.Tens
         return (x[centres, None] - x.index_select(0, flat).view(*neighbours.shape, x.shape[-1])).norm(dim=-1)
 
     return (spread(canonical) - spread(deformed)).abs().mean()
+
+
+def on_rows(kernel, rows: int, inputs) -> None:
+    """`kernel` launched over `rows` tasks (image rows, chunks of points), a contiguous band of
+    them per thread; its `first` argument is spliced in at the place None holds in `inputs`.
+    For the fit's loss kernels (here, `fast_ssim`, `image_losses`)."""
+    import warp as wp
+
+    from splat_cpu import on_all_threads, thread_ranges
+
+    ranges = thread_ranges(rows)
+    at = next(i for i, x in enumerate(inputs) if x is None)  # by identity: arrays compare elementwise
+
+    def run(slot):
+        lo, hi = ranges[slot]
+        args = list(inputs)
+        args[at] = lo
+        wp.launch(kernel, dim=hi - lo, inputs=args, device="cpu")
+
+    on_all_threads(run, len(ranges))
 
 
 _CHUNK = 1024
@@ -158,8 +176,6 @@ class _Aiap(torch.autograd.Function):
     def forward(ctx, canonical, deformed, neighbours, row0, step):
         import warp as wp
 
-        from splat_cpu import on_all_threads, thread_ranges
-
         width = 3 if canonical.dim() == 2 else 9
         if width not in _Aiap.kernels:
             _Aiap.kernels[width] = _aiap_kernels(width)
@@ -168,17 +184,10 @@ class _Aiap(torch.autograd.Function):
         a = canonical.detach().reshape(n, width).contiguous()
         b = deformed.detach().reshape(n, width).contiguous()
         nb = neighbours.contiguous()
-        ranges = thread_ranges((nb.shape[0] + _CHUNK - 1) // _CHUNK)
-        partial = torch.zeros(max(ranges[-1][1], 1))
-        args = [wp.from_torch(a, dtype=row), wp.from_torch(b, dtype=row), wp.from_torch(nb), row(*_COUNTED[width]),
-                row0, step]
-        out = wp.from_torch(partial)
-
-        def run(slot):
-            lo, hi = ranges[slot]
-            wp.launch(forward, dim=hi - lo, device="cpu", inputs=[*args, lo, out])
-
-        on_all_threads(run, len(ranges))
+        chunks = (nb.shape[0] + _CHUNK - 1) // _CHUNK
+        partial = torch.zeros(max(chunks, 1))
+        on_rows(forward, chunks, [wp.from_torch(a, dtype=row), wp.from_torch(b, dtype=row), wp.from_torch(nb),
+                                  row(*_COUNTED[width]), row0, step, None, wp.from_torch(partial)])
         ctx.save_for_backward(a, b, nb)
         ctx.shape, ctx.rows = canonical.shape, (row0, step)
         return partial.sum() / max(nb.numel(), 1)

@@ -107,7 +107,7 @@ def test_aiap_kernel_matches_torch_value_and_gradients(n, threads):
                 a, b = a @ a.transpose(1, 2), b @ b.transpose(1, 2)
             a, b = a.requires_grad_(), b.requires_grad_()
             nb = knn(a.detach().reshape(n, -1), 5)
-            for rows in (None, slice(1, None, 2)):  # all points, or every other one's pairs
+            for rows in (None, slice(1, None, 2), slice(2, n // 2, 3)):  # all points, or some points' pairs
                 got = as_isometric_as_possible(a, b, nb, rows)
                 want = as_isometric_as_possible_torch(a, b, nb, rows)
                 assert torch.allclose(got, want, rtol=1e-5)
